@@ -1,0 +1,282 @@
+"""The machine description: frozen, validated pydantic models.
+
+Every field is SI (m, kg, kg·m², rad, s, N/m, N·s/m, Pa, m³/s). Points are in the chassis frame
+(ISO 8855, origin on the ground midway between the rear tyre contacts in the drawing pose), or
+in a loader body's own frame where the field says so; see ``docs/conventions.md`` and
+``docs/machine-file.md``. Unknown keys are rejected (a typo is an error, not a silent default).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Pos = Annotated[float, Field(gt=0.0, allow_inf_nan=False, strict=True)]
+NonNeg = Annotated[float, Field(ge=0.0, allow_inf_nan=False, strict=True)]
+Real = Annotated[float, Field(allow_inf_nan=False, strict=True)]
+Vec2 = tuple[Real, Real]
+Vec3 = tuple[Real, Real, Real]
+Inertia3 = tuple[NonNeg, NonNeg, NonNeg]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Chassis(_Model):
+    """The tractor body (everything but the front axle and the loader).
+
+    mass [kg]; cog [m] chassis frame; inertia: principal moments (Ixx, Iyy, Izz) about the
+    COG [kg·m²].
+    """
+
+    mass: Pos
+    cog: Vec3
+    inertia: Inertia3
+
+
+class Wheel(_Model):
+    """One wheel. center [m] chassis frame (drawing pose); radius: static loaded radius [m]
+    (centre height above ground under the drawing load); width [m]; stiffness: radial tyre
+    stiffness [N/m]; damping: radial tyre damping [N·s/m]; mass [kg] (wheel+tyre, part of the
+    chassis or front-axle mass for the COG, used by the twin for its inertia only)."""
+
+    center: Vec3
+    radius: Pos
+    width: Pos
+    stiffness: Pos
+    damping: NonNeg
+
+
+class Wheels(_Model):
+    """The four wheels: fl, fr, rl, rr (y is left, so fl and rl have y > 0)."""
+
+    fl: Wheel
+    fr: Wheel
+    rl: Wheel
+    rr: Wheel
+
+    @model_validator(mode="after")
+    def _left_is_left(self) -> Wheels:
+        if not (self.fl.center[1] > self.fr.center[1] and self.rl.center[1] > self.rr.center[1]):
+            raise ValueError("left wheels (fl, rl) must have larger y than right ones (ISO 8855)")
+        if not (self.fl.center[0] > self.rl.center[0] and self.fr.center[0] > self.rr.center[0]):
+            raise ValueError("front wheels must have larger x than rear wheels")
+        return self
+
+
+class FrontAxle(_Model):
+    """Oscillating front axle carrying the front wheels.
+
+    mass [kg] (axle, hubs and front wheels); cog [m] chassis frame; inertia (Ixx, Iyy, Izz)
+    [kg·m²] about its COG; pivot [m] chassis frame, the oscillation axis (parallel to x) passes
+    through it; roll_stop [rad] oscillation limit each side; suspension_stiffness [N/m] and
+    suspension_damping [N·s/m] of the vertical suspension (TerraGlide-type) between chassis
+    and axle; suspension_travel [m] each way from the drawing pose.
+    """
+
+    mass: Pos
+    cog: Vec3
+    inertia: Inertia3
+    pivot: Vec3
+    roll_stop: Annotated[float, Field(gt=0.0, lt=math.pi / 4)]
+    suspension_stiffness: Pos
+    suspension_damping: NonNeg
+    suspension_travel: Pos
+
+
+class Ballast(_Model):
+    """A ballast mass rigidly fixed to the chassis: mass [kg], cog [m] chassis frame."""
+
+    name: str
+    mass: Pos
+    cog: Vec3
+
+
+class Body(_Model):
+    """A loader body in the loader plane.
+
+    mass [kg]; r [m] and alpha [rad]: polar COG in the body frame (papers' r, α); inertia
+    [kg·m²]: moment about the COG, about the lateral axis (the papers' I).
+    """
+
+    mass: Pos
+    r: NonNeg
+    alpha: Real
+    inertia: NonNeg
+
+
+class Arm(Body):
+    """The loader arm (boom). length [m]: the chord a3 from the arm pivot to the implement
+    pivot; the arm frame has its origin at the arm pivot and x along the chord."""
+
+    length: Pos
+
+
+class Implement(Body):
+    """The implement (bucket, forks). Its frame has origin at the implement pivot and x along
+    its reference line (bucket floor towards the edge). payload_point [m] (x, z) in the
+    implement frame: where a typical load's COG sits (used for the allowable weight);
+    width [m] across the machine (display and twin geometry only)."""
+
+    payload_point: Vec2
+    width: Pos = 2.2
+    kind: Literal["bucket", "pallet-forks"] = "bucket"
+
+
+class Cylinder(_Model):
+    """A double-acting hydraulic cylinder between two pins in the loader plane.
+
+    barrel: barrel pin (x, z) [m] in the parent frame (chassis for the arm cylinder, arm frame
+    for the implement cylinder); rod: rod pin (x, z) [m] in the child frame (arm frame for the
+    arm cylinder, implement frame for the implement cylinder); bore D [m] and rod_diameter d
+    [m] (eq. 3-4); l_min, l_max [m] pin-to-pin length closed and fully open; count: identical
+    cylinders acting in parallel (both sides of the loader); mass_barrel, mass_rod [kg] each;
+    damping [N·s/m]: viscous damping coefficient C_HC of the whole function (eq. 15, Table 1,
+    used by the twin; an estimator identifies its own).
+    """
+
+    barrel: Vec2
+    rod: Vec2
+    bore: Pos
+    rod_diameter: Pos
+    l_min: Pos
+    l_max: Pos
+    count: Annotated[int, Field(ge=1, le=4)] = 1
+    mass_barrel: NonNeg = 0.0
+    mass_rod: NonNeg = 0.0
+    damping: NonNeg = 0.0
+
+    @model_validator(mode="after")
+    def _sizes(self) -> Cylinder:
+        if self.rod_diameter >= self.bore:
+            raise ValueError("rod_diameter: must be smaller than bore")
+        if self.l_max <= self.l_min:
+            raise ValueError("l_max: must be larger than l_min")
+        return self
+
+
+class Loader(_Model):
+    """The front loader: arm pivot (x, z) [m] in the chassis frame, the bodies, the cylinders."""
+
+    arm_pivot: Vec2
+    arm: Arm
+    implement: Implement
+    arm_cylinder: Cylinder
+    implement_cylinder: Cylinder
+    linkage: Literal["direct"] = "direct"
+
+
+class AngleSensor(_Model):
+    """An angle sensor: reading = sign·angle + zero_offset [rad]; rate [Hz]; latency [s];
+    noise: standard deviation [rad]."""
+
+    zero_offset: Real = 0.0
+    sign: Literal[-1, 1] = 1
+    rate: Pos
+    latency: NonNeg
+    noise: NonNeg
+
+
+class PressureSensors(_Model):
+    """The four pressure transducers: rate [Hz]; latency [s]; span [Pa] full scale; noise:
+    standard deviation [Pa]; offset_max: bound of the per-sensor zero offset [Pa];
+    resolution: quantization step [Pa]."""
+
+    rate: Pos
+    latency: NonNeg
+    span: Pos
+    noise: NonNeg
+    offset_max: NonNeg
+    resolution: NonNeg
+
+
+class Imu(_Model):
+    """An IMU: position [m] chassis frame (or on the front axle for the axle IMU); rate [Hz];
+    latency [s]; angle_noise [rad]; acc_noise [m/s²]; gyro_noise [rad/s] (standard
+    deviations of the fused outputs)."""
+
+    position: Vec3
+    rate: Pos
+    latency: NonNeg
+    angle_noise: NonNeg
+    acc_noise: NonNeg
+    gyro_noise: NonNeg
+
+
+class Sensors(_Model):
+    """Sensors and the pressure correction factors (paper's η_P, eq. 5; default 1)."""
+
+    arm_angle: AngleSensor
+    implement_angle: AngleSensor
+    pressure: PressureSensors
+    imu_chassis: Imu
+    imu_axle: Imu
+    eta_arm: Annotated[float, Field(gt=0.0, le=2.0)] = 1.0
+    eta_implement: Annotated[float, Field(gt=0.0, le=2.0)] = 1.0
+
+
+class Hydraulics(_Model):
+    """The hydraulic supply and lines, as the twin simulates them.
+
+    supply_pressure [Pa] (load-sensing pump margin above the load is not modelled: the valve
+    sees this pressure); relief_pressure [Pa]; tank_pressure [Pa]; max_flow [m³/s] per
+    function at full lever; bulk_modulus [Pa] effective (oil and hoses); dead_volume [m³] each
+    chamber's hose and fitting volume; line_loss [Pa/(m³/s)²]: pressure drop between chamber and
+    sensor port per flow squared; seal_friction [N] Coulomb seal friction at zero pressure and
+    seal_friction_per_pa [N/Pa] its growth with the mean chamber pressure.
+    """
+
+    supply_pressure: Pos
+    relief_pressure: Pos
+    tank_pressure: NonNeg
+    max_flow: Pos
+    bulk_modulus: Pos
+    dead_volume: Pos
+    line_loss: NonNeg
+    seal_friction: NonNeg
+    seal_friction_per_pa: NonNeg
+
+    @model_validator(mode="after")
+    def _order(self) -> Hydraulics:
+        if self.relief_pressure < self.supply_pressure:
+            raise ValueError("relief_pressure: must be at least supply_pressure")
+        return self
+
+
+class ModelSettings(_Model):
+    """The estimators' planar model: pitch_joint (x, z) [m] in the chassis frame, the point
+    the 3R chain's first joint turns about (its distance to the arm pivot is the papers' a2);
+    gravity [m/s²]."""
+
+    pitch_joint: Vec2
+    gravity: Pos = 9.81
+
+
+class Tolerances(_Model):
+    """How far the machine as built may differ from this drawing (used by the twin's seeded
+    perturbation): mass [fraction, 1 sigma], cog [m, 1 sigma], pivot [m, 1 sigma], inertia
+    [fraction, 1 sigma]."""
+
+    mass: NonNeg = 0.03
+    cog: NonNeg = 0.02
+    pivot: NonNeg = 0.003
+    inertia: NonNeg = 0.10
+
+
+class MachineSpec(_Model):
+    """The whole machine file."""
+
+    name: str
+    description: str = ""
+    chassis: Chassis
+    front_axle: FrontAxle
+    wheels: Wheels
+    ballast: tuple[Ballast, ...] = ()
+    loader: Loader
+    sensors: Sensors
+    hydraulics: Hydraulics
+    model: ModelSettings
+    tolerances: Tolerances = Tolerances()

@@ -1,0 +1,311 @@
+"""Stream bookkeeping: packet order by sequence number, sensor watchdog, counters.
+
+:class:`SequenceTracker` orders packets by their 32-bit wrapping sequence number (serial number
+arithmetic, RFC 1982): the newest accepted ``seq`` is the reference; a packet ahead of it is
+accepted and the gap is counted as ``lost``; a packet behind it is dropped, as ``duplicate`` if
+that ``seq`` was already accepted (last 64 remembered) and as ``late`` otherwise. A sender
+restart (``seq`` jumping far back) is recognised after two consecutive packets and resyncs.
+
+:class:`SensorWatchdog` raises two kinds of sensor faults:
+
+* **stale**: no accepted packet for ``timeout`` (default 0.2 s) of receiver (monotonic) time.
+  Every channel arrives in the same packet, so staleness flags all channels at once. The
+  receiver calls :meth:`SensorWatchdog.check` from a periodic tick; its
+  :meth:`~SensorWatchdog.deadline` lets a server wake exactly when the timeout expires, so a
+  silent stream is flagged within ``timeout`` plus the scheduling jitter (~1 ms). Before the
+  first packet the watchdog is not armed (nothing is flagged).
+* **frozen**: a channel's value has been bit-identical for longer than its freeze time, in
+  *packet* time ``t``, while at least one other channel changed meanwhile (so a sender
+  repeating a whole packet, or a fully parked noise-free simulation, is not a freeze). On a
+  real machine pressures and IMU signals carry noise, so a constant one is a stuck sensor
+  (default 0.2 s). The angle sensors ``arm_angle`` and ``implement_angle`` come from a camera at
+  frame rate and legitimately repeat between frames, so they default to 0.5 s. Freeze times are
+  configurable per channel; ``None`` or ``inf`` disables the check for that channel (e.g. for
+  noise-free simulated data). The check runs on every packet, so a freeze is flagged on the
+  first packet after the freeze time has passed. A frozen flag clears when the value changes.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from loadtwin.io.schema import SENSOR_NAMES
+from loadtwin.realtime.packets import SEQ_MOD, Fault, SensorPacket
+
+__all__ = [
+    "DEFAULT_FREEZE_TIMES",
+    "MALFORMED_REASONS",
+    "Counters",
+    "SensorWatchdog",
+    "SeqVerdict",
+    "SequenceTracker",
+    "WatchdogStatus",
+]
+
+MALFORMED_REASONS: tuple[str, ...] = ("size", "magic", "version", "nan", "range")
+"""Every ``PacketError.reason`` a sensor packet can be rejected for."""
+
+CAMERA_ANGLE_NAMES: tuple[str, ...] = ("arm_angle", "implement_angle")
+
+DEFAULT_FREEZE_TIMES: Mapping[str, float] = {
+    name: (0.5 if name in CAMERA_ANGLE_NAMES else 0.2) for name in SENSOR_NAMES
+}
+"""Freeze time per channel [s of packet time]: 0.2 s for IMU and pressures, 0.5 s for the
+camera-rate angle sensors."""
+
+_HALF = SEQ_MOD >> 1
+
+
+class SeqVerdict(enum.StrEnum):
+    """What :meth:`SequenceTracker.accept` decided."""
+
+    ACCEPTED = "accepted"
+    LATE = "late"
+    DUPLICATE = "duplicate"
+
+
+class SequenceTracker:
+    """Accept packets in sequence order, modulo 2**32.
+
+    Args:
+        max_dropout: A forward jump of at most this many packets counts the gap as ``lost``;
+            a larger one is taken as a sender restart (``resyncs`` += 1, gap not counted).
+        max_misorder: A packet at most this far behind the newest is late (or a duplicate);
+            one further behind is a restart candidate: if the next packet follows it directly
+            the tracker resyncs to it (the candidate itself is counted ``late``).
+        window: How many recent sequence numbers are remembered to tell duplicates (<= 64).
+
+    Attributes:
+        accepted, late, duplicate, lost, resyncs: Counts since construction or :meth:`reset`.
+            Without resyncs, ``accepted + lost`` equals the span of accepted numbers.
+    """
+
+    def __init__(self, max_dropout: int = 65536, max_misorder: int = 1000, window: int = 64):
+        if not 1 <= window <= 64:
+            raise ValueError("window must be in 1..64")
+        self.max_dropout = max_dropout
+        self.max_misorder = max_misorder
+        self.window = window
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the stream and zero the counts."""
+        self._newest: int | None = None
+        self._seen = 0  # bit i: newest - i was accepted
+        self._probe: int | None = None
+        self.accepted = self.late = self.duplicate = self.lost = self.resyncs = 0
+
+    @property
+    def newest(self) -> int | None:
+        """Newest accepted sequence number, or None before the first packet."""
+        return self._newest
+
+    def accept(self, seq: int) -> SeqVerdict:
+        """Classify one packet's sequence number and update the counts."""
+        seq %= SEQ_MOD
+        newest = self._newest
+        if newest is None:
+            return self._restart(seq, count_resync=False)
+        ahead = (seq - newest) % SEQ_MOD
+        if ahead == 0:
+            self.duplicate += 1
+            return SeqVerdict.DUPLICATE
+        if ahead < _HALF:
+            if ahead <= self.max_dropout:
+                self.lost += ahead - 1
+            else:
+                self.resyncs += 1
+            mask = (1 << self.window) - 1
+            self._seen = ((self._seen << ahead) | 1) & mask if ahead < self.window else 1
+            self._newest = seq
+            self._probe = None
+            self.accepted += 1
+            return SeqVerdict.ACCEPTED
+        behind = SEQ_MOD - ahead
+        if behind < self.window and self._seen >> behind & 1:
+            self.duplicate += 1
+            return SeqVerdict.DUPLICATE
+        if behind > self.max_misorder:
+            if self._probe is not None and seq == (self._probe + 1) % SEQ_MOD:
+                return self._restart(seq, count_resync=True)
+            self._probe = seq
+        self.late += 1
+        return SeqVerdict.LATE
+
+    def _restart(self, seq: int, count_resync: bool) -> SeqVerdict:
+        self._newest = seq
+        self._seen = 1
+        self._probe = None
+        self.resyncs += count_resync
+        self.accepted += 1
+        return SeqVerdict.ACCEPTED
+
+
+@dataclass(frozen=True)
+class WatchdogStatus:
+    """Sensor health after the latest packet or tick.
+
+    Attributes:
+        stale: No packet for the watchdog timeout.
+        frozen: Names of the frozen channels.
+        fault_channels: Bit ``k`` set when ``SENSOR_NAMES[k]`` is stale or frozen.
+    """
+
+    stale: bool = False
+    frozen: tuple[str, ...] = ()
+    fault_channels: int = 0
+
+    @property
+    def faults(self) -> Fault:
+        """Fault bits: STALE and/or FROZEN."""
+        return (Fault.STALE if self.stale else Fault.NONE) | (
+            Fault.FROZEN if self.frozen else Fault.NONE
+        )
+
+    @property
+    def ok(self) -> bool:
+        """True when no sensor fault is raised."""
+        return not (self.stale or self.frozen)
+
+
+class SensorWatchdog:
+    """Detect silent (stale) and stuck (frozen) sensors; see the module docstring.
+
+    Args:
+        timeout: Silence that makes the stream stale [s of receiver time].
+        freeze_times: Per-channel freeze time overrides [s of packet time], merged over
+            :data:`DEFAULT_FREEZE_TIMES`; ``None`` or ``inf`` disables a channel's check.
+
+    Attributes:
+        stale_events: Number of transitions into stale.
+        frozen_events: Number of channel transitions into frozen.
+    """
+
+    def __init__(
+        self, timeout: float = 0.2, freeze_times: Mapping[str, float | None] | None = None
+    ) -> None:
+        if not timeout > 0.0:
+            raise ValueError(f"timeout must be > 0 s, got {timeout}")
+        merged: dict[str, float | None] = dict(DEFAULT_FREEZE_TIMES)
+        for name, ft in (freeze_times or {}).items():
+            if name not in merged:
+                raise ValueError(f"unknown channel {name!r} in freeze_times")
+            merged[name] = ft
+        self.timeout = float(timeout)
+        self.freeze_times: tuple[float, ...] = tuple(
+            math.inf if ft is None else float(ft) for ft in merged.values()
+        )
+        self._all = (1 << len(SENSOR_NAMES)) - 1
+        self.stale_events = 0
+        self.frozen_events = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the stream (disarm); event counts are kept."""
+        self._last_recv: float | None = None
+        self._last_t = -math.inf
+        self._last_vals: list[float] = []
+        self._since: list[float] = []
+        self._frozen_mask = 0
+        self._stale = False
+        self._status = WatchdogStatus()
+
+    @property
+    def status(self) -> WatchdogStatus:
+        """Status after the latest :meth:`observe` or :meth:`check`."""
+        return self._status
+
+    def deadline(self) -> float | None:
+        """Receiver time at which the stream turns stale [s], or None (unarmed or stale)."""
+        if self._last_recv is None or self._stale:
+            return None
+        return self._last_recv + self.timeout
+
+    def observe(self, packet: SensorPacket, recv_time: float) -> WatchdogStatus:
+        """Update with an accepted packet received at ``recv_time`` [s, monotonic]."""
+        self._last_recv = recv_time
+        self._stale = False
+        vals, t = packet.values, packet.t
+        if not self._last_vals or t < self._last_t:  # first packet, or the sender restarted
+            self._since = [t] * len(vals)
+        else:
+            since, last = self._since, self._last_vals
+            for k, v in enumerate(vals):
+                if v != last[k]:
+                    since[k] = t
+        self._last_vals = list(vals)
+        self._last_t = t
+        newest = max(self._since)
+        mask = 0
+        for k, (s, ft) in enumerate(zip(self._since, self.freeze_times, strict=True)):
+            if t - s > ft and s < newest:
+                mask |= 1 << k
+        self.frozen_events += (mask & ~self._frozen_mask).bit_count()
+        self._frozen_mask = mask
+        return self._update()
+
+    def check(self, now: float) -> WatchdogStatus:
+        """Re-evaluate staleness at receiver time ``now`` [s] without a packet."""
+        if (
+            self._last_recv is not None
+            and not self._stale
+            and now - self._last_recv >= self.timeout
+        ):
+            self._stale = True
+            self.stale_events += 1
+            return self._update()
+        return self._status
+
+    def _update(self) -> WatchdogStatus:
+        mask = self._frozen_mask
+        frozen = tuple(n for k, n in enumerate(SENSOR_NAMES) if mask >> k & 1)
+        chans = self._all if self._stale else mask
+        self._status = WatchdogStatus(stale=self._stale, frozen=frozen, fault_channels=chans)
+        return self._status
+
+
+@dataclass(frozen=True)
+class Counters:
+    """Snapshot of a service's packet counts.
+
+    Attributes:
+        received: Datagrams handed to the service.
+        accepted: Sensor packets decoded and accepted in sequence.
+        malformed: Rejected datagrams by ``PacketError.reason`` (every reason present).
+        late: Valid packets behind the newest accepted one (dropped).
+        duplicate: Valid packets whose ``seq`` was already accepted (dropped).
+        lost: Sequence numbers skipped in the accepted stream.
+        resyncs: Sender restarts recognised by the sequence tracker.
+        pipeline_errors: Samples on which the pipeline raised.
+        published: Result packets produced (including watchdog-tick results).
+        stale_events: Transitions of the stream into stale.
+        frozen_events: Channel transitions into frozen.
+    """
+
+    received: int = 0
+    accepted: int = 0
+    malformed: Mapping[str, int] = field(
+        default_factory=lambda: dict.fromkeys(MALFORMED_REASONS, 0)
+    )
+    late: int = 0
+    duplicate: int = 0
+    lost: int = 0
+    resyncs: int = 0
+    pipeline_errors: int = 0
+    published: int = 0
+    stale_events: int = 0
+    frozen_events: int = 0
+
+    @property
+    def malformed_total(self) -> int:
+        """All rejected datagrams."""
+        return sum(self.malformed.values())
+
+    def as_dict(self) -> dict[str, object]:
+        """Plain dict for logs and JSON."""
+        d: dict[str, object] = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        d["malformed"] = dict(self.malformed)
+        return d
