@@ -42,8 +42,18 @@ def _pinocchio_chain(p: LoaderParameters, a2: float):
     # link 2 (pitch link) is massless; arm and implement are planar bodies turning about z
     bodies = [
         (np.zeros(3), 0.0, np.zeros(3), 0.0),
-        (np.array([a2, 0, 0]), p.m_arm, np.array([p.r3 * np.cos(p.alpha3), p.r3 * np.sin(p.alpha3), 0]), p.i_arm),
-        (np.array([p.a3, 0, 0]), p.m_imp, np.array([p.r4 * np.cos(p.alpha4), p.r4 * np.sin(p.alpha4), 0]), p.i_imp),
+        (
+            np.array([a2, 0, 0]),
+            p.m_arm,
+            np.array([p.r3 * np.cos(p.alpha3), p.r3 * np.sin(p.alpha3), 0]),
+            p.i_arm,
+        ),
+        (
+            np.array([p.a3, 0, 0]),
+            p.m_imp,
+            np.array([p.r4 * np.cos(p.alpha4), p.r4 * np.sin(p.alpha4), 0]),
+            p.i_imp,
+        ),
     ]
     for k, (offset, mass, cog, izz) in enumerate(bodies):
         placement = pin.SE3(np.eye(3), offset)
@@ -95,9 +105,17 @@ def test_regressor_matches_mujoco_inverse(machine, states):
     mujoco = pytest.importorskip("mujoco")
     p = LoaderParameters.from_machine(machine)
     xml = MJCF_CHAIN.format(
-        g=G, a2=machine.a2, a3=p.a3, ma=p.m_arm, ia=p.i_arm, mi=p.m_imp, ii=p.i_imp,
-        ax=p.r3 * np.cos(p.alpha3), az=p.r3 * np.sin(p.alpha3),
-        ix=p.r4 * np.cos(p.alpha4), iz=p.r4 * np.sin(p.alpha4),
+        g=G,
+        a2=machine.a2,
+        a3=p.a3,
+        ma=p.m_arm,
+        ia=p.i_arm,
+        mi=p.m_imp,
+        ii=p.i_imp,
+        ax=p.r3 * np.cos(p.alpha3),
+        az=p.r3 * np.sin(p.alpha3),
+        ix=p.r4 * np.cos(p.alpha4),
+        iz=p.r4 * np.sin(p.alpha4),
     )
     model = mujoco.MjModel.from_xml_string(xml)
     data = mujoco.MjData(model)
@@ -122,8 +140,13 @@ def test_regressor_shapes_and_scalar_path(machine, states):
     y0 = loader_regressor(q[0], qd[0], qdd[0], machine.a2, machine.a3)
     assert y0.shape == (2, 6)
     np.testing.assert_array_equal(y0, Y[0])
-    Y3 = loader_regressor(q.reshape(10, 100, 3), qd.reshape(10, 100, 3), qdd.reshape(10, 100, 3),
-                          machine.a2, machine.a3)
+    Y3 = loader_regressor(
+        q.reshape(10, 100, 3),
+        qd.reshape(10, 100, 3),
+        qdd.reshape(10, 100, 3),
+        machine.a2,
+        machine.a3,
+    )
     np.testing.assert_array_equal(Y3.reshape(N_STATES, 2, 6), Y)
     # structural zeros of eq. (9)
     assert np.all(Y[:, 0, [1, 4, 5]] == 0) and np.all(Y[:, 1, 0] == 0)
@@ -156,10 +179,17 @@ def test_parameters_from_table1(machine):
 def test_masses_add_up(machine):
     """Whole-vehicle mass is the sum of the parts, payload included."""
     s = machine.spec
-    parts = (s.chassis.mass + s.front_axle.mass + sum(b.mass for b in s.ballast)
-             + s.loader.arm.mass + s.loader.implement.mass
-             + sum(c.count * (c.mass_barrel + c.mass_rod)
-                   for c in (s.loader.arm_cylinder, s.loader.implement_cylinder)))
+    parts = (
+        s.chassis.mass
+        + s.front_axle.mass
+        + sum(b.mass for b in s.ballast)
+        + s.loader.arm.mass
+        + s.loader.implement.mass
+        + sum(
+            c.count * (c.mass_barrel + c.mass_rod)
+            for c in (s.loader.arm_cylinder, s.loader.implement_cylinder)
+        )
+    )
     assert machine.total_mass == pytest.approx(parts, rel=1e-12)
     assert machine.tractor_mass == pytest.approx(6000.0)  # Table 1 M_Tractor
     c = vehicle_com(machine, np.zeros(5), np.linspace(-0.5, 0.5, 5), payload_mass=475.0)

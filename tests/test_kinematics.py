@@ -37,8 +37,9 @@ def test_length_matches_pin_distance(machine, which):
     else:
         pts = loader_points(machine, 0.37, ang)  # any arm angle: both pins move with the arm
         d = pts["imp_cyl_rod"] - pts["imp_cyl_barrel"]
-    np.testing.assert_allclose(cylinder_length(machine, which, ang), np.hypot(d[:, 0], d[:, 1]),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        cylinder_length(machine, which, ang), np.hypot(d[:, 0], d[:, 1]), atol=1e-12
+    )
 
 
 @pytest.mark.parametrize("which", WHICH)
@@ -49,11 +50,14 @@ def test_jacobian_matches_central_differences(machine, which):
     lo, hi = cylinder_geometry(machine, which).angle_range()
     ang = rng.uniform(lo, hi, 500)
     h = 1e-6
-    fd = (cylinder_length(machine, which, ang + h) - cylinder_length(machine, which, ang - h)) / (2 * h)
+    fd = (cylinder_length(machine, which, ang + h) - cylinder_length(machine, which, ang - h)) / (
+        2 * h
+    )
     np.testing.assert_allclose(cylinder_jacobian(machine, which, ang), fd, atol=1e-8)
     rate = rng.normal(0, 0.5, 500)
-    np.testing.assert_allclose(cylinder_velocity(machine, which, ang, rate),
-                               cylinder_jacobian(machine, which, ang) * rate)
+    np.testing.assert_allclose(
+        cylinder_velocity(machine, which, ang, rate), cylinder_jacobian(machine, which, ang) * rate
+    )
 
 
 @pytest.mark.parametrize("which", WHICH)
@@ -64,8 +68,9 @@ def test_angle_length_round_trip_over_whole_stroke(machine, which):
     np.testing.assert_allclose(cylinder_length(machine, which, ang), lengths, atol=1e-12)
     lo, hi = geo.angle_range()
     a = np.linspace(lo, hi, 1001)
-    np.testing.assert_allclose(cylinder_angle(machine, which, cylinder_length(machine, which, a)),
-                               a, atol=1e-9)
+    np.testing.assert_allclose(
+        cylinder_angle(machine, which, cylinder_length(machine, which, a)), a, atol=1e-9
+    )
     # the working branch is monotonic: no dead centre inside the stroke
     j = cylinder_jacobian(machine, which, a)
     assert np.all(np.sign(j) == np.sign(j[0])) and np.abs(j).min() > 0.1

@@ -28,9 +28,18 @@ def test_reference_has_table1_values():
     m = load_machine("reference")
     ld = m.spec.loader
     assert (ld.arm.mass, ld.arm.r, ld.arm.alpha, ld.arm.inertia, ld.arm.length) == (
-        1320.0, 1.42, 0.23, 780.8, 2.85)
+        1320.0,
+        1.42,
+        0.23,
+        780.8,
+        2.85,
+    )
     assert (ld.implement.mass, ld.implement.r, ld.implement.alpha, ld.implement.inertia) == (
-        272.7, 0.4723, 0.2663, 34.59)
+        272.7,
+        0.4723,
+        0.2663,
+        34.59,
+    )
     assert (ld.arm_cylinder.bore, ld.arm_cylinder.rod_diameter) == (0.1475, 0.0381)
     assert (ld.implement_cylinder.bore, ld.implement_cylinder.rod_diameter) == (0.1079, 0.0165)
     assert (ld.arm_cylinder.damping, ld.implement_cylinder.damping) == (3.9e5, 1.15e5)
@@ -55,13 +64,41 @@ def test_identity_is_content_hash():
         (r"^mass = 1320.0 .*\n", "", "loader.arm.mass", "[loader.arm]", "missing"),
         (r"^mass = 5300.0", "mass = -5300.0", "chassis.mass", "mass = -5300.0", "greater than 0"),
         (r"^mass = 5300.0", 'mass = "heavy"', "chassis.mass", 'mass = "heavy"', "valid number"),
-        (r"^l_max = 1.82", "l_max = 3.5", "loader.arm_cylinder.l_max", "l_max = 3.5", "cannot reach"),
-        (r"^l_min = 1.02", "l_min = 0.2", "loader.arm_cylinder.l_min", "l_min = 0.2", "cannot reach"),
-        (r"^bore = 0.1079 .*", "bore = 0.01", "loader.implement_cylinder.rod_diameter",
-         "rod_diameter = 0.0165", "smaller than bore"),
-        (r"^roll_stop = 0.15", "rol_stop = 0.15", "front_axle.rol_stop", "rol_stop", "unknown field"),
-        (r"^center = \[2.73, 0.95, 0.66\]", "center = [2.73, 0.95]", "wheels.fl.center[2]",
-         "center = [2.73, 0.95]", ""),
+        (
+            r"^l_max = 1.82",
+            "l_max = 3.5",
+            "loader.arm_cylinder.l_max",
+            "l_max = 3.5",
+            "cannot reach",
+        ),
+        (
+            r"^l_min = 1.02",
+            "l_min = 0.2",
+            "loader.arm_cylinder.l_min",
+            "l_min = 0.2",
+            "cannot reach",
+        ),
+        (
+            r"^bore = 0.1079 .*",
+            "bore = 0.01",
+            "loader.implement_cylinder.rod_diameter",
+            "rod_diameter = 0.0165",
+            "smaller than bore",
+        ),
+        (
+            r"^roll_stop = 0.15",
+            "rol_stop = 0.15",
+            "front_axle.rol_stop",
+            "rol_stop",
+            "unknown field",
+        ),
+        (
+            r"^center = \[2.73, 0.95, 0.66\]",
+            "center = [2.73, 0.95]",
+            "wheels.fl.center[2]",
+            "center = [2.73, 0.95]",
+            "",
+        ),
     ],
 )
 def test_bad_machine_files_name_field_and_line(tmp_path, pattern, repl, field, needle, words):

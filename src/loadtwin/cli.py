@@ -16,8 +16,18 @@ from collections.abc import Sequence
 from loadtwin import __version__
 from loadtwin.errors import LoadtwinError
 
-VERBS = ("machine", "simulate", "calibrate", "estimate", "stability", "reproduce", "replay",
-         "serve", "demo", "bench")
+VERBS = (
+    "machine",
+    "simulate",
+    "calibrate",
+    "estimate",
+    "stability",
+    "reproduce",
+    "replay",
+    "serve",
+    "demo",
+    "bench",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

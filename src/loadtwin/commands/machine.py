@@ -10,21 +10,58 @@ from loadtwin.machine import load_machine
 from loadtwin.machine.machine import Machine
 
 UNITS = {
-    "mass": "kg", "cog": "m", "inertia": "kg·m²", "center": "m", "radius": "m", "width": "m",
-    "stiffness": "N/m", "damping": "N·s/m", "pivot": "m", "roll_stop": "rad",
-    "suspension_stiffness": "N/m", "suspension_damping": "N·s/m", "suspension_travel": "m",
-    "arm_pivot": "m", "r": "m", "alpha": "rad", "length": "m", "payload_point": "m",
-    "barrel": "m", "rod": "m", "bore": "m", "rod_diameter": "m", "l_min": "m", "l_max": "m",
-    "mass_barrel": "kg", "mass_rod": "kg", "zero_offset": "rad", "rate": "Hz", "latency": "s",
-    "noise": "(SI of the channel)", "span": "Pa", "offset_max": "Pa", "resolution": "Pa",
-    "position": "m", "angle_noise": "rad", "acc_noise": "m/s²", "gyro_noise": "rad/s",
-    "supply_pressure": "Pa", "relief_pressure": "Pa", "tank_pressure": "Pa", "max_flow": "m³/s",
-    "bulk_modulus": "Pa", "dead_volume": "m³", "line_loss": "Pa/(m³/s)²", "seal_friction": "N",
-    "seal_friction_per_pa": "N/Pa", "pitch_joint": "m", "gravity": "m/s²",
+    "mass": "kg",
+    "cog": "m",
+    "inertia": "kg·m²",
+    "center": "m",
+    "radius": "m",
+    "width": "m",
+    "stiffness": "N/m",
+    "damping": "N·s/m",
+    "pivot": "m",
+    "roll_stop": "rad",
+    "suspension_stiffness": "N/m",
+    "suspension_damping": "N·s/m",
+    "suspension_travel": "m",
+    "arm_pivot": "m",
+    "r": "m",
+    "alpha": "rad",
+    "length": "m",
+    "payload_point": "m",
+    "barrel": "m",
+    "rod": "m",
+    "bore": "m",
+    "rod_diameter": "m",
+    "l_min": "m",
+    "l_max": "m",
+    "mass_barrel": "kg",
+    "mass_rod": "kg",
+    "zero_offset": "rad",
+    "rate": "Hz",
+    "latency": "s",
+    "noise": "(SI of the channel)",
+    "span": "Pa",
+    "offset_max": "Pa",
+    "resolution": "Pa",
+    "position": "m",
+    "angle_noise": "rad",
+    "acc_noise": "m/s²",
+    "gyro_noise": "rad/s",
+    "supply_pressure": "Pa",
+    "relief_pressure": "Pa",
+    "tank_pressure": "Pa",
+    "max_flow": "m³/s",
+    "bulk_modulus": "Pa",
+    "dead_volume": "m³",
+    "line_loss": "Pa/(m³/s)²",
+    "seal_friction": "N",
+    "seal_friction_per_pa": "N/Pa",
+    "pitch_joint": "m",
+    "gravity": "m/s²",
 }
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
     p = sub.add_parser("machine", help="show or check a machine file")
     msub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     show = msub.add_parser("show", help="print a machine with units and derived values")
@@ -49,8 +86,11 @@ def _lines(data: object, prefix: str = "") -> list[str]:
                 unit = UNITS.get(k, "")
                 if prefix.startswith("tolerances."):
                     unit = "m (1 sigma)" if k in ("cog", "pivot") else "fraction (1 sigma)"
-                val = "[" + ", ".join(f"{x:g}" for x in v) + "]" if isinstance(v, list) else (
-                    f"{v:g}" if isinstance(v, float) else str(v))
+                val = (
+                    "[" + ", ".join(f"{x:g}" for x in v) + "]"
+                    if isinstance(v, list)
+                    else (f"{v:g}" if isinstance(v, float) else str(v))
+                )
                 out.append(f"  {k:<24} {val:<28} {unit}")
     return out
 

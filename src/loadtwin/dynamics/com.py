@@ -106,20 +106,30 @@ def vehicle_com(
     ar = np.asarray(axle_roll, dtype=float)
     c, sn = np.cos(ar), np.sin(ar)
     axle_cog = np.stack(
-        np.broadcast_arrays(piv[0] + off[0] + 0 * ar, piv[1] + c * off[1] - sn * off[2],
-                            piv[2] + sn * off[1] + c * off[2]), axis=-1)
+        np.broadcast_arrays(
+            piv[0] + off[0] + 0 * ar,
+            piv[1] + c * off[1] - sn * off[2],
+            piv[2] + sn * off[1] + c * off[2],
+        ),
+        axis=-1,
+    )
     m_sum += fa.mass
     mom = mom + fa.mass * axle_cog
-    mom = mom + ld.arm.mass * _lift(pts["arm_cog"]) + ld.implement.mass * _lift(pts["implement_cog"])
+    mom = (
+        mom + ld.arm.mass * _lift(pts["arm_cog"]) + ld.implement.mass * _lift(pts["implement_cog"])
+    )
     m_sum += ld.arm.mass + ld.implement.mass
-    for cyl, b, r in ((ld.arm_cylinder, "arm_cyl_barrel", "arm_cyl_rod"),
-                      (ld.implement_cylinder, "imp_cyl_barrel", "imp_cyl_rod")):
-        cb, cr = cylinder_cogs(pts[b], pts[r], cyl.l_min)
+    for cyl, pin_b, pin_r in (
+        (ld.arm_cylinder, "arm_cyl_barrel", "arm_cyl_rod"),
+        (ld.implement_cylinder, "imp_cyl_barrel", "imp_cyl_rod"),
+    ):
+        cb, cr = cylinder_cogs(pts[pin_b], pts[pin_r], cyl.l_min)
         mom = mom + cyl.count * (cyl.mass_barrel * _lift(cb) + cyl.mass_rod * _lift(cr))
         m_sum += cyl.count * (cyl.mass_barrel + cyl.mass_rod)
     mom = np.broadcast_to(mom, (*shape, 3))
     com0 = mom / m_sum
     mom_p = mom + mp[..., None] * _lift(pts["payload"])
     mass = m_sum + mp
-    return VehicleCom(com=mom_p / mass[..., None], mass=mass, com_no_payload=com0,
-                      mass_no_payload=float(m_sum))
+    return VehicleCom(
+        com=mom_p / mass[..., None], mass=mass, com_no_payload=com0, mass_no_payload=float(m_sum)
+    )

@@ -9,8 +9,14 @@ F64 = NDArray[np.float64]
 
 
 def payload_denominator(
-    q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, a2: float, a3: float, r4: float,
-    alpha4: float, g: float = 9.81,
+    q: ArrayLike,
+    qd: ArrayLike,
+    qdd: ArrayLike,
+    a2: float,
+    a3: float,
+    r4: float,
+    alpha4: float,
+    g: float = 9.81,
 ) -> F64:
     """∂τ34/∂M_pl for a point payload at polar (r4, α4) in the implement frame [N·m/kg].
 

@@ -28,7 +28,10 @@ def chamber_areas(cyl: Cylinder) -> tuple[float, float]:
 
 
 def piston_force(
-    p_cap: ArrayLike, p_rod: ArrayLike, cyl: Cylinder, eta_cap: float = 1.0,
+    p_cap: ArrayLike,
+    p_rod: ArrayLike,
+    cyl: Cylinder,
+    eta_cap: float = 1.0,
     eta_rod: float | None = None,
 ) -> F64:
     """Hydraulic force on the rod [N] from chamber pressures [Pa].
@@ -38,7 +41,9 @@ def piston_force(
     """
     a_cap, a_rod = chamber_areas(cyl)
     er = eta_cap if eta_rod is None else eta_rod
-    return eta_cap * a_cap * np.asarray(p_cap, dtype=float) - er * a_rod * np.asarray(p_rod, dtype=float)
+    return eta_cap * a_cap * np.asarray(p_cap, dtype=float) - er * a_rod * np.asarray(
+        p_rod, dtype=float
+    )
 
 
 def damping_force(v: ArrayLike, c_hc: float) -> F64:
@@ -73,8 +78,13 @@ def joint_torques(
 
 
 def torques_from_pressures(
-    machine: Machine, q: ArrayLike, p_arm_cap: ArrayLike, p_arm_rod: ArrayLike,
-    p_imp_cap: ArrayLike, p_imp_rod: ArrayLike, eta_arm: float | None = None,
+    machine: Machine,
+    q: ArrayLike,
+    p_arm_cap: ArrayLike,
+    p_arm_rod: ArrayLike,
+    p_imp_cap: ArrayLike,
+    p_imp_rod: ArrayLike,
+    eta_arm: float | None = None,
     eta_imp: float | None = None,
 ) -> tuple[F64, F64]:
     """(τ3, τ4) [N·m] from the four pressures [Pa] at model angles q (..., 3) [rad].

@@ -3,5 +3,12 @@
 from loadtwin.io.logs import Log, read_log, validate_log, write_log
 from loadtwin.io.schema import SCHEMA_VERSION, SENSOR_NAMES, TRUTH_NAMES
 
-__all__ = ["SCHEMA_VERSION", "SENSOR_NAMES", "TRUTH_NAMES", "Log", "read_log", "validate_log",
-           "write_log"]
+__all__ = [
+    "SCHEMA_VERSION",
+    "SENSOR_NAMES",
+    "TRUTH_NAMES",
+    "Log",
+    "read_log",
+    "validate_log",
+    "write_log",
+]

@@ -97,29 +97,39 @@ def validate_log(df: pd.DataFrame, path: str | Path | None = None) -> NDArray[np
     if missing:
         raise LogFormatError(
             f"missing column '{missing[0]}' (a log needs: {', '.join(REQUIRED_COLUMNS)})",
-            path=p, field=missing[0],
+            path=p,
+            field=missing[0],
         )
     for c in REQUIRED_COLUMNS:
         if not pd.api.types.is_numeric_dtype(df[c]) or pd.api.types.is_bool_dtype(df[c]):
             bad = pd.to_numeric(df[c], errors="coerce").isna() & df[c].notna()
             row = int(np.argmax(bad.to_numpy())) if bad.any() else 0
-            raise LogFormatError(f"column '{c}' is not numeric (value {df[c].iloc[row]!r})",
-                                 path=p, field=c, row=row, line=_row_line(p, row))
+            raise LogFormatError(
+                f"column '{c}' is not numeric (value {df[c].iloc[row]!r})",
+                path=p,
+                field=c,
+                row=row,
+                line=_row_line(p, row),
+            )
     n = len(df)
     if n == 0:
         raise LogFormatError("the log has no rows", path=p)
     t = df["t"].to_numpy(dtype=float)
     if not np.all(np.isfinite(t)):
         row = int(np.argmax(~np.isfinite(t)))
-        raise LogFormatError("time 't' is not finite", path=p, field="t", row=row,
-                             line=_row_line(p, row))
+        raise LogFormatError(
+            "time 't' is not finite", path=p, field="t", row=row, line=_row_line(p, row)
+        )
     if n > 1:
         dt = np.diff(t)
         if np.any(dt <= 0):
             row = int(np.argmax(dt <= 0)) + 1
             raise LogFormatError(
                 f"time 't' does not increase ({t[row - 1]!r} then {t[row]!r})",
-                path=p, field="t", row=row, line=_row_line(p, row),
+                path=p,
+                field="t",
+                row=row,
+                line=_row_line(p, row),
             )
     for c in PRESSURE_NAMES:
         v = np.abs(df[c].to_numpy(dtype=float))
@@ -127,7 +137,9 @@ def validate_log(df: pd.DataFrame, path: str | Path | None = None) -> NDArray[np
         if v.size and v.max() > 0 and v.max() < BAR_SUSPECT:
             raise LogFormatError(
                 f"pressures in '{c}' peak at {v.max():.4g}: that looks like bar, the log must be "
-                "in Pa (multiply by 1e5)", path=p, field=c,
+                "in Pa (multiply by 1e5)",
+                path=p,
+                field=c,
             )
     ok = np.ones(n, dtype=bool)
     for c in SENSOR_NAMES:
@@ -145,7 +157,9 @@ def _clean_meta(metadata: Mapping[str, Any] | None) -> dict[str, Any]:
 
 
 def write_log(
-    df: pd.DataFrame, path: str | Path, metadata: Mapping[str, Any] | None = None,
+    df: pd.DataFrame,
+    path: str | Path,
+    metadata: Mapping[str, Any] | None = None,
     csv: bool | None = None,
 ) -> Path:
     """Write a log atomically (temporary name in the same folder, then rename).
@@ -200,12 +214,15 @@ def read_log(path: str | Path) -> Log:
                 first = fh.readline()
             skip = 0
             if first.startswith(CSV_META_PREFIX):
-                meta = json.loads(first[len(CSV_META_PREFIX):])
+                meta = json.loads(first[len(CSV_META_PREFIX) :])
                 skip = 1
             df = pd.read_csv(path, skiprows=skip)
             # CSV has no types: every numeric column is float64 (as the twin writes them)
-            num = [c for c in df.columns if pd.api.types.is_numeric_dtype(df[c])
-                   and not pd.api.types.is_bool_dtype(df[c])]
+            num = [
+                c
+                for c in df.columns
+                if pd.api.types.is_numeric_dtype(df[c]) and not pd.api.types.is_bool_dtype(df[c])
+            ]
             df[num] = df[num].astype(float)
         else:
             table = pq.read_table(path)
@@ -219,6 +236,8 @@ def read_log(path: str | Path) -> Log:
     if not isinstance(version, int) or version > SCHEMA_VERSION:
         raise LogFormatError(
             f"log schema version {version!r} is newer than this loadtwin reads "
-            f"({SCHEMA_VERSION}); upgrade loadtwin", path=p, field="loadtwin_schema",
+            f"({SCHEMA_VERSION}); upgrade loadtwin",
+            path=p,
+            field="loadtwin_schema",
         )
     return Log(df=df, metadata=meta, path=p)

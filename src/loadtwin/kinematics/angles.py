@@ -52,7 +52,7 @@ def model_angles(
 
 
 def sensor_angles(machine: Machine, q: ArrayLike) -> tuple[F64, F64, F64]:
-    """Inverse of :func:`model_angles`: ``(pitch, arm_angle, implement_angle)`` [rad] from q (..., 3)."""
+    """Inverse of :func:`model_angles`: ``(pitch, arm_angle, implement_angle)`` [rad] from q."""
     q = np.asarray(q, dtype=float)
     sa = machine.spec.sensors.arm_angle
     si = machine.spec.sensors.implement_angle

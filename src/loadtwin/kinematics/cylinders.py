@@ -86,7 +86,9 @@ class CylinderGeometry:
         return (min(a, b), max(a, b))
 
 
-def _geometry(joint: F64, barrel: F64, rod: F64, phi_offset: float, cyl: Cylinder) -> CylinderGeometry:
+def _geometry(
+    joint: F64, barrel: F64, rod: F64, phi_offset: float, cyl: Cylinder
+) -> CylinderGeometry:
     u = joint - barrel
     uu = float(u @ u + rod @ rod)
     K = float(np.hypot(*u) * np.hypot(*rod))
@@ -110,10 +112,14 @@ def cylinder_geometry(machine: Machine, which: Which) -> CylinderGeometry:
         ld = machine.spec.loader
         if which == "arm":
             cyl = ld.arm_cylinder
-            geo = _geometry(machine.arm_pivot, np.array(cyl.barrel), np.array(cyl.rod), machine.beta, cyl)
+            geo = _geometry(
+                machine.arm_pivot, np.array(cyl.barrel), np.array(cyl.rod), machine.beta, cyl
+            )
         elif which == "implement":
             cyl = ld.implement_cylinder
-            geo = _geometry(np.array([machine.a3, 0.0]), np.array(cyl.barrel), np.array(cyl.rod), 0.0, cyl)
+            geo = _geometry(
+                np.array([machine.a3, 0.0]), np.array(cyl.barrel), np.array(cyl.rod), 0.0, cyl
+            )
         else:
             raise ValueError(f"which must be 'arm' or 'implement', not {which!r}")
         cache[key] = geo

@@ -36,8 +36,9 @@ def polar(r: float, alpha: float) -> F64:
     return np.array([r * np.cos(alpha), r * np.sin(alpha)])
 
 
-def loader_points(machine: Machine, arm_phi: ArrayLike, theta4: ArrayLike,
-                  payload_point: ArrayLike | None = None) -> dict[str, F64]:
+def loader_points(
+    machine: Machine, arm_phi: ArrayLike, theta4: ArrayLike, payload_point: ArrayLike | None = None
+) -> dict[str, F64]:
     """Loader points in the chassis frame's loader plane, (x, z) [m], shape (..., 2) each.
 
     Args:
@@ -64,7 +65,9 @@ def loader_points(machine: Machine, arm_phi: ArrayLike, theta4: ArrayLike,
         "arm_cog": _apply(A, phi, polar(ld.arm.r, ld.arm.alpha)),
         "implement_cog": _apply(B, imp, polar(ld.implement.r, ld.implement.alpha)),
         "payload": _apply(B, imp, pp),
-        "arm_cyl_barrel": np.broadcast_to(np.array(ld.arm_cylinder.barrel, float), (*phi.shape, 2)).copy(),
+        "arm_cyl_barrel": np.broadcast_to(
+            np.array(ld.arm_cylinder.barrel, float), (*phi.shape, 2)
+        ).copy(),
         "arm_cyl_rod": _apply(A, phi, ld.arm_cylinder.rod),
         "imp_cyl_barrel": _apply(A, phi, ld.implement_cylinder.barrel),
         "imp_cyl_rod": _apply(B, imp, ld.implement_cylinder.rod),

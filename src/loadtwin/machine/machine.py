@@ -162,7 +162,9 @@ class Machine:
     def loader_mass(self) -> float:
         """Arm + implement + cylinders [kg] (no payload)."""
         ld = self.spec.loader
-        cyl = sum(c.count * (c.mass_barrel + c.mass_rod) for c in (ld.arm_cylinder, ld.implement_cylinder))
+        cyl = sum(
+            c.count * (c.mass_barrel + c.mass_rod) for c in (ld.arm_cylinder, ld.implement_cylinder)
+        )
         return ld.arm.mass + ld.implement.mass + cyl
 
     @property

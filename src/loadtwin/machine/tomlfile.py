@@ -79,15 +79,15 @@ def line_of(path: str, where: dict[str, int]) -> int | None:
     return where.get(p)
 
 
-def read_toml(
-    text: str, path: str | Path | None, error: type[FileFormatError]
-) -> dict[str, Any]:
+def read_toml(text: str, path: str | Path | None, error: type[FileFormatError]) -> dict[str, Any]:
     """Parse TOML text, raising ``error`` with the line on a syntax error."""
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         m = _LINE_IN_MSG.search(str(exc))
-        raise error(f"not valid TOML: {exc}", path=path, line=int(m.group(1)) if m else None) from exc
+        raise error(
+            f"not valid TOML: {exc}", path=path, line=int(m.group(1)) if m else None
+        ) from exc
 
 
 def validate(
