@@ -35,7 +35,7 @@ def _table(title: str) -> list[tuple[int, int, str, str]]:
     """(offset, size, type, field) rows of one layout table in the module docstring."""
     doc = pk.__doc__ or ""
     part = doc[doc.index(title) :]
-    rows = []
+    rows: list[tuple[int, int, str, str]] = []
     for line in part.splitlines()[4:]:
         if line.startswith("======") and rows:
             break
@@ -229,7 +229,8 @@ def test_sensor_round_trip_property(seq: int, t: float, vals: tuple[float, ...])
 def test_result_round_trip_property(
     seq: int, t: float, nums: list[float], status: Status, faults: int, chans: int, flags: int
 ) -> None:
-    r = ResultPacket(seq, t, *nums[:5], (nums[5], nums[6], nums[7]), status, Fault(faults),
-                     chans, flags)  # fmt: skip
+    m, mv, sd, margin, allow, cx, cy, cz = nums
+    r = ResultPacket(seq, t, m, mv, sd, margin, allow, (cx, cy, cz), status, Fault(faults), chans,
+                     flags)  # fmt: skip
     data = encode_result(r)
     assert encode_result(decode_result(data)) == data

@@ -210,14 +210,14 @@ def test_seeded_batch_of_20000_mutations_through_service() -> None:
             data[:4] = rng.bytes(4)
         elif kind == 7:
             data[4:6] = struct.pack("<H", int(rng.integers(2, 2**16)))
-        data = bytes(data)
-        reason = oracle(data)
-        assert check_decode(data) == reason
+        raw = bytes(data)
+        reason = oracle(raw)
+        assert check_decode(raw) == reason
         if reason is None:
             good += 1
         else:
             expected[reason] += 1
-        svc.handle(data, recv_time=0.001 * i)
+        svc.handle(raw, recv_time=0.001 * i)
     c = svc.counters()
     assert c.received == n
     assert dict(c.malformed) == expected

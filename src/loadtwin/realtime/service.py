@@ -190,7 +190,9 @@ class Service:
         """Receiver time at which :meth:`tick` must run to flag a silent stream [s]."""
         return self.watchdog.deadline()
 
-    def handle(self, datagram: bytes, recv_time: float) -> ResultPacket | None:
+    def handle(
+        self, datagram: bytes | bytearray | memoryview, recv_time: float
+    ) -> ResultPacket | None:
         """Process one datagram received at ``recv_time`` [s, monotonic].
 
         Returns:

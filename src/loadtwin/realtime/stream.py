@@ -252,7 +252,7 @@ class SensorWatchdog:
         if (
             self._last_recv is not None
             and not self._stale
-            and now - self._last_recv >= self.timeout
+            and now >= self._last_recv + self.timeout  # same sum as deadline()
         ):
             self._stale = True
             self.stale_events += 1
@@ -277,7 +277,8 @@ class Counters:
         malformed: Rejected datagrams by ``PacketError.reason`` (every reason present).
         late: Valid packets behind the newest accepted one (dropped).
         duplicate: Valid packets whose ``seq`` was already accepted (dropped).
-        lost: Sequence numbers skipped in the accepted stream.
+        lost: Sequence numbers skipped in the accepted stream (a packet that turns up later
+            anyway is counted in both ``lost`` and ``late``).
         resyncs: Sender restarts recognised by the sequence tracker.
         pipeline_errors: Samples on which the pipeline raised.
         published: Result packets produced (including watchdog-tick results).
