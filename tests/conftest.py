@@ -14,7 +14,8 @@ from typing import Any
 
 import pytest
 
-CHROMIUM = Path("/usr/bin/chromium")
+# Debian's chromium; LOADTWIN_CHROMIUM points elsewhere (other distros, or to test the skip).
+CHROMIUM = Path(os.environ.get("LOADTWIN_CHROMIUM", "/usr/bin/chromium"))
 CHROMIUM_ARGS = [
     "--no-sandbox",
     "--disable-gpu",

@@ -10,6 +10,7 @@ list is ``loadtwin-readout``. `parse_readout` turns the text back into numbers.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
@@ -21,6 +22,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse
 
+import numpy as np
 import pytest
 
 from loadtwin.display import TESTIDS, OperatorDisplay, parse_readout
@@ -71,10 +73,8 @@ def display(free_tcp_port: int) -> Iterator[OperatorDisplay]:
 def _dismiss_notifications(page: Any) -> None:
     """viser shows a 'Software WebGL rendering detected' toast under --disable-gpu."""
     for button in page.locator(".mantine-Notification-root button").all():
-        try:
+        with contextlib.suppress(Exception):  # the toast may close by itself meanwhile
             button.click(timeout=2000)
-        except Exception:  # the toast may close by itself meanwhile
-            pass
 
 
 def test_display_in_chromium(
@@ -113,6 +113,15 @@ def test_display_in_chromium(
         assert values["payload_sigma_kg"] == pytest.approx(12.0, abs=0.5)
         assert isinstance(values["allowable_kg"], float) and values["allowable_kg"] > 0.0
         assert isinstance(values["min_margin_m"], float) and values["min_margin_m"] > 0.0
+
+        # The new client got the default side view: camera on the machine's right (-y),
+        # looking along +y, a little from above.
+        eye, target = display.default_camera()
+        assert eye[1] - target[1] < -0.8 * float(np.linalg.norm(eye - target))
+        clients = list(display.server.get_clients().values())
+        assert len(clients) == 1
+        assert np.allclose(clients[0].camera.look_at, target, atol=1e-3)
+        assert np.allclose(clients[0].camera.position, eye, atol=1e-3)
 
         # 2) At least 20 updates a second reach the browser (count distinct Time values).
         page.evaluate(

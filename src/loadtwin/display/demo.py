@@ -40,7 +40,7 @@ def demo_frame(
     track: float = 1.8,
     radius_front: float = 0.55,
     radius_rear: float = 0.8,
-    arm_pivot_c: tuple[float, float] = (1.25, 2.05),
+    arm_pivot_c: tuple[float, float] = (1.45, 2.05),
     arm_length: float = 2.9,
     tractor_mass: float = 4200.0,
     tractor_cog_c: tuple[float, float, float] = (1.0, 0.0, 0.95),

@@ -95,7 +95,7 @@ def status_html(frame: DisplayFrame) -> str:
     status = (
         f'<div data-testid="{TESTIDS["status"]}" data-status="{frame.status}" role="status" '
         f'aria-live="polite" style="{_BASE} background: rgb({r},{g},{b}); color: {fg}; '
-        'font-size: 1.35em; font-weight: 700; text-align: center; padding: 0.35em 0.5em; '
+        "font-size: 1.35em; font-weight: 700; text-align: center; padding: 0.35em 0.5em; "
         f'border-radius: 6px; margin-bottom: 0.4em;">{html.escape(status_line(frame))}</div>'
     )
     text = html.escape(fault_line(frame))

@@ -154,9 +154,7 @@ class OperatorDisplay:
         self.server = viser.ViserServer(host=host, port=port, label=title, verbose=verbose)
         self._build_scene()
         self.server.on_client_connect(self._on_connect)
-        self._thread = threading.Thread(
-            target=self._run, name="loadtwin-display-push", daemon=True
-        )
+        self._thread = threading.Thread(target=self._run, name="loadtwin-display-push", daemon=True)
         self._thread.start()
 
     # ------------------------------------------------------------------------- properties
@@ -181,6 +179,14 @@ class OperatorDisplay:
     def latest_frame(self) -> DisplayFrame | None:
         """The frame most recently pushed to the browsers."""
         return self._latest
+
+    def default_camera(self) -> tuple[FloatArray, FloatArray]:
+        """(eye, look_at) of the default side view for the latest pushed frame (world, m).
+        New clients get it on connect."""
+        frame = self._latest
+        if frame is None:
+            return self._camera_pose(np.zeros(3), np.eye(3))
+        return self._camera_pose(frame.chassis_position, frame.chassis_rotation)
 
     # ------------------------------------------------------------------------------ public
     def update(self, frame: DisplayFrame) -> None:
@@ -254,64 +260,113 @@ class OperatorDisplay:
         self._tractor = sc.add_frame("/tractor", show_axes=False)
         # Translucent so that the COG (usually inside the body) stays visible.
         sc.add_box(
-            "/tractor/body", color=_BODY_COLOR, dimensions=g.chassis_size,
-            position=g.chassis_center, opacity=0.55, cast_shadow=False,
+            "/tractor/body",
+            color=_BODY_COLOR,
+            dimensions=g.chassis_size,
+            position=g.chassis_center,
+            opacity=0.55,
+            cast_shadow=False,
         )
         sc.add_box(
-            "/tractor/cab", color=_CAB_COLOR, dimensions=g.cab_size, position=g.cab_center,
-            opacity=0.45, cast_shadow=False,
+            "/tractor/cab",
+            color=_CAB_COLOR,
+            dimensions=g.cab_size,
+            position=g.cab_center,
+            opacity=0.45,
+            cast_shadow=False,
         )
         self._wheels: list[Any] = []
         for name, width in zip(WHEEL_NAMES, g.wheel_widths, strict=True):
             tyre = sc.add_cylinder(
-                f"/wheels/{name}", radius=0.6, height=width, color=_TYRE_COLOR,
+                f"/wheels/{name}",
+                radius=0.6,
+                height=width,
+                color=_TYRE_COLOR,
                 radial_segments=40,
             )
             rim = sc.add_cylinder(
-                f"/wheels/{name}/rim", radius=0.36, height=width + 0.02, color=_RIM_COLOR,
+                f"/wheels/{name}/rim",
+                radius=0.36,
+                height=width + 0.02,
+                color=_RIM_COLOR,
                 radial_segments=24,
             )
             self._wheels.append((tyre, rim))
         # Loader: one or two arms (thin boxes along the chord A-B), the bucket at B.
         offsets = [0.0] if g.arm_spacing == 0.0 else [-g.arm_spacing / 2, g.arm_spacing / 2]
         self._arms = [
-            (off, sc.add_box(f"/loader/arm{i}", color=_ARM_COLOR,
-                             dimensions=(1.0, g.arm_width, g.arm_thickness)))
+            (
+                off,
+                sc.add_box(
+                    f"/loader/arm{i}",
+                    color=_ARM_COLOR,
+                    dimensions=(1.0, g.arm_width, g.arm_thickness),
+                ),
+            )
             for i, off in enumerate(offsets)
         ]
         # Loader towers: from the arm pivot straight down (chassis z) to the body's centre.
         self._towers = [
-            (off, sc.add_box(f"/loader/tower{i}", color=_ARM_COLOR,
-                             dimensions=(g.arm_thickness * 1.2, g.arm_width, 1.0)))
+            (
+                off,
+                sc.add_box(
+                    f"/loader/tower{i}",
+                    color=_ARM_COLOR,
+                    opacity=0.7,
+                    dimensions=(g.arm_thickness * 1.2, g.arm_width, 1.0),
+                ),
+            )
             for i, off in enumerate(offsets)
         ]
         self._implement = sc.add_frame("/implement", show_axes=False)
         bv, bf = _bucket_mesh(g)
         sc.add_mesh_simple(
-            "/implement/bucket", bv, bf, color=_BUCKET_COLOR, side="double",
+            "/implement/bucket",
+            bv,
+            bf,
+            color=_BUCKET_COLOR,
+            side="double",
             flat_shading=True,
         )
         # Stability zone and COG.
         self._zone: Any = None
         self._zone_edge = sc.add_line_segments(
-            "/zone_edge", np.zeros((1, 2, 3)), _ZONE_EDGE_COLOR, thickness=3.0,
-            thickness_units="screen", visible=False,
+            "/zone_edge",
+            np.zeros((1, 2, 3)),
+            _ZONE_EDGE_COLOR,
+            thickness=3.0,
+            thickness_units="screen",
+            visible=False,
         )
         self._cog = sc.add_icosphere(
-            "/cog", radius=g.cog_radius, color=status_color("unknown"), subdivisions=3,
+            "/cog",
+            radius=g.cog_radius,
+            color=status_color("unknown"),
+            subdivisions=3,
             visible=False,
         )
         self._cog_line = sc.add_line_segments(
-            "/cog_line", np.zeros((1, 2, 3)), status_color("unknown"), thickness=3.0,
-            thickness_units="screen", visible=False,
+            "/cog_line",
+            np.zeros((1, 2, 3)),
+            status_color("unknown"),
+            thickness=3.0,
+            thickness_units="screen",
+            visible=False,
         )
         self._cog_label = sc.add_label(
-            "/cog/label", "COG", position=(0.0, 0.0, g.cog_radius * 1.3),
-            anchor="bottom-center", depth_test=False, font_screen_scale=0.9,
+            "/cog/label",
+            "COG",
+            position=(0.0, 0.0, g.cog_radius * 1.3),
+            anchor="bottom-center",
+            depth_test=False,
+            font_screen_scale=0.9,
         )
         self._cog_foot = sc.add_cylinder(
-            "/cog_foot", radius=g.cog_radius * 0.8, height=0.01,
-            color=status_color("unknown"), visible=False,
+            "/cog_foot",
+            radius=g.cog_radius * 0.8,
+            height=0.01,
+            color=status_color("unknown"),
+            visible=False,
         )
         # GUI panel.
         s.gui.set_panel_label("loadtwin")
@@ -351,11 +406,7 @@ class OperatorDisplay:
         ic.fov = math.radians(self.geometry.view_fov_deg)
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        frame = self._latest
-        if frame is not None:
-            eye, target = self._camera_pose(frame.chassis_position, frame.chassis_rotation)
-        else:
-            eye, target = self._camera_pose(np.zeros(3), np.eye(3))
+        eye, target = self.default_camera()
         with client.atomic():
             client.camera.up_direction = (0.0, 0.0, 1.0)
             client.camera.fov = math.radians(self.geometry.view_fov_deg)
@@ -449,8 +500,15 @@ class OperatorDisplay:
                 if self._zone is not None:
                     self._zone.remove()
                 self._zone = sc.add_mesh_simple(
-                    "/zone", verts, faces, color=_ZONE_COLOR, opacity=0.85, side="double", material="toon3",
-                    cast_shadow=False, receive_shadow=False,
+                    "/zone",
+                    verts,
+                    faces,
+                    color=_ZONE_COLOR,
+                    opacity=0.85,
+                    side="double",
+                    material="toon3",
+                    cast_shadow=False,
+                    receive_shadow=False,
                 )
                 self._poly_k = poly.shape[0]
             else:
