@@ -106,7 +106,7 @@ def edge_geometry(vertices: FloatArray, name: str) -> tuple[FloatArray, FloatArr
         raise ValueError(f"{name} must be finite")
     edges = np.concatenate((vertices[1:], vertices[:1])) - vertices
     lengths = np.hypot(edges[:, 0], edges[:, 1])
-    size = float(np.ptp(vertices, axis=0).max())
+    size = float((vertices.max(axis=0) - vertices.min(axis=0)).max())
     if not lengths.min() > EDGE_RTOL * size:
         raise StabilityGeometryError(name, "degenerate polygon: repeated vertex (zero-length edge)")
     unit = edges / lengths[:, None]

@@ -14,9 +14,10 @@ The paper's display shows "the remaining allowable weight before instability is 
 * :class:`RatedCapacityRule`: ``f·M_tip − M_now``. ISO 14397-1 (earth-moving loaders, rated
   operating capacity) limits it to 50 % of the tipping load with a bucket, 80 % with pallet
   forks on firm level ground and 60 % on rough terrain. Tractor front loaders fall under
-  EN 12525 (agricultural front loaders, safety) instead, which sets no such factor: the
-  factors are *borrowed* from ISO 14397-1. ISO 14397 also fixes the arm pose and the ground
-  (level) for the tipping load; here ``M_tip`` is that of the current pose and ground.
+  EN 12525 (agricultural front loaders, safety), not ISO 14397: the factors are *borrowed*
+  (the figures follow the brief and common summaries of ISO 14397-1, not a reading of the
+  standard's text). ISO 14397 also fixes the arm pose and the ground (level) for the tipping
+  load; here ``M_tip`` is that of the current pose and ground.
 * :class:`RearAxleShareRule`: the rear axle must keep at least ``share·M_ref`` [kg], as the
   ballast rules of tractor and implement manuals ask for front-mounted equipment (steering
   and braking need load on the axles). Rear axle load from a two-axle static beam: moments
@@ -35,19 +36,14 @@ All rules use the conservative end of the payload estimate: ``M_now = m̂ + k·�
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
+import numpy.typing as npt
 
-from loadtwin.stability._common import (
-    BoolArray,
-    FloatArray,
-    IntArray,
-    argmin_finite,
-    as_points,
-    edge_name_of,
-)
+from loadtwin.stability._common import BoolArray, FloatArray, IntArray, as_points, edge_name_of
 from loadtwin.stability.polygon import SupportPolygon
 
 RATED_CAPACITY_PRESETS: dict[str, float] = {
@@ -105,7 +101,9 @@ class RearAxleShareRule:
 
     Attributes:
         share: Minimum rear-axle load as a fraction of the reference mass [-], 0 <= share < 1.
-        reference_mass: Reference mass [kg]; None means the machine mass without payload.
+        reference_mass: Reference mass [kg]; None means ``machine_mass`` (tractor and loader
+            without payload). The manuals' ballast formula uses the tractor's unladen mass
+            ``T_L``: pass it here to follow them.
     """
 
     share: float = 0.20
@@ -172,15 +170,19 @@ class AllowableWeight:
         return edge_name_of(self.edge_names, self.tipping_index)
 
 
-def _mass_array(value: Any, name: str, *, positive: bool) -> FloatArray:
+def _mass_array(value: Any, name: str, *, lower: str) -> tuple[FloatArray, bool]:
+    """``value`` as a ``(n,)`` float array and whether it was a scalar; checks its range.
+
+    ``lower``: ``"positive"`` (finite, > 0), ``"non-negative"`` (>= 0 or NaN) or ``"any"``.
+    """
     arr = np.asarray(value, dtype=np.float64)
     if arr.ndim > 1:
         raise ValueError(f"{name} must be a scalar or have shape (M,), got {arr.shape}")
-    if positive and not bool(np.all(np.isfinite(arr) & (arr > 0.0))):
+    if lower == "positive" and not (np.isfinite(arr) & (arr > 0.0)).all():
         raise ValueError(f"{name} must be finite and > 0 [kg]")
-    if not positive and bool(np.any(arr < 0.0)):
+    if lower == "non-negative" and (arr < 0.0).any():
         raise ValueError(f"{name} must be >= 0 [kg] (NaN allowed: it propagates)")
-    return arr.reshape(-1)
+    return arr.reshape(-1), arr.ndim == 0
 
 
 def allowable_weight(
@@ -215,78 +217,59 @@ def allowable_weight(
     """
     c0, single_c = as_points(machine_cog, "machine_cog", 3)
     pp, single_p = as_points(payload_point, "payload_point", 3)
-    m0 = _mass_array(machine_mass, "machine_mass", positive=True)
-    pm = np.asarray(payload_mass, dtype=np.float64)
-    if pm.ndim > 1:
-        raise ValueError(f"payload_mass must be a scalar or have shape (M,), got {pm.shape}")
-    single = single_c and single_p and pm.ndim == 0 and np.ndim(machine_mass) == 0
-    sigma = _mass_array(payload_sigma, "payload_sigma", positive=False)
-    single = single and np.ndim(payload_sigma) == 0
-    if not (np.isfinite(k_sigma) and k_sigma >= 0.0):
+    m0, single_m0 = _mass_array(machine_mass, "machine_mass", lower="positive")
+    pm, single_pm = _mass_array(payload_mass, "payload_mass", lower="any")
+    sigma, single_sg = _mass_array(payload_sigma, "payload_sigma", lower="non-negative")
+    if not (math.isfinite(k_sigma) and k_sigma >= 0.0):
         raise ValueError(f"k_sigma must be finite and >= 0, got {k_sigma}")
-    try:
-        n = np.broadcast_shapes(
-            c0.shape[:1], pp.shape[:1], m0.shape, pm.reshape(-1).shape, sigma.shape
-        )
-    except ValueError:
+    single = single_c and single_p and single_m0 and single_pm and single_sg
+    counts = {c0.shape[0], pp.shape[0], m0.shape[0], pm.shape[0], sigma.shape[0]} - {1}
+    if len(counts) > 1:
         raise ValueError(
             "machine_cog, machine_mass, payload_point, payload_mass and payload_sigma must have "
-            "the same number of samples (or one)"
-        ) from None
-    m_cons = pm.reshape(-1) + k_sigma * sigma  # (n,) or (1,)
+            f"the same number of samples (or one), got {sorted(counts)}"
+        )
+    n = (counts.pop() if counts else 1,)
+    m_cons = pm + k_sigma * sigma  # [kg]
 
-    # Static margins of the unloaded COG and of the payload point to every edge, (., K).
-    g0 = (c0 @ polygon.basis.T) @ polygon.normals.T - polygon.offsets
-    gp = (pp @ polygon.basis.T) @ polygon.normals.T - polygon.offsets
-    g0, gp = np.broadcast_arrays(g0, gp)
-    m0k = m0[:, None]
-    out_side = gp < 0.0
+    q0 = c0 @ polygon.basis.T  # unloaded COG and payload point in the gravity plane [m]
+    qp = pp @ polygon.basis.T
     with np.errstate(divide="ignore", invalid="ignore"):
-        cross = np.where(out_side, m0k * g0 / np.where(out_side, -gp, 1.0), np.inf)
-    cross = np.where(g0 <= 0.0, 0.0, cross)
-    cross = np.where(np.isnan(g0) | np.isnan(gp), np.nan, cross)  # NaN in, NaN out
-    m_tip, tip_idx = argmin_finite(np.broadcast_to(cross, n + cross.shape[-1:]))
-    tip_idx = np.where(np.isinf(m_tip), -1, tip_idx)
-    inside0 = np.broadcast_to(np.min(g0, axis=-1) > 0.0, n)
+        # Tipping payload: zero crossing of each edge's combined margin (module docstring).
+        g0 = q0 @ polygon.normals.T - polygon.offsets  # (., K) [m]
+        gp = qp @ polygon.normals.T - polygon.offsets
+        cross = np.where(gp >= 0.0, np.inf, m0[:, None] * g0 / -gp)  # NaN stays NaN
+        cross = np.where(g0 > 0.0, cross, np.where(np.isnan(g0), np.nan, 0.0))
+        m_tip = cross.min(axis=-1)
+        tip_idx = np.where(np.isfinite(m_tip), cross.argmin(axis=-1), -1)
 
-    # Two-axle beam about the front contact line (fl–fr in the gravity plane).
-    fl2, fr2 = polygon.contacts_2d[0], polygon.contacts_2d[1]
-    rear_mid = 0.5 * (polygon.contacts_2d[2] + polygon.contacts_2d[3])
-    u = fr2 - fl2
-    nrm = np.array((u[1], -u[0])) / float(np.hypot(u[0], u[1]))
-    wheelbase = float(nrm @ (rear_mid - fl2))
-    if wheelbase < 0.0:
-        nrm, wheelbase = -nrm, -wheelbase
-    s0 = (c0 @ polygon.basis.T - fl2) @ nrm  # distance behind the front line [m]
-    sp = (pp @ polygon.basis.T - fl2) @ nrm
-    moment0 = m0 * s0  # [kg·m]
-    rear_load = np.broadcast_to((moment0 + m_cons * sp) / wheelbase, n)
+        # Two-axle beam about the front contact line: s = distance behind it [m].
+        s0 = q0 @ polygon.beam_normal - polygon.beam_offset
+        sp = qp @ polygon.beam_normal - polygon.beam_offset
+        moment0 = m0 * s0  # [kg·m]
+        rear_load = (moment0 + m_cons * sp) / polygon.beam_length  # [kg]
 
-    if isinstance(rule, RearAxleShareRule):
-        m_ref = m0 if rule.reference_mass is None else np.asarray(rule.reference_mass)
-        excess = moment0 - rule.share * m_ref * wheelbase  # [kg·m] above the limit, unloaded
-        with np.errstate(divide="ignore", invalid="ignore"):
-            lim = np.where(sp < 0.0, excess / np.where(sp < 0.0, -sp, 1.0), np.inf)
-        unloaded_ok = np.broadcast_to(excess >= 0.0, n)
-        capacity = np.broadcast_to(np.where(excess >= 0.0, lim, 0.0), n)
-        capacity = np.where(np.isnan(excess) | np.isnan(sp), np.nan, capacity)
-    else:
-        factor = rule.factor if isinstance(rule, RatedCapacityRule) else 1.0
-        unloaded_ok = inside0
-        capacity = factor * m_tip
-
-    m_cons_n = np.broadcast_to(m_cons, n)
-    allowable = capacity - m_cons_n
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(capacity == 0.0, np.inf, m_cons_n / capacity)
-    ratio = np.where(np.isnan(capacity) | np.isnan(m_cons_n), np.nan, ratio)
+        if isinstance(rule, RearAxleShareRule):
+            m_ref = m0 if rule.reference_mass is None else rule.reference_mass
+            excess = moment0 - rule.share * m_ref * polygon.beam_length  # [kg·m], unloaded
+            lim = np.where(sp >= 0.0, np.inf, excess / -sp)
+            capacity = np.where(excess < 0.0, 0.0, lim)
+            capacity = np.where(np.isnan(excess), np.nan, capacity)
+            unloaded_ok = excess >= 0.0
+        else:
+            factor = rule.factor if isinstance(rule, RatedCapacityRule) else 1.0
+            capacity = factor * m_tip
+            unloaded_ok = g0.min(axis=-1) > 0.0
+        allowable = capacity - m_cons
+        # Zero capacity: the unloaded machine is at/over the limit, whatever the payload.
+        ratio = np.where(capacity == 0.0, np.inf, m_cons / capacity)
 
     if single:
         return AllowableWeight(
             rule=rule.name,
             allowable=float(allowable[0]),
             capacity=float(capacity[0]),
-            payload_conservative=float(m_cons_n[0]),
+            payload_conservative=float(m_cons[0]),
             load_ratio=float(ratio[0]),
             tipping_mass=float(m_tip[0]),
             tipping_index=int(tip_idx[0]),
@@ -294,15 +277,19 @@ def allowable_weight(
             rear_axle_load=float(rear_load[0]),
             unloaded_ok=bool(unloaded_ok[0]),
         )
+
+    def _n(x: npt.NDArray[Any]) -> npt.NDArray[Any]:
+        return np.array(np.broadcast_to(x, n))
+
     return AllowableWeight(
         rule=rule.name,
-        allowable=np.asarray(allowable, dtype=np.float64),
-        capacity=np.asarray(capacity, dtype=np.float64),
-        payload_conservative=np.array(m_cons_n, dtype=np.float64),
-        load_ratio=np.asarray(ratio, dtype=np.float64),
-        tipping_mass=m_tip,
-        tipping_index=tip_idx,
+        allowable=_n(allowable),
+        capacity=_n(capacity),
+        payload_conservative=_n(m_cons),
+        load_ratio=_n(ratio),
+        tipping_mass=_n(m_tip),
+        tipping_index=_n(tip_idx),
         edge_names=polygon.edge_names,
-        rear_axle_load=np.array(rear_load, dtype=np.float64),
-        unloaded_ok=np.array(unloaded_ok),
+        rear_axle_load=_n(rear_load),
+        unloaded_ok=_n(unloaded_ok),
     )

@@ -90,6 +90,12 @@ class SupportPolygon:
             onto the front contact line).
         normals: ``(K, 2)`` inward unit normals of the edges [-].
         offsets: ``(K,)`` edge offsets [m]: margin of ``p`` is ``normals @ p − offsets``.
+        beam_normal: ``(2,)`` unit normal of the front contact line (fl–fr projected),
+            pointing rearward [-]; ``beam_normal @ p − beam_offset`` is the distance [m] of a
+            2D point behind the front contact line (two-axle beam model).
+        beam_offset: See ``beam_normal`` [m].
+        beam_length: Distance [m] of the rear-axle midpoint (rl, rr) behind the front
+            contact line: the projected wheelbase.
     """
 
     vertices_2d: FloatArray
@@ -105,6 +111,9 @@ class SupportPolygon:
     pivot_2d: FloatArray
     normals: FloatArray
     offsets: FloatArray
+    beam_normal: FloatArray
+    beam_offset: float
+    beam_length: float
 
     @property
     def edge_joins(self) -> tuple[tuple[str, str], ...]:
@@ -193,7 +202,7 @@ def support_polygon(
     heading = 0.5 * (fl + fr - rl - rr)
     heading = heading - (heading @ g) * g
     h_norm = float(np.sqrt(heading @ heading))
-    scale = float(np.ptp(c3, axis=0).max())
+    scale = float((c3.max(axis=0) - c3.min(axis=0)).max())
     if not h_norm > 1e-9 * scale:
         raise StabilityGeometryError(
             "contacts", "the machine's heading is parallel to gravity (or the wheelbase is zero)"
@@ -203,7 +212,7 @@ def support_polygon(
     e2 = np.array(
         (g[2] * e1[1] - g[1] * e1[2], g[0] * e1[2] - g[2] * e1[0], g[1] * e1[0] - g[0] * e1[1])
     )
-    basis = np.stack((e1, e2))
+    basis = np.array((e1, e2))
     c2 = c3 @ basis.T
     piv2 = basis @ p3
 
@@ -219,8 +228,8 @@ def support_polygon(
     apex2 = c2[0] + t * (c2[1] - c2[0])
 
     if axle_on_stop is None:
-        v3 = np.stack((apex3, rl, rr))
-        v2 = np.stack((apex2, c2[2], c2[3]))
+        v3 = np.array((apex3, rl, rr))
+        v2 = np.array((apex2, c2[2], c2[3]))
         vnames: tuple[str, ...] = (PIVOT_NAME, "rl", "rr")
         enames: tuple[str, ...] = ("front-left", "rear", "front-right")
         mode = "floating"
@@ -231,14 +240,14 @@ def support_polygon(
         enames = ("front", "left", "rear", "right")
         mode = f"stop-{axle_on_stop}"
     elif axle_on_stop == "left":
-        v3 = np.stack((apex3, fl, rl, rr))
-        v2 = np.stack((apex2, c2[0], c2[2], c2[3]))
+        v3 = np.array((apex3, fl, rl, rr))
+        v2 = np.array((apex2, c2[0], c2[2], c2[3]))
         vnames = (PIVOT_NAME, "fl", "rl", "rr")
         enames = ("front", "left", "rear", "front-right")
         mode = "stop-left-one-sided"
     else:
-        v3 = np.stack((fr, apex3, rl, rr))
-        v2 = np.stack((c2[1], apex2, c2[2], c2[3]))
+        v3 = np.array((fr, apex3, rl, rr))
+        v2 = np.array((c2[1], apex2, c2[2], c2[3]))
         vnames = ("fr", PIVOT_NAME, "rl", "rr")
         enames = ("front", "front-left", "rear", "right")
         mode = "stop-right-one-sided"
@@ -252,6 +261,19 @@ def support_polygon(
             "convex and counter-clockwise seen from above (contacts in order fl, fr, rl, rr; "
             "pivot between the front wheels)",
         ) from exc
+
+    # Two-axle beam: the front contact line and the distance behind it.
+    u = c2[1] - c2[0]
+    beam_normal = np.array((u[1], -u[0])) / float(np.hypot(u[0], u[1]))
+    rear_mid = 0.5 * (c2[2] + c2[3])
+    if float(beam_normal @ (rear_mid - c2[0])) < 0.0:
+        beam_normal = -beam_normal
+    beam_offset = float(beam_normal @ c2[0])
+    beam_length = float(beam_normal @ rear_mid) - beam_offset
+    if not beam_length > 1e-9 * scale:
+        raise StabilityGeometryError(
+            "contacts", "the rear contacts are not behind the front contact line (zero wheelbase)"
+        )
 
     axes = np.concatenate((v3[1:], v3[:1])) - v3
     axes /= np.sqrt((axes * axes).sum(axis=1))[:, None]  # > 0: the 2D edges are not
@@ -269,4 +291,7 @@ def support_polygon(
         pivot_2d=_readonly(piv2),
         normals=_readonly(normals),
         offsets=_readonly(offsets),
+        beam_normal=_readonly(beam_normal),
+        beam_offset=beam_offset,
+        beam_length=beam_length,
     )
