@@ -11,6 +11,8 @@ in ``docs/conventions.md`` (world x forward, y left, z up; contacts ordered fl, 
   measure (:func:`force_angle`, Papadopoulos & Rey 1996).
 * :func:`allowable_weight`: allowable payload under a tipping, rated-capacity or rear-axle
   rule, from the conservative end of the payload estimate.
+* :class:`VehicleStability` (batch) and :class:`FastVehicleStability` (streaming, plain
+  floats): the whole machine from its sensors and a payload estimate.
 * :class:`StatusMonitor` / :func:`status_sequence`: ok / warning / danger / unknown with
   hysteresis.
 """
@@ -31,9 +33,19 @@ from loadtwin.stability.force_angle import ForceAngle, force_angle
 from loadtwin.stability.margins import static_margins
 from loadtwin.stability.polygon import CONTACT_NAMES, AxleStop, SupportPolygon, support_polygon
 from loadtwin.stability.status import Status, StatusMonitor, StatusThresholds, status_sequence
+from loadtwin.stability.vehicle import (
+    FastAssessment,
+    FastVehicleStability,
+    VehicleAssessment,
+    VehicleStability,
+)
 
 __all__ = [
     "CONTACT_NAMES",
+    "FastAssessment",
+    "FastVehicleStability",
+    "VehicleAssessment",
+    "VehicleStability",
     "RATED_CAPACITY_PRESETS",
     "REAR_AXLE_SHARE_PRESETS",
     "AllowableWeight",

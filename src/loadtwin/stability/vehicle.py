@@ -1,0 +1,473 @@
+"""Stability of a whole machine from its sensors and a payload estimate.
+
+Glue between the machine file, the kinematics and the pure geometry of this package, for one
+sample (streaming) or a whole log (batch). Per sample:
+
+1. the wheel contacts and the front-axle pivot in the chassis frame (front contacts rolled
+   about the pivot by the measured axle roll relative to the chassis), turned into the world
+   frame by the IMU's roll and pitch (``R = Ry(pitch)·Rx(roll)``, ISO 8855; heading 0);
+2. the front axle is on a stop when ``|roll − axle_roll|`` reaches ``front_axle.roll_stop``;
+3. the support polygon projected along gravity (:func:`support_polygon`), cached while roll,
+   pitch and axle roll stay the same (they change at the IMU rate, not the pressure rate);
+4. the whole-vehicle COG (:func:`loadtwin.dynamics.vehicle_com`) with the payload at the
+   implement's payload point, its margins (:func:`assess`) and the allowable weight
+   (:func:`allowable_weight`) from the conservative end ``m̂ + k·σ`` of the estimate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from loadtwin.dynamics.com import attitude_matrix, vehicle_com
+from loadtwin.kinematics.angles import arm_phi_from_reading, theta4_from_reading
+from loadtwin.kinematics.forward import loader_points
+from loadtwin.machine import Machine
+from loadtwin.stability.allowable import AllowableWeight, Rule, TippingRule, allowable_weight
+from loadtwin.stability.assess import assess
+from loadtwin.stability.polygon import AxleStop, SupportPolygon, support_polygon
+
+F64 = NDArray[np.float64]
+_WHEELS = ("fl", "fr", "rl", "rr")
+
+
+@dataclass(frozen=True)
+class VehicleAssessment:
+    """One sample's (or a batch's) stability.
+
+    Attributes:
+        polygon: The support polygon (for a batch: of the last sample).
+        cog: Whole-vehicle COG with the payload [m], world frame, (3,) or (M, 3).
+        margins: Signed distance of the projected COG to each edge [m], (K,) or (M, K).
+        min_margin: Smallest margin [m]. critical_edge: The edge it belongs to.
+        allowable: The allowable-weight result (remaining [kg], tipping mass [kg], load ratio).
+        axle_on_stop: None, 'left' or 'right'.
+    """
+
+    polygon: SupportPolygon
+    cog: F64
+    margins: F64
+    min_margin: Any
+    critical_edge: Any
+    allowable: AllowableWeight
+    axle_on_stop: AxleStop
+
+
+class VehicleStability:
+    """Stability assessment of one machine (the nominal file, as an estimator sees it).
+
+    Args:
+        machine: The machine.
+        rule: Allowable-weight rule (default :class:`TippingRule`).
+        k_sigma: Coverage factor of the conservative payload ``m̂ + k·σ``.
+        payload_point: Payload COG in the implement frame (x, z) [m]; default the machine's.
+    """
+
+    def __init__(
+        self,
+        machine: Machine,
+        rule: Rule | None = None,
+        k_sigma: float = 2.0,
+        payload_point: ArrayLike | None = None,
+    ) -> None:
+        self.machine = machine
+        self.rule: Rule = TippingRule() if rule is None else rule
+        self.k_sigma = k_sigma
+        ld = machine.spec.loader
+        self.payload_point = np.asarray(
+            ld.implement.payload_point if payload_point is None else payload_point, float
+        )
+        w = machine.spec.wheels
+        fa = machine.spec.front_axle
+        contacts = []
+        for name in _WHEELS:
+            wh = getattr(w, name)
+            contacts.append([wh.center[0], wh.center[1], wh.center[2] - wh.radius])
+        self._contacts_c = np.array(contacts)  # chassis frame [m]
+        self._pivot_c = np.array(fa.pivot, dtype=float)
+        self._stop = fa.roll_stop
+        self._cache_key: tuple[float, float, float] | None = None
+        self._cache_poly: SupportPolygon | None = None
+        self._cache_R: F64 | None = None
+        self._cache_stop: AxleStop = None
+
+    # --- geometry -------------------------------------------------------------------------
+    def contacts_world(self, roll: float, pitch: float, axle_roll: float) -> tuple[F64, F64]:
+        """Wheel contacts (4, 3) fl, fr, rl, rr and the axle pivot (3,) [m], world frame.
+
+        Args:
+            roll, pitch: Chassis attitude, ISO 8855 [rad]. axle_roll: Front-axle roll [rad].
+        """
+        rel = axle_roll - roll  # axle relative to chassis, about the pivot's x axis
+        c, s = np.cos(rel), np.sin(rel)
+        pts = self._contacts_c.copy()
+        off = pts[:2] - self._pivot_c
+        pts[:2, 1] = self._pivot_c[1] + c * off[:, 1] - s * off[:, 2]
+        pts[:2, 2] = self._pivot_c[2] + s * off[:, 1] + c * off[:, 2]
+        R = attitude_matrix(roll, pitch)
+        return pts @ R.T, R @ self._pivot_c
+
+    def axle_stop(self, roll: float, axle_roll: float) -> AxleStop:
+        """Which stop the front axle rests on (chassis rolled right of the axle: 'right')."""
+        rel = roll - axle_roll
+        if rel >= self._stop:
+            return "left"
+        if rel <= -self._stop:
+            return "right"
+        return None
+
+    def polygon(self, roll: float, pitch: float, axle_roll: float) -> SupportPolygon:
+        """The support polygon for one attitude (cached for repeated attitudes)."""
+        key = (float(roll), float(pitch), float(axle_roll))
+        if key != self._cache_key or self._cache_poly is None:
+            contacts, pivot = self.contacts_world(*key)
+            stop = self.axle_stop(key[0], key[2])
+            self._cache_poly = support_polygon(contacts, pivot, stop)
+            self._cache_R = attitude_matrix(key[0], key[1])
+            self._cache_stop = stop
+            self._cache_key = key
+        return self._cache_poly
+
+    # --- one sample or a batch ------------------------------------------------------------
+    def evaluate(
+        self,
+        pitch: float,
+        roll: float,
+        axle_roll: float,
+        arm_angle: ArrayLike,
+        implement_angle: ArrayLike,
+        payload_mass: ArrayLike,
+        payload_sigma: ArrayLike = 0.0,
+    ) -> VehicleAssessment:
+        """Stability at one attitude, for one or several loader states and payloads.
+
+        Args:
+            pitch, roll, axle_roll: ISO 8855 [rad] (one attitude).
+            arm_angle, implement_angle: Sensor readings [rad], scalar or (M,).
+            payload_mass: Estimated payload [kg], scalar or (M,). payload_sigma: Its 1σ [kg].
+        """
+        poly = self.polygon(roll, pitch, axle_roll)
+        R = self._cache_R
+        assert R is not None
+        m = self.machine
+        phi = arm_phi_from_reading(m, arm_angle)
+        th4 = theta4_from_reading(m, implement_angle)
+        rel = axle_roll - roll
+        com = vehicle_com(m, phi, th4, payload_mass, self.payload_point, axle_roll=rel)
+        pp = loader_points(m, phi, th4, self.payload_point)["payload"]
+        pp3 = np.stack([pp[..., 0], np.zeros(pp.shape[:-1]), pp[..., 1]], axis=-1)
+        cog_w = com.com @ R.T
+        a = assess(poly, cog_w)
+        allow = allowable_weight(
+            poly,
+            com.com_no_payload @ R.T,
+            com.mass_no_payload,
+            pp3 @ R.T,
+            payload_mass,
+            payload_sigma,
+            k_sigma=self.k_sigma,
+            rule=self.rule,
+        )
+        return VehicleAssessment(
+            polygon=poly,
+            cog=cog_w,
+            margins=a.margins,
+            min_margin=a.min_margin,
+            critical_edge=a.critical_edge,
+            allowable=allow,
+            axle_on_stop=self._cache_stop,
+        )
+
+    def evaluate_log(
+        self, df: Any, payload_mass: ArrayLike, payload_sigma: ArrayLike = 0.0
+    ) -> dict[str, NDArray[Any]]:
+        """Per-sample stability over a log (pandas DataFrame with the schema's columns).
+
+        Samples sharing an attitude (roll, pitch, axle roll held between IMU updates) are
+        evaluated together. Returns arrays: ``min_margin`` [m], ``critical_edge`` (str),
+        ``allowable_kg`` [kg], ``tipping_mass`` [kg], ``load_ratio`` [-], ``cog_x/y/z`` [m]
+        (world), and ``margin_<edge>`` [m] for the edges of each sample's polygon (NaN where
+        the polygon has no such edge).
+        """
+        n = len(df)
+        pm = np.broadcast_to(np.asarray(payload_mass, float), (n,))
+        ps = np.broadcast_to(np.asarray(payload_sigma, float), (n,))
+        att = df[["roll", "pitch", "axle_roll"]].to_numpy(float)
+        arm = df["arm_angle"].to_numpy(float)
+        imp = df["implement_angle"].to_numpy(float)
+        out: dict[str, NDArray[Any]] = {
+            k: np.full(n, np.nan)
+            for k in (
+                "min_margin",
+                "allowable_kg",
+                "tipping_mass",
+                "load_ratio",
+                "cog_x",
+                "cog_y",
+                "cog_z",
+            )
+        }
+        out["critical_edge"] = np.full(n, "", dtype=object)
+        ok = np.isfinite(att).all(axis=1) & np.isfinite(arm) & np.isfinite(imp) & np.isfinite(pm)
+        idx = np.flatnonzero(ok)
+        if idx.size == 0:
+            return out
+        change = np.ones(idx.size, dtype=bool)
+        change[1:] = np.any(att[idx[1:]] != att[idx[:-1]], axis=1)
+        starts = np.flatnonzero(change)
+        ends = np.append(starts[1:], idx.size)
+        for s, e in zip(starts, ends, strict=True):
+            rows = idx[s:e]
+            r, p, ax = att[rows[0]]
+            va = self.evaluate(
+                p,
+                r,
+                ax,
+                arm[rows],
+                imp[rows],
+                pm[rows],
+                np.where(np.isfinite(ps[rows]), ps[rows], 0.0),
+            )
+            out["min_margin"][rows] = va.min_margin
+            out["critical_edge"][rows] = va.critical_edge
+            out["allowable_kg"][rows] = va.allowable.allowable
+            out["tipping_mass"][rows] = va.allowable.tipping_mass
+            out["load_ratio"][rows] = va.allowable.load_ratio
+            for k, col in enumerate(("cog_x", "cog_y", "cog_z")):
+                out[col][rows] = va.cog[:, k]
+            for k, name in enumerate(va.polygon.edge_names):
+                col = f"margin_{name}"
+                if col not in out:
+                    out[col] = np.full(n, np.nan)
+                out[col][rows] = va.margins[:, k]
+        return out
+
+
+@dataclass(frozen=True)
+class FastAssessment:
+    """Result of :meth:`FastVehicleStability.evaluate` (plain floats, one sample).
+
+    Attributes:
+        margins: Per-edge margins [m]. edge_names: Their names. min_margin [m],
+        critical_edge: smallest margin and its edge. allowable_kg [kg], tipping_mass [kg],
+        load_ratio [-] (conservative payload / capacity). cog: World COG (x, y, z) [m].
+        polygon: The (cached) support polygon.
+    """
+
+    margins: tuple[float, ...]
+    edge_names: tuple[str, ...]
+    min_margin: float
+    critical_edge: str
+    allowable_kg: float
+    tipping_mass: float
+    load_ratio: float
+    cog: tuple[float, float, float]
+    polygon: SupportPolygon
+
+
+class FastVehicleStability(VehicleStability):
+    """The streaming path: the same mathematics as :meth:`VehicleStability.evaluate` for one
+    sample, in plain floats (≈10 µs instead of ≈200 µs), tested equal to it.
+
+    Margins are linear in the COG: per attitude (cached) ``margin_i = a_i·c − o_i`` with
+    ``a_i = n_iᵀ·E·R`` (n_i the inward edge normal in the gravity plane, E its basis, R the
+    attitude), c the COG in the chassis frame. The tipping mass on edge i is the payload m with
+    ``a_i·(S + m·p) / (M0 + m) − o_i = 0``: ``m_i = M0·g0_i / −gp_i`` with g0_i the unloaded
+    margin and gp_i the payload point's margin (the same formula as :func:`allowable_weight`).
+    Supports the tipping and rated-capacity rules; other rules fall back to the general path.
+    """
+
+    def __init__(
+        self,
+        machine: Machine,
+        rule: Rule | None = None,
+        k_sigma: float = 2.0,
+        payload_point: ArrayLike | None = None,
+    ) -> None:
+        super().__init__(machine, rule, k_sigma, payload_point)
+        from loadtwin.stability.allowable import RatedCapacityRule
+
+        self._factor: float | None = None
+        if isinstance(self.rule, TippingRule):
+            self._factor = 1.0
+        elif isinstance(self.rule, RatedCapacityRule):
+            self._factor = float(self.rule.factor)
+        s = machine.spec
+        ld = s.loader
+        mom = np.array(s.chassis.cog, float) * s.chassis.mass
+        m_fixed = s.chassis.mass
+        for b in s.ballast:
+            mom = mom + b.mass * np.array(b.cog, float)
+            m_fixed += b.mass
+        self._S_fixed = tuple(float(v) for v in mom)
+        self._m_fa = s.front_axle.mass
+        self._fa_off = tuple(float(v) for v in np.array(s.front_axle.cog) - self._pivot_c)
+        ac, ic = ld.arm_cylinder, ld.implement_cylinder
+        self._M0 = float(
+            m_fixed
+            + s.front_axle.mass
+            + ld.arm.mass
+            + ld.implement.mass
+            + ac.count * (ac.mass_barrel + ac.mass_rod)
+            + ic.count * (ic.mass_barrel + ic.mass_rod)
+        )
+        sa, si = s.sensors.arm_angle, s.sensors.implement_angle
+        self._sa = (float(sa.sign), sa.zero_offset)
+        self._si = (float(si.sign), si.zero_offset)
+        self._A = (float(ld.arm_pivot[0]), float(ld.arm_pivot[1]))
+        self._a3 = ld.arm.length
+        self._arm = (ld.arm.mass, ld.arm.r * np.cos(ld.arm.alpha), ld.arm.r * np.sin(ld.arm.alpha))
+        self._imp = (
+            ld.implement.mass,
+            ld.implement.r * np.cos(ld.implement.alpha),
+            ld.implement.r * np.sin(ld.implement.alpha),
+        )
+        self._pp = (float(self.payload_point[0]), float(self.payload_point[1]))
+        self._acyl = (
+            ac.count * ac.mass_barrel,
+            ac.count * ac.mass_rod,
+            0.5 * ac.l_min,
+            tuple(ac.barrel),
+            tuple(ac.rod),
+        )
+        self._icyl = (
+            ic.count * ic.mass_barrel,
+            ic.count * ic.mass_rod,
+            0.5 * ic.l_min,
+            tuple(ic.barrel),
+            tuple(ic.rod),
+        )
+        self._fkey: tuple[float, float, float] | None = None
+        self._rows: tuple[tuple[float, float, float, float], ...] = ()
+        self._Rt: tuple[tuple[float, ...], ...] = ()
+        self._axle_mom = (0.0, 0.0, 0.0)
+
+    def _attitude(self, roll: float, pitch: float, axle_roll: float) -> SupportPolygon:
+        import math
+
+        poly = self.polygon(roll, pitch, axle_roll)
+        key = self._cache_key
+        if key != self._fkey:
+            R = self._cache_R
+            assert R is not None
+            A = poly.normals @ poly.basis @ R  # (K, 3)
+            self._rows = tuple(
+                (float(a[0]), float(a[1]), float(a[2]), float(o))
+                for a, o in zip(A, poly.offsets, strict=True)
+            )
+            self._Rt = tuple(tuple(float(v) for v in row) for row in R)
+            rel = axle_roll - roll
+            c, s = math.cos(rel), math.sin(rel)
+            ox, oy, oz = self._fa_off
+            px, py, pz = self._pivot_c
+            m = self._m_fa
+            self._axle_mom = (m * (px + ox), m * (py + c * oy - s * oz), m * (pz + s * oy + c * oz))
+            self._fkey = key
+        return poly
+
+    def evaluate_one(
+        self,
+        pitch: float,
+        roll: float,
+        axle_roll: float,
+        arm_angle: float,
+        implement_angle: float,
+        payload_mass: float,
+        payload_sigma: float = 0.0,
+    ) -> FastAssessment:
+        """One sample; arguments as :meth:`VehicleStability.evaluate` (scalars)."""
+        import math
+
+        if self._factor is None:
+            va = self.evaluate(
+                pitch, roll, axle_roll, arm_angle, implement_angle, payload_mass, payload_sigma
+            )
+            return FastAssessment(
+                tuple(float(v) for v in va.margins),
+                va.polygon.edge_names,
+                float(va.min_margin),
+                str(va.critical_edge),
+                float(va.allowable.allowable),
+                float(va.allowable.tipping_mass),
+                float(va.allowable.load_ratio),
+                (float(va.cog[0]), float(va.cog[1]), float(va.cog[2])),
+                va.polygon,
+            )
+        poly = self._attitude(roll, pitch, axle_roll)
+        phi = self._sa[0] * (arm_angle - self._sa[1])
+        th4 = self._si[0] * (implement_angle - self._si[1])
+        c, s = math.cos(phi), math.sin(phi)
+        psi = phi + th4
+        c2, s2 = math.cos(psi), math.sin(psi)
+        ax, az = self._A
+        bx, bz = ax + self._a3 * c, az + self._a3 * s
+        ma, lax, laz = self._arm
+        mi, lix, liz = self._imp
+        mx = ma * (ax + c * lax - s * laz) + mi * (bx + c2 * lix - s2 * liz)
+        mz = ma * (az + s * lax + c * laz) + mi * (bz + s2 * lix + c2 * liz)
+        # arm cylinder: barrel on the chassis, rod on the arm
+        mb, mr, h, (b0, b1), (r0, r1) = self._acyl
+        rx, rz = ax + c * r0 - s * r1, az + s * r0 + c * r1
+        dx, dz = rx - b0, rz - b1
+        inv = h / math.hypot(dx, dz)
+        mx += mb * (b0 + inv * dx) + mr * (rx - inv * dx)
+        mz += mb * (b1 + inv * dz) + mr * (rz - inv * dz)
+        # implement cylinder: barrel on the arm, rod on the implement
+        mb, mr, h, (b0, b1), (r0, r1) = self._icyl
+        gx, gz = ax + c * b0 - s * b1, az + s * b0 + c * b1
+        rx, rz = bx + c2 * r0 - s2 * r1, bz + s2 * r0 + c2 * r1
+        dx, dz = rx - gx, rz - gz
+        inv = h / math.hypot(dx, dz)
+        mx += mb * (gx + inv * dx) + mr * (rx - inv * dx)
+        mz += mb * (gz + inv * dz) + mr * (rz - inv * dz)
+        p0, p1 = self._pp
+        px, pz = bx + c2 * p0 - s2 * p1, bz + s2 * p0 + c2 * p1
+        am = self._axle_mom
+        S0 = (
+            self._S_fixed[0] + am[0] + mx,
+            self._S_fixed[1] + am[1],
+            self._S_fixed[2] + am[2] + mz,
+        )
+        M0 = self._M0
+        m = payload_mass
+        mt = M0 + m
+        cx, cy, cz = (S0[0] + m * px) / mt, S0[1] / mt, (S0[2] + m * pz) / mt
+        margins = []
+        m_tip = math.inf
+        tip_i = -1
+        crit = -1
+        mn = math.inf
+        for i, (a0, a1, a2, o) in enumerate(self._rows):
+            mg = a0 * cx + a1 * cy + a2 * cz - o
+            margins.append(mg)
+            if mg < mn:
+                mn, crit = mg, i
+            g0 = (a0 * S0[0] + a1 * S0[1] + a2 * S0[2]) / M0 - o
+            gp = a0 * px + a2 * pz - o
+            cross = (math.inf if gp >= 0.0 else M0 * g0 / -gp) if g0 > 0.0 else 0.0
+            if cross < m_tip:
+                m_tip, tip_i = cross, i
+        m_cons = m + self.k_sigma * payload_sigma
+        capacity = self._factor * m_tip
+        ratio = math.inf if capacity == 0.0 else m_cons / capacity
+        Rt = self._Rt
+        cog = (
+            Rt[0][0] * cx + Rt[0][1] * cy + Rt[0][2] * cz,
+            Rt[1][0] * cx + Rt[1][1] * cy + Rt[1][2] * cz,
+            Rt[2][0] * cx + Rt[2][1] * cy + Rt[2][2] * cz,
+        )
+        del tip_i
+        return FastAssessment(
+            tuple(margins),
+            poly.edge_names,
+            mn,
+            poly.edge_names[crit],
+            capacity - m_cons,
+            m_tip,
+            ratio,
+            cog,
+            poly,
+        )
