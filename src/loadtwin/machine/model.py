@@ -40,8 +40,8 @@ class Chassis(_Model):
 class Wheel(_Model):
     """One wheel. center [m] chassis frame (drawing pose); radius: static loaded radius [m]
     (centre height above ground under the drawing load); width [m]; stiffness: radial tyre
-    stiffness [N/m]; damping: radial tyre damping [N·s/m]; mass [kg] (wheel+tyre, part of the
-    chassis or front-axle mass for the COG, used by the twin for its inertia only)."""
+    stiffness [N/m]; damping: radial tyre damping [N·s/m]. The wheel's mass is part of the
+    chassis (rear) or front-axle (front) mass; the twin splits it off for its wheel bodies.)"""
 
     center: Vec3
     radius: Pos

@@ -1,0 +1,99 @@
+"""``loadtwin simulate SCENARIO --out LOG``: run the twin, write a sensor log with ground truth."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from loadtwin.commands import add_machine_option
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
+    from loadtwin.twin.scenario import BUILTIN
+
+    p = sub.add_parser(
+        "simulate",
+        help="run the digital twin on a scenario and write a log (Parquet, or CSV)",
+        description="Run the MuJoCo twin on a scenario (a built-in name or a TOML file) and write "
+        "a 1 kHz log with every sensor channel and the ground truth (true_*). Built-ins: "
+        + ", ".join(BUILTIN)
+        + ".",
+    )
+    p.add_argument(
+        "scenario", metavar="SCENARIO", help="built-in scenario name or scenario TOML file"
+    )
+    add_machine_option(p)
+    p.add_argument(
+        "--payload",
+        type=float,
+        default=None,
+        metavar="KG",
+        help="payload mass [kg] (overrides the scenario's)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        metavar="N",
+        help="seed of the machine-as-built perturbation and the sensor noise",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="simulated time [s] (default: the scenario's)",
+    )
+    p.add_argument("--csv", action="store_true", help="write CSV instead of Parquet")
+    p.add_argument("--realtime", action="store_true", help="pace the run at wall-clock speed")
+    p.add_argument(
+        "--ideal",
+        action="store_true",
+        help="the 3R model's assumptions: no damping, friction, line loss, perturbation, "
+        "sensor errors; massless cylinders; payload at the implement COG; pitch joint",
+    )
+    p.add_argument(
+        "--no-perturb",
+        action="store_true",
+        help="simulate the drawing (the nominal machine file) instead of a machine as built",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario field or [params] value (TOML value), repeatable",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--out", required=True, metavar="LOG", help="output log path")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from loadtwin.twin.scenario import parse_override
+    from loadtwin.twin.simulate import simulate
+
+    overrides: dict[str, Any] = dict(parse_override(s) for s in args.set)
+    res = simulate(
+        args.scenario,
+        args.machine,
+        payload=args.payload,
+        seed=args.seed,
+        duration=args.duration,
+        ideal=args.ideal,
+        perturb=not args.no_perturb,
+        out=args.out,
+        csv=True if args.csv else None,
+        realtime=args.realtime,
+        progress=not args.quiet,
+        overrides=overrides or None,
+    )
+    md = res.metadata
+    print(
+        f"wrote {res.path} ({len(res.df)} samples, {len(res.df) * md['dt']:.1f} s simulated, "
+        f"real-time factor {md['rtf']:.1f}x wall, {md['rtf_cpu']:.1f}x CPU; "
+        f"max loop error {md['max_loop_error_m'] * 1e3:.4f} mm)",
+        file=sys.stderr,
+    )
+    return 0

@@ -1,0 +1,225 @@
+"""The twin's hydraulics: one proportional valve + double-acting cylinder per function.
+
+Integrated in Python once per MuJoCo step (plain floats and :mod:`math`; no NumPy per step).
+
+Per function (arm, implement):
+
+* **Valve spool** ``u`` follows the lever command (−1..1, positive extends the cylinder) with a
+  first-order lag, ``τ = 50 ms``; closed centre (``u = 0`` blocks both chambers).
+* **Meter-in** edge (supply → the inflow chamber) is pressure compensated, as in load-sensing
+  tractor valves: ``Q = |u|·Q_max·φ(p_s − p)``, ``φ = sqrt(Δp/Δp_c)`` below the compensator
+  margin ``Δp_c = 15 bar`` and 1 above; a load check valve blocks back-flow (``p > p_s``).
+* **Meter-out** edge (outflow chamber → tank) is a plain orifice, ``Q = |u|·K_out·√(p − p_t)``,
+  ``K_out`` passing the matching return flow at 30 bar, **in series with the load-holding
+  valve** (a pilot-operated check in each work port, piloted open by the shifted spool): it
+  is closed with the lever in neutral (no leakage, the trapped oil keeps the pressure) and
+  opens smoothly between spool openings 0.01 and 0.05. An overrunning load (lowering) is
+  metered by the meter-out edge; if the inflow side cannot follow, the make-up check keeps it
+  at tank pressure (no cavitation). A counterbalance valve piloted by the inflow-side pressure
+  was tried first and dropped: without damping (ideal mode) its pressure feedback makes the
+  loop chatter at the hydraulic resonance.
+* **Relief** valve on each chamber: ``Q = K_r·(p − p_relief)`` above ``p_relief`` (full flow at
+  10 bar override); a **make-up** check lets tank oil in below ``p_t`` (no cavitation).
+* **Chambers**: ``dp/dt = B/V·(Q − A·ẋ)`` (cap; ``+A_rod·ẋ`` for the rod side),
+  ``V = dead_volume + A·x``. Stiff at small volume (``B/V`` up to 1e12 Pa/m³, relief and orifice
+  slopes near zero flow): each chamber is advanced by one **linearly implicit Euler** step
+  ``p⁺ = p + dt·f/(1 − dt·∂f/∂p)`` (``∂f/∂p ≤ 0``, unconditionally stable for the valve
+  terms; the other chamber's pilot pressure is taken from the previous step). The mechanics
+  are coupled in symplectic-Euler order: MuJoCo integrates with the force from ``p_k``, then
+  the pressures advance with the new velocity.
+* **Rod force** ``F = A_cap·p_cap − A_rod·p_rod − C·ẋ − F_f``: viscous damping ``C`` (the
+  machine file's ``damping`` = Table 1 C_HC) and seal friction
+  ``F_f = (F_s0 + k_p·(p_cap + p_rod)/2)·tanh(ẋ/v_s)``, ``v_s = 5 mm/s``, act between the
+  hydraulic force and the rod force. ``F`` is applied on the cylinder's slide joint.
+* **Sensor port** pressures: ``p_port = p + k_L·Q|Q|`` (``Q`` into the chamber through the
+  line), higher than the chamber on the inflow side, lower on the outflow side, equal at rest.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from loadtwin.machine.model import Cylinder, Hydraulics
+
+BAR = 1.0e5
+SPOOL_TAU = 0.05  # [s]
+COMP_MARGIN = 15.0 * BAR  # [Pa] compensator margin of the meter-in edge
+OUT_DP_REF = 30.0 * BAR  # [Pa] meter-out edge passes the return flow at this drop
+P_LAM = 0.5 * BAR  # [Pa] laminar regularization of the orifices
+PILOT_CRACK = 0.01  # load-holding valve starts to open at this spool opening |u| ...
+PILOT_SPAN = 0.04  # ... and is fully open this much further
+RELIEF_OVERRIDE = 10.0 * BAR  # [Pa] relief passes max_flow at this override
+MAKEUP_DP = 1.0 * BAR  # [Pa] make-up check passes max_flow at this depression
+V_STRIBECK = 0.005  # [m/s] smoothing speed of the seal friction
+
+
+def _root(x: float) -> tuple[float, float]:
+    """Regularized √x for x ≥ 0 (0 below) and its derivative."""
+    if x <= 0.0:
+        return 0.0, 0.0
+    s = math.sqrt(x + P_LAM)
+    return x / s, (x + 2.0 * P_LAM) / (2.0 * s * s * s)
+
+
+def _comp(dp: float) -> tuple[float, float]:
+    """Compensated meter-in characteristic φ(Δp) in [0, 1] and dφ/dΔp."""
+    if dp <= 0.0:
+        return 0.0, 0.0
+    if dp >= COMP_MARGIN:
+        return 1.0, 0.0
+    r, dr = _root(dp)
+    k = 1.0 / _root(COMP_MARGIN)[0]
+    return min(r * k, 1.0), dr * k
+
+
+def _pilot(au: float) -> float:
+    """Opening of the load-holding valve (0..1) at spool opening |u| (smoothstep)."""
+    x = (au - PILOT_CRACK) / PILOT_SPAN
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    return x * x * (3.0 - 2.0 * x)
+
+
+@dataclass
+class CylinderState:
+    """Pressures and flows of one function after a step (SI)."""
+
+    p_cap: float
+    p_rod: float
+    q_cap: float
+    q_rod: float
+    spool: float
+
+
+class CylinderHydraulics:
+    """Valve + cylinder of one function (see the module docstring). Plain-float state.
+
+    Args:
+        cyl: The cylinder (areas include ``count``).
+        hyd: The supply and line data.
+        damping, friction, line_loss: Which effects are on.
+    """
+
+    def __init__(
+        self,
+        cyl: Cylinder,
+        hyd: Hydraulics,
+        *,
+        damping: bool = True,
+        friction: bool = True,
+        line_loss: bool = True,
+    ) -> None:
+        n = cyl.count
+        self.a_cap = math.pi / 4.0 * cyl.bore**2 * n
+        self.a_rod = math.pi / 4.0 * (cyl.bore**2 - cyl.rod_diameter**2) * n
+        self.l_min, self.l_max = cyl.l_min, cyl.l_max
+        self.v0 = hyd.dead_volume * n
+        self.B = hyd.bulk_modulus
+        self.p_s, self.p_t, self.p_relief = (
+            hyd.supply_pressure,
+            hyd.tank_pressure,
+            hyd.relief_pressure,
+        )
+        self.q_max = hyd.max_flow
+        self.k_out_rod = self.q_max * (self.a_rod / self.a_cap) / _root(OUT_DP_REF)[0]
+        self.k_out_cap = self.q_max * (self.a_cap / self.a_rod) / _root(OUT_DP_REF)[0]
+        self.k_relief = self.q_max / RELIEF_OVERRIDE
+        self.k_makeup = self.q_max / MAKEUP_DP
+        self.c = cyl.damping if damping else 0.0
+        self.f_s0 = hyd.seal_friction * n if friction else 0.0
+        self.f_sp = hyd.seal_friction_per_pa * n if friction else 0.0
+        self.k_loss = hyd.line_loss if line_loss else 0.0
+        self.u = 0.0
+        self.p_cap = self.p_t
+        self.p_rod = self.p_t
+        self.q_cap = 0.0
+        self.q_rod = 0.0
+        self.f_hyd = 0.0
+        self.f_net = 0.0
+
+    # ----------------------------------------------------------------------------------
+    def set_holding(self, force: float, p_low: float = 20.0 * BAR) -> None:
+        """Initial pressures that hold a static rod force [N] (pushing positive)."""
+        if force >= 0.0:
+            self.p_rod = p_low
+            self.p_cap = (force + self.a_rod * p_low) / self.a_cap
+        else:
+            self.p_cap = p_low
+            self.p_rod = (self.a_cap * p_low - force) / self.a_rod
+        self.f_hyd = self.a_cap * self.p_cap - self.a_rod * self.p_rod
+
+    def force(self, v: float) -> float:
+        """Rod force on the slide joint [N] at cylinder speed v [m/s] with the current pressures."""
+        fh = self.a_cap * self.p_cap - self.a_rod * self.p_rod
+        f = fh - self.c * v
+        if self.f_s0 or self.f_sp:
+            f -= (self.f_s0 + self.f_sp * 0.5 * (self.p_cap + self.p_rod)) * math.tanh(
+                v / V_STRIBECK
+            )
+        self.f_hyd = fh
+        self.f_net = f
+        return f
+
+    def _flows(
+        self, p: float, p_pilot: float, inflow: bool, k_out: float, au: float
+    ) -> tuple[float, float]:
+        """Flow into a chamber [m³/s] and its derivative wrt the chamber pressure."""
+        if inflow:
+            phi, dphi = _comp(self.p_s - p)
+            q = au * self.q_max * phi
+            dq = -au * self.q_max * dphi
+        else:
+            h = _pilot(au)
+            r, dr = _root(p - self.p_t)
+            q = -au * k_out * h * r
+            dq = -au * k_out * h * dr
+        if p > self.p_relief:
+            q -= self.k_relief * (p - self.p_relief)
+            dq -= self.k_relief
+        if p < self.p_t:
+            q += self.k_makeup * (self.p_t - p)
+            dq -= self.k_makeup
+        return q, dq
+
+    def step(self, dt: float, lever: float, l: float, v: float) -> None:
+        """Advance spool and pressures by dt [s] at length l [m] and speed v [m/s]."""
+        lever = -1.0 if lever < -1.0 else (1.0 if lever > 1.0 else lever)
+        self.u += (lever - self.u) * (1.0 - math.exp(-dt / SPOOL_TAU))
+        u = self.u
+        au = abs(u)
+        x = l - self.l_min
+        if x < 0.0:
+            x = 0.0
+        xr = self.l_max - l
+        if xr < 0.0:
+            xr = 0.0
+        vc = self.v0 + self.a_cap * x
+        vr = self.v0 + self.a_rod * xr
+        pc, pr = self.p_cap, self.p_rod
+        ext = u >= 0.0
+        qc, dqc = self._flows(pc, pr, ext, self.k_out_cap, au)
+        qr, dqr = self._flows(pr, pc, not ext, self.k_out_rod, au)
+        bc = self.B / vc
+        br = self.B / vr
+        fc = bc * (qc - self.a_cap * v)
+        fr = br * (qr + self.a_rod * v)
+        self.p_cap = pc + dt * fc / (1.0 - dt * bc * dqc)
+        self.p_rod = pr + dt * fr / (1.0 - dt * br * dqr)
+        # line flows at the new pressures (first order)
+        self.q_cap = qc + dqc * (self.p_cap - pc)
+        self.q_rod = qr + dqr * (self.p_rod - pr)
+
+    def port_pressures(self) -> tuple[float, float]:
+        """Pressures at the sensor ports (cap, rod) [Pa]."""
+        k = self.k_loss
+        return (
+            self.p_cap + k * self.q_cap * abs(self.q_cap),
+            self.p_rod + k * self.q_rod * abs(self.q_rod),
+        )
+
+    def state(self) -> CylinderState:
+        """A snapshot."""
+        return CylinderState(self.p_cap, self.p_rod, self.q_cap, self.q_rod, self.u)

@@ -1,0 +1,446 @@
+"""The twin (MuJoCo multibody + hydraulics + sensors): the issue's "must show" items.
+
+Runs are short (a few simulated seconds, ~25x real time) so the whole file stays well under two
+minutes on a shared 2-core machine; the one long test (every built-in scenario in full, for the
+loop error) is marked ``slow`` but still runs by default.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from loadtwin.dynamics import vehicle_com
+from loadtwin.errors import MachineFileError, ScenarioFileError, SimulationDivergedError
+from loadtwin.io import read_log
+from loadtwin.io.schema import SENSOR_NAMES, TRUTH_NAMES
+from loadtwin.machine import Machine, load_machine
+from loadtwin.twin import (
+    BUILTIN,
+    COLUMNS,
+    Twin,
+    load_scenario,
+    measure_rtf,
+    parse_scenario,
+    perturb,
+    perturb_with_deltas,
+    simulate,
+)
+from loadtwin.twin.breakdown import eq13_payload, payload_error
+from loadtwin.twin.hydraulics import CylinderHydraulics
+from loadtwin.twin.mjcf import WHEELS
+
+G = 9.81
+
+
+@pytest.fixture(scope="module")
+def nominal() -> Machine:
+    return load_machine("reference")
+
+
+# --- perturbation ------------------------------------------------------------------------
+def test_perturb_is_seeded_bounded_and_leaves_the_nominal_alone(nominal: Machine) -> None:
+    a, da = perturb_with_deltas(nominal, 5)
+    b = perturb(nominal, 5)
+    c = perturb(nominal, 6)
+    assert a.hash == b.hash != c.hash != nominal.hash
+    assert nominal.hash == load_machine("reference").hash
+    tol = nominal.spec.tolerances
+    # every draw is clipped at 3 sigma (small slack for the polar <-> cartesian round trip)
+    assert abs(da["chassis.mass"]) <= 3 * tol.mass * nominal.spec.chassis.mass + 1e-9
+    assert max(abs(v) for v in da["chassis.cog"]) <= 3 * tol.cog + 1e-12
+    assert max(abs(v) for v in da["loader.arm_pivot"]) <= 3 * tol.pivot + 1e-12
+    assert abs(da["loader.arm.length"]) <= 3 * tol.pivot + 1e-12
+    assert max(abs(v) for v in da["loader.arm.cog_xz"]) <= 3 * tol.cog + 1e-12
+    assert abs(a.spec.loader.arm.mass / nominal.spec.loader.arm.mass - 1) <= 3 * tol.mass + 1e-12
+
+
+# --- model generation --------------------------------------------------------------------
+def test_model_is_generated_from_the_machine_file(nominal: Machine) -> None:
+    d = nominal.to_dict()
+    for w in ("fl", "fr"):
+        d["wheels"][w]["center"][0] = 3.0
+    d["front_axle"]["pivot"][0] = 3.0
+    d["front_axle"]["cog"][0] = 3.0
+    longer = Machine.from_dict(d)
+    tw = Twin(longer, "hold", perturb=False)
+    m = tw.model
+    axle = tw.tm.ids["axle_carrier"]
+    assert m.body_pos[axle][0] == pytest.approx(3.0)
+    # the arm hinge turns about -y (positive angles take +x toward +z)
+    import mujoco
+
+    jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "arm")
+    assert list(m.jnt_axis[jid]) == [0.0, -1.0, 0.0]
+    assert tw.metadata()["machine_hash"] == longer.hash
+
+
+# --- statics: wheel loads and COG ----------------------------------------------------------
+@pytest.mark.parametrize(
+    ("arm", "imp", "payload"),
+    [(-0.6, 0.0, 0.0), (0.0, 0.5, 800.0), (0.6, -0.5, 1500.0), (0.3, 0.8, 300.0)],
+)
+def test_at_rest_wheel_loads_sum_to_weight_and_cog_matches_vehicle_com(
+    arm: float, imp: float, payload: float
+) -> None:
+    tw = Twin(
+        "reference",
+        "hold",
+        seed=7,
+        overrides={"initial_arm": arm, "initial_implement": imp, "payload": payload},
+    )
+    res = tw.run(1.0)
+    last = res.df.iloc[-1]
+    weight = (tw.machine.total_mass + payload) * G
+    fz = sum(last[f"true_fz_{w}"] for w in WHEELS)
+    # 0.1 % is the issue's bound; after 1.3 s of settling the residual is ~1e-4 (tyre/contact
+    # oscillation), the contact forces themselves are exact to the solver tolerance
+    assert abs(fz - weight) / weight < 1e-3
+    d = tw.data
+    R = d.xmat[tw.b_ch].reshape(3, 3)
+    com_c = R.T @ (d.subtree_com[0] - d.xpos[tw.b_ch])
+    vc = vehicle_com(
+        tw.machine, float(d.qpos[tw.q_arm]), float(d.qpos[tw.q_imp]), payload, tw.payload_point
+    )
+    # 1 mm (the issue's bound): the two agree to ~1 µm, since the springs are set so that the
+    # drawing pose is the equilibrium (the wheel bodies hardly move relative to the chassis)
+    assert np.max(np.abs(com_c - vc.com)) < 1e-3
+    # the logged COG is MuJoCo's subtree_com of the root, world frame
+    assert last["true_cog_x"] == pytest.approx(d.subtree_com[0][0], abs=1e-9)
+    assert res.metadata["max_loop_error_m"] < 1e-4
+
+
+def test_contact_forces_match_mj_contact_force() -> None:
+    import mujoco
+
+    tw = Twin("reference", "hold", seed=1)
+    res = tw.run(0.3)
+    model, data = tw.model, tw.data
+    out = np.zeros(6)
+    tot = 0.0
+    for i in range(data.ncon):
+        mujoco.mj_contactForce(model, data, i, out)
+        tot += out[0]  # normal force, contact frame (the ground's normal)
+    assert tot == pytest.approx(sum(res.df.iloc[-1][f"true_fz_{w}"] for w in WHEELS), rel=1e-9)
+
+
+# --- ideal mode: eq. (13) recovers the payload ----------------------------------------------
+def test_ideal_mode_eq13_recovers_the_payload_while_moving(nominal: Machine) -> None:
+    tw = Twin("reference", "tuerlinckx2025", ideal=True, seed=3)
+    res = tw.run(14.0)
+    df = res.df
+    assert res.metadata["ideal"] and res.metadata["perturbation"] is None
+    moving = (df["t"] > 2.5).to_numpy()
+    rate = np.abs(np.gradient(df["true_theta3"].to_numpy(), 1e-3))
+    assert np.median(rate[moving]) > 0.05  # the loader really moves
+    est = eq13_payload(df, nominal)  # sensor channels (perfect in ideal mode), nominal machine
+    pe = payload_error(est, df, t0=2.5, t1=df["t"].iloc[-1] - 0.1)
+    # 0.5 % is the issue's bound, on the paper's own metric (eq. 16) and on 95 % of the samples;
+    # what remains is the differentiator (31 ms window) at the make-up valve's pressure kinks
+    assert pe.mean_abs_pct < 0.5
+    assert pe.p95_pct < 0.5
+    # the twin's rod force is the pressure force in ideal mode (massless, frictionless
+    # cylinders): 0.1 % of the peak (the 1 kg numerical rod mass and the soft loop)
+    from loadtwin.hydraulics import piston_force
+
+    fa = piston_force(df["p_arm_cap"], df["p_arm_rod"], nominal.arm_cylinder)
+    assert np.max(np.abs(df["true_f_arm"] - fa)) < 1e-3 * np.max(np.abs(fa))
+
+
+def test_realistic_mode_does_not_meet_eq13(nominal: Machine) -> None:
+    tw = Twin("reference", "tuerlinckx2025", seed=3)
+    res = tw.run(8.0)
+    pe = payload_error(eq13_payload(res.df, nominal, window_s=0.5, polyorder=3), res.df, 3.0)
+    assert pe.mean_abs_pct > 5.0  # see docs/twin.md for the breakdown by effect
+
+
+# --- loop error in every built-in scenario; divergence --------------------------------------
+@pytest.mark.slow
+def test_loop_error_below_0_1_mm_in_every_builtin_scenario() -> None:
+    for name in BUILTIN:
+        res = Twin("reference", name, seed=11).run()
+        assert res.metadata["max_loop_error_m"] < 1e-4, name
+
+
+def test_divergence_raises_with_time_and_place_and_leaves_no_log(
+    nominal: Machine, tmp_path: Path
+) -> None:
+    d = nominal.to_dict()
+    d["hydraulics"]["bulk_modulus"] = 1.0e14  # oil 1e5 times too stiff for a 1 ms step
+    bad = Machine.from_dict(d)
+    out = tmp_path / "run.parquet"
+    with pytest.raises(SimulationDivergedError) as ei:
+        simulate("work-cycle", bad, out=out, duration=5.0)
+    assert 0.0 <= ei.value.time < 5.0
+    assert ei.value.where
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_divergence_mid_run_reports_when_and_where(tmp_path: Path) -> None:
+    tw = Twin("reference", "work-cycle", seed=1)
+
+    def poison(sample: dict[str, float]) -> None:
+        if sample["t"] >= 0.5:
+            tw.hyd_imp.p_rod = math.nan  # an integration blow-up in the implement circuit
+
+    with pytest.raises(SimulationDivergedError) as ei:
+        tw.run(2.0, on_sample=poison)
+    assert ei.value.time == pytest.approx(0.501, abs=1e-9)
+    assert ei.value.where == "hydraulics implement"
+    assert "0.5010 s" in str(ei.value)
+
+
+# --- logs, metadata, determinism ---------------------------------------------------------------
+def test_log_has_the_schema_and_metadata_and_reads_back(tmp_path: Path, nominal: Machine) -> None:
+    out = tmp_path / "wc.parquet"
+    res = simulate("work-cycle", payload=600.0, seed=4, duration=6.0, out=out)
+    assert list(res.df.columns) == list(COLUMNS) == ["t", *SENSOR_NAMES, *TRUTH_NAMES]
+    assert np.allclose(np.diff(res.df["t"]), 1e-3)
+    log = read_log(out)
+    md = log.metadata
+    for key in (
+        "loadtwin_schema",
+        "loadtwin_version",
+        "machine_name",
+        "machine_hash",
+        "machine_as_built_hash",
+        "perturbation",
+        "scenario",
+        "scenario_content",
+        "seed",
+        "max_loop_error_m",
+    ):
+        assert key in md, key
+    assert md["machine_hash"] == nominal.hash != md["machine_as_built_hash"]
+    assert md["perturbation"]["seed"] == 4 and md["perturbation"]["deltas"]
+    assert md["scenario_content"]["payload"] == 600.0
+    assert log.df["true_payload_mass"].max() == 600.0  # filled at t = 2 s
+    assert log.sample_ok.all()
+    csv = simulate("hold", duration=0.2, out=tmp_path / "h.csv").path
+    assert csv is not None and csv.read_text().startswith("# loadtwin-metadata:")
+    assert len(read_log(csv).df) == 200
+
+
+def test_same_seed_same_log_other_seed_other_log() -> None:
+    a = Twin("reference", "work-cycle", seed=9).run(2.5).df
+    b = Twin("reference", "work-cycle", seed=9).run(2.5).df
+    c = Twin("reference", "work-cycle", seed=10).run(2.5).df
+    assert a.equals(b)
+    assert not a.equals(c)
+
+
+def test_streaming_api_yields_the_same_samples() -> None:
+    got: list[dict[str, float]] = []
+    res = Twin("reference", "hold", seed=2).run(0.2, on_sample=got.append)
+    rows = list(Twin("reference", "hold", seed=2).samples(0.2))
+    assert len(got) == len(rows) == 200
+    assert (
+        got[10]["p_arm_cap"] == res.df["p_arm_cap"].iloc[10] == rows[10][COLUMNS.index("p_arm_cap")]
+    )
+
+
+def test_samples_continue_and_realtime_paces() -> None:
+    import time
+
+    tw = Twin("reference", "hold", seed=2)
+    a = [r[0] for r in tw.samples(0.1)]
+    b = [r[0] for r in tw.samples(0.1)]
+    assert a[0] == 0.0 and b[0] == pytest.approx(0.1) and len(a) == len(b) == 100
+    t0 = time.perf_counter()
+    Twin("reference", "hold", seed=2).run(0.3, realtime=True)
+    assert time.perf_counter() - t0 >= 0.28  # paced at wall clock (10 ms granularity)
+
+
+# --- sensors ---------------------------------------------------------------------------------
+def test_sensor_timing_noise_and_angle_convention(nominal: Machine) -> None:
+    tw = Twin("reference", "calibration", seed=1)
+    df = tw.run(3.0).df
+    s = nominal.spec.sensors
+    # camera: a new arm_angle every 1/30 s, 60 ms late, reading = sign*phi + zero
+    changes = np.flatnonzero(np.diff(df["arm_angle"].to_numpy()) != 0)
+    gaps = np.diff(changes)
+    assert set(np.unique(gaps)) <= {33, 34}
+    phi = df["true_theta3"] + tw.beta_true
+    lag = round(s.arm_angle.latency * 1000)
+    k = changes[20] + 1  # first sample that shows a new frame
+    expect = s.arm_angle.sign * phi.iloc[k - lag] + s.arm_angle.zero_offset
+    assert df["arm_angle"].iloc[k] == pytest.approx(expect, abs=5 * s.arm_angle.noise)
+    # pressures: quantized to the resolution
+    q = df["p_arm_cap"].to_numpy() / s.pressure.resolution
+    assert np.allclose(q, np.round(q), atol=1e-6)
+    # IMU at 100 Hz
+    ch = np.flatnonzero(np.diff(df["acc_z"].to_numpy()) != 0)
+    assert set(np.unique(np.diff(ch))) == {10}
+    assert df["acc_z"].mean() == pytest.approx(G, abs=0.05)  # specific force at rest-ish
+
+
+def test_ideal_sensors_are_the_truth() -> None:
+    tw = Twin("reference", "work-cycle", ideal=True)
+    df = tw.run(3.0).df
+    assert np.allclose(df["pitch"], df["true_pitch"], atol=1e-12)
+    assert np.allclose(df["arm_angle"], df["true_theta3"] + tw.beta_true, atol=1e-12)
+
+
+def test_imu_pitch_on_a_slope_is_iso_signed() -> None:
+    df = Twin("reference", "hold", seed=1, overrides={"slope_pitch": 0.1}).run(0.5).df
+    # facing downhill on 0.1 rad: ISO pitch (nose-down positive) ~ +0.1, plus the tyres' own
+    assert df["true_pitch"].iloc[-1] == pytest.approx(0.1, abs=0.01)
+    assert df["pitch"].mean() == pytest.approx(0.1, abs=0.01)
+
+
+# --- hydraulics --------------------------------------------------------------------------------
+def test_line_loss_raises_inflow_reading_lowers_outflow_zero_at_rest(nominal: Machine) -> None:
+    h = CylinderHydraulics(nominal.arm_cylinder, nominal.spec.hydraulics)
+    h.set_holding(50_000.0)
+    assert h.port_pressures() == (h.p_cap, h.p_rod)  # at rest
+    for _ in range(300):  # full lever, extending at the speed the flow allows
+        h.step(1e-3, 1.0, 1.4, 2e-3 / h.a_cap * 0.95)
+    pc, pr = h.port_pressures()
+    assert pc > h.p_cap and pr < h.p_rod
+    assert 1e5 < pc - h.p_cap < 10e5  # several bar at (nearly) full flow
+
+
+def test_load_holding_keeps_pressure_with_lever_neutral() -> None:
+    df = Twin("reference", "hold", seed=1, overrides={"payload": 1000.0}).run(2.0).df
+    assert df["true_theta3"].iloc[-1] == pytest.approx(df["true_theta3"].iloc[0], abs=1e-4)
+
+
+# --- scenarios ------------------------------------------------------------------------------------
+def test_payload_fill_and_dump_and_tip_test_liftoff() -> None:
+    df = Twin("reference", "work-cycle", seed=1).run().df
+    m = df["true_payload_mass"].to_numpy()
+    assert m[0] == 0 and m.max() == 800.0 and m[-1] == 0
+    tip = Twin("reference", "tip-test", seed=1, overrides={"growth": 600.0})
+    res = tip.run()
+    md = res.metadata
+    assert md["rear_liftoff_time"] is not None
+    last = res.df.iloc[-1]
+    assert last["true_fz_rl"] < 1.0 and last["true_fz_rr"] < 1.0
+    assert 1500.0 < md["payload_final_kg"] < 6000.0
+
+
+def test_calibration_scenario_excites_all_six_parameters(nominal: Machine) -> None:
+    from scipy.signal import savgol_filter
+
+    from loadtwin.dynamics import loader_regressor, physical_parameters
+    from loadtwin.hydraulics import torques_from_pressures
+    from loadtwin.kinematics import model_angles
+
+    df = Twin("reference", "calibration", ideal=True).run(25.0).df
+    q = model_angles(nominal, df["pitch"], df["arm_angle"], df["implement_angle"])
+    f = {"window_length": 31, "polyorder": 5, "axis": 0}
+    qs = savgol_filter(q, **f)
+    qd = savgol_filter(q, deriv=1, delta=1e-3, **f)
+    qdd = savgol_filter(q, deriv=2, delta=1e-3, **f)
+    t3, t4 = torques_from_pressures(
+        nominal, qs, df["p_arm_cap"], df["p_arm_rod"], df["p_imp_cap"], df["p_imp_rod"]
+    )
+    A = loader_regressor(qs, qd, qdd, nominal.a2, nominal.a3, G)[1000:-100].reshape(-1, 6)
+    b = np.stack([t4, t3 - t4], -1)[1000:-100].reshape(-1)
+    # well conditioned once each column is scaled: every parameter is excited (< 10; ~1.5)
+    assert np.linalg.cond(A / np.linalg.norm(A, axis=0)) < 10.0
+    pi, *_ = np.linalg.lstsq(A, b, rcond=None)
+    p0 = physical_parameters(nominal)
+    # the gravity parameters and the arm's inertia come out within 2 % (what remains is the
+    # undamped hydraulic ringing of ideal mode, faster than the 31 ms differentiator); π_d1
+    # (implement inertia about its pivot) only within ~10 %: it carries the least torque
+    rel = np.abs(pi - p0) / np.abs(p0)
+    assert np.all(rel[1:] < 0.02) and rel[0] < 0.15
+
+
+def test_builtin_scenarios_validate() -> None:
+    for name in BUILTIN:
+        sc = load_scenario(name)
+        assert sc.duration > 0
+    assert load_scenario("tuerlinckx2025").payload == 475.0
+
+
+def test_bad_scenario_names_field_and_line(tmp_path: Path) -> None:
+    text = 'name = "x"\n\n[[phases]]\nduration = 2.0\narm_sped = 0.1\n'
+    with pytest.raises(ScenarioFileError) as ei:
+        parse_scenario(text, source="x.toml")
+    assert ei.value.field == "phases[0].arm_sped" and ei.value.line == 5
+    with pytest.raises(ScenarioFileError) as ei:
+        parse_scenario('name = "x"\n[[phases]]\nduration = -1.0\n', source="y.toml")
+    assert ei.value.field == "phases[0].duration" and ei.value.line == 3
+    with pytest.raises(ScenarioFileError) as ei:
+        parse_scenario('name = "x"\n[[phases]]\nduration = 1.0\narm = "$nope"\n', source="z.toml")
+    assert ei.value.field == "phases[0].arm" and ei.value.line == 4
+    with pytest.raises(ScenarioFileError) as ei:
+        parse_scenario('name = "x"\n[[phases]]\nduration = 1.0\narm = 0.1\narm_lever = 0.5\n')
+    assert ei.value.field == "phases[0].arm_lever"
+    with pytest.raises(ScenarioFileError) as ei:
+        load_scenario(tmp_path / "missing.toml")
+    p = tmp_path / "bad.toml"
+    p.write_text('name = "b"\nslope_pitch = 2.0\n[[phases]]\nduration = 1.0\n')
+    with pytest.raises(ScenarioFileError) as ei:
+        Twin("reference", p)
+    assert ei.value.field == "slope_pitch" and ei.value.line == 2 and str(p) in str(ei.value)
+
+
+def test_bad_machine_file_names_field(tmp_path: Path) -> None:
+    from loadtwin.machine import reference_text
+
+    p = tmp_path / "m.toml"
+    p.write_text(reference_text().replace("bulk_modulus = 1.0e9", "bulk_modulus = -1.0e9"))
+    with pytest.raises(MachineFileError) as ei:
+        Twin(p, "hold")
+    assert ei.value.field == "hydraulics.bulk_modulus" and ei.value.line is not None
+
+
+# --- CLI and speed ----------------------------------------------------------------------------------
+def test_cli_simulate(tmp_path: Path) -> None:
+    from loadtwin.commands import simulate as cmd
+
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers(dest="command")
+    cmd.register(sub)
+    out = tmp_path / "cli.csv"
+    args = parser.parse_args(
+        [
+            "simulate",
+            "work-cycle",
+            "--payload",
+            "300",
+            "--seed",
+            "3",
+            "--duration",
+            "0.5",
+            "--csv",
+            "--quiet",
+            "--set",
+            "lift_speed=0.2",
+            "--out",
+            str(out),
+        ]
+    )
+    assert args.run(args) == 0
+    log = read_log(out)
+    assert (
+        log.metadata["seed"] == 3
+        and log.metadata["scenario_content"]["params"]["lift_speed"] == 0.2
+    )
+    args = parser.parse_args(
+        [
+            "simulate",
+            "hold",
+            "--ideal",
+            "--duration",
+            "0.2",
+            "--quiet",
+            "--out",
+            str(tmp_path / "i.parquet"),
+        ]
+    )
+    assert args.run(args) == 0
+    assert read_log(tmp_path / "i.parquet").metadata["ideal"] is True
+
+
+def test_measure_rtf_is_positive() -> None:
+    rtf = measure_rtf(0.5)
+    assert math.isfinite(rtf) and rtf > 1.0
