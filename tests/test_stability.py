@@ -415,7 +415,8 @@ def test_allowable_vectorized_equals_scalar_calls() -> None:
 
 
 def test_status_rises_immediately_and_falls_after_band_and_hold() -> None:
-    mon = StatusMonitor(StatusThresholds(hold_time=0.5))
+    mon = StatusMonitor(StatusThresholds(margin_warning=0.30, margin_danger=0.10,
+                                         margin_band=0.05, hold_time=0.5))
     assert mon.status is Status.UNKNOWN
     assert mon.update(1.0, 0.1, t=0.0) is Status.OK
     assert mon.update(0.29, 0.1, t=0.01) is Status.WARNING  # immediately
@@ -456,7 +457,10 @@ def test_status_fault_is_no_shortcut_from_danger() -> None:
 
 
 def test_status_first_sample_is_conservative_and_criteria_can_be_disabled() -> None:
-    assert StatusMonitor().update(0.32, 0.1, t=0.0) is Status.WARNING  # within the band
+    th = StatusThresholds()
+    assert th.margin_warning is not None
+    inside_band = th.margin_warning + th.margin_band / 2
+    assert StatusMonitor().update(inside_band, 0.1, t=0.0) is Status.WARNING  # within the band
     margin_only = StatusThresholds(ratio_warning=None, ratio_danger=None)
     assert StatusMonitor(margin_only).update(1.0, None, t=0.0) is Status.OK
     ratio_only = StatusThresholds(margin_warning=None, margin_danger=None)
@@ -470,7 +474,9 @@ def test_status_first_sample_is_conservative_and_criteria_can_be_disabled() -> N
 def test_status_sequence_matches_and_validates() -> None:
     t = np.arange(6) * 0.1
     m = np.array([1.0, 0.2, np.nan, 0.5, 0.5, 0.05])
-    out = status_sequence(t, m, np.full(6, 0.2), [True, True, True, False, True, True])
+    th = StatusThresholds(margin_warning=0.30, margin_danger=0.10, margin_band=0.05)
+    out = status_sequence(t, m, np.full(6, 0.2), [True, True, True, False, True, True],
+                          thresholds=th)
     assert [s.value for s in out] == ["ok", "warning", "unknown", "unknown", "warning", "danger"]
     with pytest.raises(ValueError, match="margin"):
         status_sequence(t, m[:3])

@@ -257,16 +257,20 @@ def level_changes(statuses: list[Status]) -> int:
 
 @SETTINGS
 @given(
-    st.sampled_from([(0.30, 1.0, Status.OK), (0.10, 0.2, Status.WARNING)]),
+    st.sampled_from(["warning", "danger"]),
     st.lists(st.floats(-1.0, 1.0), min_size=50, max_size=400),
     st.floats(0.0, 0.99),
 )
 def test_status_never_flickers_on_noise_at_a_threshold(
-    case: tuple[float, float, Status], noise: list[float], amp_frac: float
+    which: str, noise: list[float], amp_frac: float
 ) -> None:
     """Noise below half the band around a threshold, sampled at 1 kHz: at most one change."""
-    threshold, start, first = case
     th = StatusThresholds(ratio_warning=None, ratio_danger=None)
+    assert th.margin_warning is not None and th.margin_danger is not None
+    if which == "warning":  # start well clear (ok), then hover at the warning threshold
+        threshold, start, first = th.margin_warning, 1.0, Status.OK
+    else:  # start between the thresholds (warning), then hover at the danger threshold
+        threshold, start, first = th.margin_danger, (th.margin_warning + th.margin_danger) / 2, Status.WARNING
     amp = amp_frac * th.margin_band / 2.0
     margins = [start] * 5 + [threshold + amp * x for x in noise]
     out = status_sequence(np.arange(len(margins)) * 1e-3, margins, None, thresholds=th)

@@ -59,10 +59,11 @@ def test_nose_down_slope_and_roll_reduce_tipping_mass(machine):
 def test_axle_on_stop_gives_quadrilateral(machine):
     vs = VehicleStability(machine)
     stop = machine.spec.front_axle.roll_stop
+    # chassis rolled left side up relative to the axle: it leans on the right stop
     a = vs.evaluate(0.0, 0.2, 0.2 - stop - 0.01, 0.0, 0.0, 0.0)
-    assert a.axle_on_stop == "left" and a.polygon.edge_names == ("front", "left", "rear", "right")
+    assert a.axle_on_stop == "right" and a.polygon.edge_names == ("front", "left", "rear", "right")
     b = vs.evaluate(0.0, -0.2, -0.2 + stop + 0.01, 0.0, 0.0, 0.0)
-    assert b.axle_on_stop == "right"
+    assert b.axle_on_stop == "left"
 
 
 @pytest.mark.parametrize("rule", [None, RatedCapacityRule(0.5), RearAxleShareRule(0.2)])

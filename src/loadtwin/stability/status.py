@@ -4,7 +4,10 @@ The paper's display turns the COG red "when the COG approaches the boundary" (Tu
 al. 2025, section 4.3) without numbers; the thresholds below are this project's engineering
 defaults, not taken from a standard:
 
-* margin (minimum static margin [m]): ``warning`` below 0.30 m, ``danger`` below 0.10 m;
+* margin (minimum static margin [m]): ``warning`` below 0.15 m, ``danger`` below 0.05 m
+  (band 0.03 m). With a floating front axle the stability triangle leaves only about 0.32 m
+  of lateral margin to the empty reference machine's COG, so larger margins would warn during
+  ordinary work; the forward tip is caught earlier by the load ratio;
 * load ratio (conservative payload / capacity of the chosen allowable-weight rule [-]):
   ``warning`` above 0.70, ``danger`` above 0.90.
 
@@ -66,11 +69,14 @@ class StatusThresholds:
         hold_time: Time [s] the quantities must stay clear before a better level, >= 0.
     """
 
-    margin_warning: float | None = 0.30
-    margin_danger: float | None = 0.10
+    # With a floating front axle the stability triangle leaves only ~0.32 m of lateral margin
+    # to the empty reference machine's COG on level ground, so 0.30 m would warn during
+    # ordinary work; the forward tip is caught earlier by the load ratio.
+    margin_warning: float | None = 0.15
+    margin_danger: float | None = 0.05
     ratio_warning: float | None = 0.70
     ratio_danger: float | None = 0.90
-    margin_band: float = 0.05
+    margin_band: float = 0.03
     ratio_band: float = 0.05
     hold_time: float = 1.0
 

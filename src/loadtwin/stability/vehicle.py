@@ -111,12 +111,17 @@ class VehicleStability:
         return pts @ R.T, R @ self._pivot_c
 
     def axle_stop(self, roll: float, axle_roll: float) -> AxleStop:
-        """Which stop the front axle rests on (chassis rolled right of the axle: 'right')."""
+        """Which stop the front axle rests on.
+
+        ``roll − axle_roll`` is the chassis roll relative to the axle (ISO 8855: positive left
+        side up). Beyond ``+roll_stop`` the chassis leans right on the axle, so the front-right
+        wheel carries it in roll: ``'right'``; beyond ``−roll_stop``: ``'left'``.
+        """
         rel = roll - axle_roll
         if rel >= self._stop:
-            return "left"
-        if rel <= -self._stop:
             return "right"
+        if rel <= -self._stop:
+            return "left"
         return None
 
     def polygon(self, roll: float, pitch: float, axle_roll: float) -> SupportPolygon:

@@ -1,0 +1,308 @@
+"""From the service's numbers to what the display draws: `DisplayFrame` and `DisplayGeometry`.
+
+The display itself does no kinematics; this adapter does it with the project's own functions
+(`loadtwin.kinematics`, `loadtwin.dynamics.attitude_matrix`) in the frame the pipeline uses
+(`loadtwin.realtime.pipeline`): chassis origin at the world origin, yaw 0, attitude
+``R = Ry(pitch)·Rx(roll)`` (ISO 8855), the front axle rolled by ``axle_roll − roll`` about its
+pivot.
+
+* :func:`geometry_from_machine`: static sizes of the drawn machine from the machine file.
+* :func:`frame_from`: one frame from a sample (sensor readings) and a pipeline result.
+* :func:`frame_from_update`: the same from a service update, with the status and the sensor
+  faults of the published result packet (watchdog faults included).
+* :class:`DisplayBridge`: the ``on_result`` callback of ``UdpServer`` that feeds an
+  `OperatorDisplay`: cheap in the server thread (a frame is built only at most ``rate_hz``
+  times a second, and at once when the status or the faults change).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+
+from loadtwin.dynamics import attitude_matrix
+from loadtwin.kinematics import arm_phi_from_reading, theta4_from_reading
+from loadtwin.machine import Machine
+
+from .frame import DisplayFrame, DisplayGeometry, FloatArray
+
+if TYPE_CHECKING:
+    from loadtwin.realtime.service import PipelineResult, ServiceUpdate
+
+__all__ = ["DisplayBridge", "frame_from", "frame_from_update", "geometry_from_machine"]
+
+log = logging.getLogger(__name__)
+
+_WHEELS = ("fl", "fr", "rl", "rr")
+_NAN3 = np.full(3, np.nan)
+
+
+def _roty(angle: float) -> FloatArray:
+    """Rotation that takes +x toward +z by `angle` (a positive loader-plane angle)."""
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
+
+
+def _rx(angle: float) -> FloatArray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def geometry_from_machine(machine: Machine) -> DisplayGeometry:
+    """Sizes of the drawn machine from its file (boxes around the real wheel positions).
+
+    The body spans from behind the rear axle to in front of the front axle, the cab sits over
+    the rear axle, the bucket's size follows the implement's width and payload point.
+    """
+    s = machine.spec
+    w = s.wheels
+    x_front = 0.5 * (w.fl.center[0] + w.fr.center[0])
+    x_rear = 0.5 * (w.rl.center[0] + w.rr.center[0])
+    r_front = 0.5 * (w.fl.radius + w.fr.radius)
+    r_rear = 0.5 * (w.rl.radius + w.rr.radius)
+    track = min(w.fl.center[1] - w.fr.center[1], w.rl.center[1] - w.rr.center[1])
+    body_lo = x_rear - 0.6 * r_rear
+    body_hi = x_front + 1.1 * r_front
+    body_z = s.chassis.cog[2]
+    body_h = max(0.5, 1.4 * (body_z - 0.6 * r_front))
+    arm_x, arm_z = s.loader.arm_pivot
+    cab_z0 = r_rear + 0.5 * body_h
+    cab_h = max(1.0, arm_z + 0.6 - cab_z0)
+    imp = s.loader.implement
+    ppx, ppz = imp.payload_point
+    depth = max(0.4, 2.0 * ppx + 0.1)
+    height = max(0.3, 2.0 * ppz + 0.15)
+    mid_x = 0.5 * (body_lo + body_hi)
+    return DisplayGeometry(
+        chassis_size=(body_hi - body_lo, max(0.5, 0.45 * track), body_h),
+        chassis_center=(mid_x, 0.0, body_z),
+        cab_size=(1.4 * r_rear, max(0.8, 0.7 * track), cab_h),
+        cab_center=(x_rear + 0.1, 0.0, cab_z0 + 0.5 * cab_h),
+        wheel_widths=(w.fl.width, w.fr.width, w.rl.width, w.rr.width),
+        arm_width=0.12,
+        arm_thickness=0.18,
+        arm_spacing=min(track * 0.7, max(0.0, imp.width - 0.4)),
+        implement_depth=depth,
+        implement_width=imp.width,
+        implement_height=height,
+        implement_heel=(-0.05, 0.0, -0.05),
+        cog_radius=0.14,
+        view_center=(0.5 * (x_rear + x_front + machine.a3), 0.0, 0.5 * arm_z + 0.3),
+        view_distance=max(9.0, 1.9 * (x_front - x_rear + arm_x + machine.a3)),
+    )
+
+
+def _f(x: Any) -> float:
+    return math.nan if x is None else float(x)
+
+
+def frame_from(
+    machine: Machine,
+    sample: Mapping[str, float] | None,
+    result: PipelineResult,
+    *,
+    status: str | None = None,
+    sensor_fault: bool = False,
+    fault_text: str = "",
+    t: float | None = None,
+) -> DisplayFrame:
+    """One display frame.
+
+    Args:
+        machine: The machine.
+        sample: Sensor readings (``roll``, ``pitch``, ``axle_roll``, ``arm_angle``,
+            ``implement_angle`` [rad], ``t`` [s]); None: the angles the result carries.
+        result: The pipeline's output for that sample.
+        status: Status to show (default the result's); ``loadtwin serve`` passes the published
+            one, which is ``unknown`` on a sensor fault.
+        sensor_fault, fault_text: The fault banner.
+        t: Time to show [s] (default the sample's ``t``, else 0).
+    """
+
+    def get(name: str) -> float:
+        if sample is not None and name in sample:
+            return float(sample[name])
+        return _f(getattr(result, name, None))
+
+    roll, pitch, axle_roll = get("roll"), get("pitch"), get("axle_roll")
+    arm, imp = get("arm_angle"), get("implement_angle")
+    roll = roll if math.isfinite(roll) else 0.0
+    pitch = pitch if math.isfinite(pitch) else 0.0
+    rel = axle_roll - roll if math.isfinite(axle_roll) else 0.0
+    R = attitude_matrix(roll, pitch)
+    s = machine.spec
+    phi = float(arm_phi_from_reading(machine, arm)) if math.isfinite(arm) else 0.0
+    th4 = float(theta4_from_reading(machine, imp)) if math.isfinite(imp) else 0.0
+    A = machine.arm_pivot
+    B = A + machine.a3 * np.array([math.cos(phi), math.sin(phi)])
+    arm_pivot = R @ np.array([A[0], 0.0, A[1]])
+    imp_pivot = R @ np.array([B[0], 0.0, B[1]])
+    imp_rot = R @ _roty(phi + th4)
+
+    piv = np.array(s.front_axle.pivot)
+    Rax = _rx(rel)
+    centers = np.empty((4, 3))
+    radii = np.empty(4)
+    contacts = np.empty((4, 3))
+    for k, name in enumerate(_WHEELS):
+        wh = getattr(s.wheels, name)
+        c = np.array(wh.center, dtype=float)
+        g = c - np.array([0.0, 0.0, wh.radius])
+        if k < 2:
+            c = piv + Rax @ (c - piv)
+            g = piv + Rax @ (g - piv)
+        centers[k] = R @ c
+        contacts[k] = R @ g
+        radii[k] = wh.radius
+
+    # Support polygon on the ground: the 2D vertices (gravity plane = world x, y at yaw 0)
+    # lifted onto the plane through the tyre contacts.
+    poly2 = result.support_polygon
+    if poly2 is not None and poly2.shape[0] >= 3 and bool(np.all(np.isfinite(poly2))):
+        A3 = np.column_stack([contacts[:, 0], contacts[:, 1], np.ones(4)])
+        coef = np.linalg.lstsq(A3, contacts[:, 2], rcond=None)[0]
+        z = poly2[:, 0] * coef[0] + poly2[:, 1] * coef[1] + coef[2]
+        poly = np.column_stack([poly2, z])
+    else:  # no stability numbers: no zone drawn
+        poly = np.empty((0, 3))
+
+    if t is None:
+        t = float(sample["t"]) if sample is not None and "t" in sample else 0.0
+    st = status if status is not None else result.status
+    if st not in ("ok", "warning", "danger", "unknown"):
+        st = "unknown"
+    cog = result.cog if bool(np.all(np.isfinite(result.cog))) else _NAN3
+    return DisplayFrame(
+        chassis_rotation=R,
+        chassis_position=np.zeros(3),
+        arm_pivot=arm_pivot,
+        implement_pivot=imp_pivot,
+        implement_rotation=imp_rot,
+        wheel_centers=centers,
+        wheel_radii=radii,
+        cog=cog,
+        support_polygon=poly,
+        margins=dict(result.margins),
+        min_margin=result.min_margin,
+        payload_mvrms=result.payload_mvrms,
+        payload_mass=result.payload_mass,
+        payload_sigma=result.payload_sigma,
+        allowable_kg=result.allowable_kg,
+        status=st,  # type: ignore[arg-type]
+        sensor_fault=sensor_fault,
+        fault_text=fault_text,
+        t=t,
+    )
+
+
+def fault_description(update: ServiceUpdate) -> str:
+    """Plain words for the faults of a published result ("" when none)."""
+    from loadtwin.realtime.packets import Fault
+
+    res = update.result
+    parts = []
+    if Fault.STALE in res.faults:
+        parts.append("no sensor data (stale)")
+    if Fault.FROZEN in res.faults:
+        chans = ", ".join(res.faulted_channels()) or "a channel"
+        parts.append(f"frozen: {chans}")
+    if Fault.PIPELINE_ERROR in res.faults:
+        parts.append("processing error")
+    return "; ".join(parts)
+
+
+def frame_from_update(machine: Machine, update: ServiceUpdate) -> DisplayFrame | None:
+    """The frame for a service update (None when there are no pipeline numbers to show).
+
+    The status is the published one; stale, frozen and pipeline-error faults show the banner
+    (an estimate that is not yet valid is shown as status ``unknown``, not as a sensor fault).
+    """
+    from loadtwin.realtime.packets import Fault
+
+    if update.pipeline is None:
+        return None
+    res = update.result
+    text = fault_description(update)
+    sample = update.sensor.as_dict() if update.sensor is not None else None
+    return frame_from(
+        machine,
+        sample,
+        update.pipeline,
+        status=res.status.name.lower(),
+        sensor_fault=bool(res.faults & (Fault.STALE | Fault.FROZEN | Fault.PIPELINE_ERROR)),
+        fault_text=text,
+        t=res.t,
+    )
+
+
+class _Display(Protocol):
+    def update(self, frame: DisplayFrame) -> None: ...
+
+
+class DisplayBridge:
+    """``on_result`` callback feeding a display from the service, cheap in the server thread.
+
+    A frame is built (about 0.1 ms) only when ``1/rate_hz`` has passed since the last one, or
+    at once (but at most every 5 ms) when the published status or fault bits change, or for a
+    watchdog-tick result; every other call is a few attribute reads. The display then applies
+    its own throttle.
+
+    Args:
+        machine: The machine.
+        display: Anything with ``update(frame)`` (an `OperatorDisplay`).
+        rate_hz: Most frames built per second (default 60, twice the display's push rate).
+        clock: Monotonic clock [s].
+
+    Attributes:
+        frames: Frames built and offered to the display.
+        calls: Updates seen.
+        errors: Frames that could not be built (logged once).
+    """
+
+    def __init__(
+        self,
+        machine: Machine,
+        display: _Display,
+        rate_hz: float = 60.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.machine = machine
+        self.display = display
+        self.period = 0.0 if math.isinf(rate_hz) else 1.0 / rate_hz
+        self.clock = clock
+        self.frames = 0
+        self.calls = 0
+        self.errors = 0
+        self._next = -math.inf
+        self._last = -math.inf
+        self.min_gap = min(self.period, 0.005)
+        self._key: tuple[int, int] | None = None
+
+    def __call__(self, update: ServiceUpdate) -> None:
+        self.calls += 1
+        res = update.result
+        key = (int(res.status), int(res.faults))
+        now = self.clock()
+        if now < self._next:
+            urgent = key != self._key or res.is_tick
+            # a change goes out at once, but a flickering status cannot make it build every packet
+            if not urgent or now - self._last < self.min_gap:
+                return
+        self._next = now + self.period
+        self._last = now
+        self._key = key
+        try:
+            frame = frame_from_update(self.machine, update)
+        except Exception:  # a display problem must not stop the service
+            self.errors += 1
+            if self.errors == 1:
+                log.exception("display frame failed")
+            return
+        if frame is not None:
+            self.display.update(frame)
+            self.frames += 1

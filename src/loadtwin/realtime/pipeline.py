@@ -1,0 +1,328 @@
+"""The real pipeline behind the service: payload estimate + tip-over stability, per sample.
+
+:class:`AssessmentPipeline` implements :class:`~loadtwin.realtime.service.Pipeline`. For each
+sample ``{'t': [s], channel: value [SI], ...}``:
+
+1. ``estimator.update(sample)`` gives ``payload_mass``, ``payload_mass_mvrms``,
+   ``payload_sigma`` and ``valid`` (the estimators' streaming contract, ``loadtwin.estimation``).
+2. The **payload used** for stability is the estimator's moving-window figure
+   (``payload="mvrms"``, the operator's number; ``"instant"`` takes ``payload_mass``) with its
+   sigma, when the estimate is valid and finite. While the estimator is not valid, the last
+   valid payload is held for ``hold_s`` seconds of sample time; without any, the COG, margins
+   and allowable weight are NaN and the status is ``unknown``.
+3. COG, support polygon, margins and allowable weight come from
+   :class:`loadtwin.stability.FastVehicleStability` (the stability package's machine-level
+   helper; plain floats per sample, the support polygon cached per attitude): the payload at
+   the implement's ``payload_point``, the attitude ``R = Ry(pitch)·Rx(roll)`` (yaw 0, chassis
+   origin at the world origin), the front contacts rolled with the axle by
+   ``axle_roll − roll`` about its pivot, the allowable weight under ``rule`` from the
+   conservative end of the payload ``m + k_sigma·sigma``.
+4. **Status**: :class:`loadtwin.stability.StatusMonitor` (hysteresis) on the minimum margin
+   and the load ratio; ``unknown`` without a usable payload and on a sensor fault (a NaN or
+   infinite attitude or angle channel). A timestamp going backwards (a replay restarted)
+   resets the monitor (and the estimator, if it has ``reset()``).
+
+:func:`reference_evaluation` computes the same numbers by calling the pieces directly
+(``vehicle_com``, ``attitude_matrix``, ``support_polygon``, ``assess``, ``allowable_weight``);
+``tests/test_pipeline.py`` checks that the pipeline agrees with it and prints the per-sample
+cost.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any, Literal, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from loadtwin.dynamics import attitude_matrix, vehicle_com
+from loadtwin.kinematics import (
+    arm_phi_from_reading,
+    loader_points,
+    theta4_from_reading,
+    to_chassis_3d,
+)
+from loadtwin.machine import Machine
+from loadtwin.realtime.service import PipelineResult
+from loadtwin.stability import (
+    AxleStop,
+    FastVehicleStability,
+    RatedCapacityRule,
+    RearAxleShareRule,
+    Rule,
+    StatusMonitor,
+    StatusThresholds,
+    TippingRule,
+    allowable_weight,
+    assess,
+    support_polygon,
+)
+
+__all__ = [
+    "RULE_NAMES",
+    "AssessmentPipeline",
+    "Estimator",
+    "make_rule",
+    "reference_evaluation",
+]
+
+F64 = NDArray[np.float64]
+
+RULE_NAMES: tuple[str, ...] = ("tipping", "rated-capacity", "rear-axle-share")
+"""Names accepted by :func:`make_rule` (and ``loadtwin serve --rule``)."""
+
+_NAN = math.nan
+_INF = math.inf
+_WHEELS = ("fl", "fr", "rl", "rr")
+
+
+class Estimator(Protocol):
+    """The streaming payload estimator contract (``loadtwin.estimation``)."""
+
+    def update(self, sample: Mapping[str, float]) -> Mapping[str, Any]:
+        """One sample in; a row with ``payload_mass``, ``payload_mass_mvrms``,
+        ``payload_sigma`` [kg] and ``valid`` out."""
+        ...
+
+
+def make_rule(rule: str | Rule, machine: Machine | None = None) -> Rule:
+    """An allowable-weight rule from its name (or a rule, returned as is).
+
+    ``tipping``: the static tipping payload. ``rated-capacity``: the ISO 14397-1 factor of the
+    machine's implement kind (bucket 0.5, pallet forks 0.8). ``rear-axle-share``: rear axle
+    keeps >= 20 % of the machine mass (preset ``minimum-20``).
+
+    Raises:
+        ValueError: Unknown name.
+    """
+    if isinstance(rule, TippingRule | RatedCapacityRule | RearAxleShareRule):
+        return rule
+    if rule == "tipping":
+        return TippingRule()
+    if rule == "rated-capacity":
+        kind = machine.spec.loader.implement.kind if machine is not None else "bucket"
+        return RatedCapacityRule.preset(kind)
+    if rule == "rear-axle-share":
+        return RearAxleShareRule.preset("minimum-20")
+    raise ValueError(f"unknown rule {rule!r}; known: {', '.join(RULE_NAMES)}")
+
+
+def axle_stop(machine: Machine, roll: float, axle_roll: float) -> AxleStop:
+    """Which stop the front axle rests on (``docs/conventions.md``, ``support_polygon``).
+
+    The chassis rolled left-side-down relative to the axle (``roll − axle_roll <= −stop``)
+    rests on the stop that the front-left wheel carries: ``"left"``; the mirror case
+    ``"right"``.
+    """
+    rel = roll - axle_roll
+    lim = machine.spec.front_axle.roll_stop
+    if rel <= -lim:
+        return "left"
+    if rel >= lim:
+        return "right"
+    return None
+
+
+def contacts_chassis(machine: Machine, axle_rel: float) -> tuple[F64, F64]:
+    """Tyre contacts fl, fr, rl, rr (4, 3) and the front-axle pivot (3,), chassis frame [m].
+
+    A contact is below its wheel centre by the static loaded radius (drawing pose); the front
+    ones are rolled with the axle by ``axle_rel`` [rad] (axle relative to the chassis) about
+    the pivot's x axis.
+    """
+    w = machine.spec.wheels
+    piv = np.array(machine.spec.front_axle.pivot, dtype=float)
+    c, s = math.cos(axle_rel), math.sin(axle_rel)
+    out = np.empty((4, 3))
+    for k, name in enumerate(_WHEELS):
+        wh = getattr(w, name)
+        p = np.array((wh.center[0], wh.center[1], wh.center[2] - wh.radius))
+        if k < 2:
+            d = p - piv
+            p = piv + np.array((d[0], c * d[1] - s * d[2], s * d[1] + c * d[2]))
+        out[k] = p
+    return out, piv
+
+
+def reference_evaluation(
+    machine: Machine,
+    sample: Mapping[str, float],
+    payload_mass: float,
+    payload_sigma: float,
+    *,
+    rule: Rule = TippingRule(),  # noqa: B008 - frozen dataclass
+    k_sigma: float = 2.0,
+) -> dict[str, Any]:
+    """The stability numbers of one sample, by calling the library pieces one by one.
+
+    Slow (vectorized NumPy on single samples, full validation): the executable definition of
+    what the pipeline computes, for tests. Returns ``cog`` (3,) [m] world, ``polygon`` (K, 2)
+    [m], ``edge_names``, ``margins`` (K,) [m], ``min_margin`` [m], ``critical_edge``,
+    ``allowable_kg``, ``tipping_mass`` [kg], ``load_ratio`` [-], ``axle_on_stop``.
+    """
+    roll, pitch = float(sample["roll"]), float(sample["pitch"])
+    axle_roll = float(sample["axle_roll"])
+    rel = axle_roll - roll
+    phi = float(arm_phi_from_reading(machine, sample["arm_angle"]))
+    th4 = float(theta4_from_reading(machine, sample["implement_angle"]))
+    vc = vehicle_com(machine, phi, th4, payload_mass, None, rel)
+    R = attitude_matrix(roll, pitch)
+    pp = R @ to_chassis_3d(loader_points(machine, phi, th4)["payload"])
+    cc, piv = contacts_chassis(machine, rel)
+    stop = axle_stop(machine, roll, axle_roll)
+    poly = support_polygon(cc @ R.T, R @ piv, stop)
+    cog = R @ vc.com
+    a = assess(poly, cog)
+    aw = allowable_weight(
+        poly, R @ vc.com_no_payload, vc.mass_no_payload, pp, payload_mass, payload_sigma,
+        k_sigma=k_sigma, rule=rule,
+    )  # fmt: skip
+    return {
+        "cog": cog,
+        "polygon": np.array(poly.vertices_2d),
+        "edge_names": poly.edge_names,
+        "margins": np.array(a.margins),
+        "min_margin": float(a.min_margin),
+        "critical_edge": str(a.critical_edge),
+        "allowable_kg": float(aw.allowable),
+        "tipping_mass": float(aw.tipping_mass),
+        "load_ratio": float(aw.load_ratio),
+        "axle_on_stop": stop,
+    }
+
+
+class AssessmentPipeline:
+    """Payload estimator + stability assessment per sample (implements ``Pipeline``).
+
+    Args:
+        machine: The machine (nominal: what the operator's machine file says).
+        estimator: Streaming payload estimator: ``update(sample)`` returns a row with
+            ``payload_mass``, ``payload_mass_mvrms``, ``payload_sigma`` [kg] and ``valid``.
+        rule: Allowable-weight rule: a name of :data:`RULE_NAMES` or a rule object.
+        thresholds: Status thresholds and hysteresis (default ``StatusThresholds()``).
+        k_sigma: Coverage factor of the conservative payload ``m + k·σ`` (default 2).
+        payload: Which estimate drives the stability numbers: ``"mvrms"`` (default) or
+            ``"instant"``.
+        hold_s: How long the last valid payload is used while the estimator reports not
+            valid [s of sample time]; 0 disables.
+
+    Attributes:
+        samples: Samples processed.
+        stability: The :class:`~loadtwin.stability.FastVehicleStability` in use.
+        monitor: The :class:`~loadtwin.stability.StatusMonitor`.
+    """
+
+    def __init__(
+        self,
+        machine: Machine,
+        estimator: Estimator,
+        rule: str | Rule = "tipping",
+        thresholds: StatusThresholds | None = None,
+        *,
+        k_sigma: float = 2.0,
+        payload: Literal["mvrms", "instant"] = "mvrms",
+        hold_s: float = 1.0,
+    ) -> None:
+        if payload not in ("mvrms", "instant"):
+            raise ValueError(f"payload must be 'mvrms' or 'instant', got {payload!r}")
+        if not hold_s >= 0.0:
+            raise ValueError(f"hold_s must be >= 0, got {hold_s}")
+        if not (math.isfinite(k_sigma) and k_sigma >= 0.0):
+            raise ValueError(f"k_sigma must be finite and >= 0, got {k_sigma}")
+        self.machine = machine
+        self.estimator = estimator
+        self.rule = make_rule(rule, machine)
+        self.k_sigma = float(k_sigma)
+        self.stability = FastVehicleStability(machine, rule=self.rule, k_sigma=self.k_sigma)
+        self.thresholds = thresholds if thresholds is not None else StatusThresholds()
+        self.monitor = StatusMonitor(self.thresholds)
+        self.use_mvrms = payload == "mvrms"
+        self.hold_s = float(hold_s)
+        self.samples = 0
+        self._t_last = -_INF
+        self._held: tuple[float, float, float] | None = None  # (t, mass, sigma)
+        self._polygon: Any = None
+        self._polygon_2d: F64 | None = None
+
+    def reset(self) -> None:
+        """Forget the status history and the held payload (and reset the estimator if it can)."""
+        self.monitor.reset()
+        self._held = None
+        self._t_last = -_INF
+        reset = getattr(self.estimator, "reset", None)
+        if callable(reset):
+            reset()
+
+    def process(self, sample: Mapping[str, float]) -> PipelineResult:
+        """One sample ``{'t': [s], channel: value [SI], ...}`` → :class:`PipelineResult`."""
+        t = float(sample["t"])
+        if t < self._t_last:  # the source restarted (e.g. a replay from the start)
+            self.reset()
+        self._t_last = t
+        self.samples += 1
+        row = self.estimator.update(sample)
+        mass = float(row["payload_mass"])
+        mvrms = float(row["payload_mass_mvrms"])
+        sigma = float(row["payload_sigma"])
+        valid = bool(row["valid"])
+        roll, pitch, axle_roll = sample["roll"], sample["pitch"], sample["axle_roll"]
+        arm, imp = sample["arm_angle"], sample["implement_angle"]
+        isfinite = math.isfinite
+        sensor_ok = (isfinite(roll) and isfinite(pitch) and isfinite(axle_roll)
+                     and isfinite(arm) and isfinite(imp))  # fmt: skip
+
+        m_use = mvrms if self.use_mvrms else mass
+        sigma_use = sigma
+        held = False
+        if valid and isfinite(m_use) and isfinite(sigma) and sigma >= 0.0:
+            self._held = (t, m_use, sigma)
+        elif self._held is not None and t - self._held[0] <= self.hold_s:
+            _, m_use, sigma_use = self._held
+            held = True
+        else:
+            m_use = _NAN
+
+        if not (sensor_ok and isfinite(m_use)):
+            # No usable payload or a sensor fault: unknown, no stability numbers.
+            status = self.monitor.update(None, None, False, t=t)
+            return PipelineResult(
+                payload_mass=mass, payload_mvrms=mvrms, payload_sigma=sigma, valid=valid,
+                min_margin=_NAN, allowable_kg=_NAN, cog=(_NAN, _NAN, _NAN),  # type: ignore[arg-type]
+                status=str(status), margins={}, arm_angle=arm, implement_angle=imp,
+                pitch=pitch, roll=roll, axle_roll=axle_roll, support_polygon=None,
+                extra={"payload_used": _NAN, "payload_held": False,
+                       "sensor_fault": not sensor_ok, "rule": self.rule.name},
+            )  # fmt: skip
+
+        ev = self.stability.evaluate_one(pitch, roll, axle_roll, arm, imp, m_use, sigma_use)
+        status = self.monitor.update(ev.min_margin, ev.load_ratio, True, t=t)
+        if ev.polygon is not self._polygon:  # cached per attitude by the stability helper
+            self._polygon = ev.polygon
+            self._polygon_2d = ev.polygon.vertices_2d
+        return PipelineResult(
+            payload_mass=mass,
+            payload_mvrms=mvrms,
+            payload_sigma=sigma,
+            valid=valid,
+            min_margin=ev.min_margin,
+            allowable_kg=ev.allowable_kg,
+            cog=ev.cog,  # type: ignore[arg-type]
+            status=str(status),
+            margins=dict(zip(ev.edge_names, ev.margins, strict=True)),
+            arm_angle=arm,
+            implement_angle=imp,
+            pitch=pitch,
+            roll=roll,
+            axle_roll=axle_roll,
+            support_polygon=self._polygon_2d,
+            extra={
+                "payload_used": m_use,
+                "payload_held": held,
+                "critical_edge": ev.critical_edge,
+                "load_ratio": ev.load_ratio,
+                "tipping_mass": ev.tipping_mass,
+                "rule": self.rule.name,
+            },
+        )

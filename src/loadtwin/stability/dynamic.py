@@ -1,0 +1,292 @@
+"""Force-Angle stability with the loader's inertial forces and the chassis acceleration.
+
+The static margins (:func:`loadtwin.stability.assess`) assume the machine at rest: the only
+force on the COG is its weight. The Force-Angle measure of Papadopoulos & Rey (1996;
+:func:`loadtwin.stability.force_angle`) takes instead the net force ``f_r`` and moment ``n_r``
+on the COG *excluding the support reactions*. Per sample of a log:
+
+* **Chassis.** The chassis IMU gives the specific force ``f = R_Cᵀ(a − g)`` [m/s²] (chassis
+  frame; ``+9.81`` up at rest). Treating every part as moving with the chassis, gravity plus the
+  inertial force of the whole machine is ``M·(g − a) = −M·R·f``: the accelerometer gives gravity
+  and the chassis acceleration at once (and, on a slope, the gravity direction independently of
+  the IMU's angle estimate).
+* **Loader.** On top of that, each loader body ``i`` (arm, implement, payload) accelerates
+  relative to the chassis by ``a_i``: from the arm chord angle ``φ`` and the implement's
+  absolute angle ``ψ = φ + θ4`` differentiated by the estimators' state filter
+  (:class:`loadtwin.estimation.signals.StateFilter`, 4th order by default: a low-pass section,
+  then a 2nd-order section with exact derivative outputs, so ``θ̈`` rolls off above the
+  cut-off instead of passing the camera's angle noise), ``a_P = a_O + ψ̈·J·(P − O) −
+  ψ̇²·(P − O)`` for a point ``P`` of a body turning about ``O`` (``J`` the +90° rotation in
+  the loader plane; ``O`` = arm pivot for the arm, implement pivot for the implement and
+  payload). Their inertial forces ``−m_i·a_i`` add to ``f_r``; their moments about the COG,
+  ``−(p_i − c) × m_i·a_i − I_i·α_i``, make ``n_r`` (the chassis part adds no moment about the
+  COG, since ``Σ m_i (p_i − c) = 0``).
+
+Left out (small, documented): the cylinders' inertia (20 kg against 1.6 t of loader), the
+Coriolis and centripetal terms of the chassis rotation and the IMU's offset from the COG (the
+chassis turns by a few mrad/s while it stands), the payload's own rotational inertia about its
+COG unless given. Angles and specific force go through the same filter, so gravity and
+inertia stay aligned; every term is delayed by the filter's ``order·ζ/ω`` (≈ 0.4 s at 1.5 Hz,
+order 4).
+
+With the machine at rest (``f = R_Cᵀ·(0, 0, g)``, no loader motion) the result is the static
+Force-Angle: ``θ_i = 0`` exactly where the static margin of edge ``i`` is 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from loadtwin.dynamics.com import attitude_matrix, vehicle_com
+from loadtwin.estimation.signals import StateFilter, ffill
+from loadtwin.kinematics.angles import arm_phi_from_reading, theta4_from_reading
+from loadtwin.kinematics.forward import loader_points
+from loadtwin.stability._common import edge_name_of
+from loadtwin.stability.force_angle import force_angle
+from loadtwin.stability.vehicle import VehicleStability
+
+F64 = NDArray[np.float64]
+
+ACC_COLUMNS = ("acc_x", "acc_y", "acc_z")
+
+
+@dataclass(frozen=True)
+class LoaderMotion:
+    """Filtered loader motion per sample (chassis frame, loader plane).
+
+    Attributes:
+        phi, phi_dot, phi_ddot: Arm chord angle [rad], rate [rad/s], acceleration [rad/s²].
+        psi, psi_dot, psi_ddot: Implement absolute angle ``φ + θ4`` likewise.
+        acc_arm, acc_implement, acc_payload: Accelerations (N, 2) (x, z) [m/s²] of the arm COG,
+            the implement COG and the payload point relative to the chassis.
+    """
+
+    phi: F64
+    phi_dot: F64
+    phi_ddot: F64
+    psi: F64
+    psi_dot: F64
+    psi_ddot: F64
+    acc_arm: F64
+    acc_implement: F64
+    acc_payload: F64
+
+
+def _states(filt: StateFilter, x: F64) -> tuple[F64, F64, F64]:
+    """(position, velocity, acceleration) of one signal through the state filter (its
+    pre-filter sections, then the state section). NaN samples hold the last finite value
+    (:func:`ffill`); before the first one, the first is used.
+    """
+    good = np.flatnonzero(np.isfinite(x))
+    if good.size == 0:
+        nan = np.full(x.shape, np.nan)
+        return nan, nan.copy(), nan.copy()
+    start = int(good[0])
+    y = ffill(x, start)
+    y[:start] = y[start]
+    pre, (p, v, a) = filt.sections()
+    for sec in pre:
+        y = sec.batch(y)
+    return p.batch(y), v.batch(y), a.batch(y)
+
+
+def _point_acc(rel: F64, w: F64, e: F64) -> F64:
+    """Acceleration [m/s²] of a point at ``rel`` (N, 2) from a pivot turning at ``w``, ``e``."""
+    perp = np.stack([-rel[:, 1], rel[:, 0]], axis=-1)
+    return e[:, None] * perp - (w * w)[:, None] * rel
+
+
+def loader_motion(
+    machine: Any,
+    arm_angle: ArrayLike,
+    implement_angle: ArrayLike,
+    dt: float,
+    payload_point: ArrayLike | None = None,
+    *,
+    cutoff_hz: float = 1.5,
+    zeta: float = 1.0,
+    order: int = 4,
+) -> LoaderMotion:
+    """Filter the loader angles and give the body accelerations relative to the chassis.
+
+    Args:
+        machine: The (nominal) machine.
+        arm_angle, implement_angle: Sensor readings (N,) [rad] (NaN held from the last value).
+        dt: Sample period [s].
+        payload_point: Payload COG in the implement frame (x, z) [m]; default the machine's.
+        cutoff_hz, zeta, order: The state filter (the estimators' defaults).
+    """
+    filt = StateFilter(cutoff_hz, zeta, dt, order)
+    phi_raw = arm_phi_from_reading(machine, np.asarray(arm_angle, float))
+    psi_raw = phi_raw + theta4_from_reading(machine, np.asarray(implement_angle, float))
+    phi, w3, e3 = _states(filt, phi_raw)
+    psi, w4, e4 = _states(filt, psi_raw)
+    pts = loader_points(machine, phi, psi - phi, payload_point)
+    A = np.asarray(machine.arm_pivot, float)
+    B = pts["implement_pivot"]
+    a_B = _point_acc(B - A, w3, e3)
+    return LoaderMotion(
+        phi=phi,
+        phi_dot=w3,
+        phi_ddot=e3,
+        psi=psi,
+        psi_dot=w4,
+        psi_ddot=e4,
+        acc_arm=_point_acc(pts["arm_cog"] - A, w3, e3),
+        acc_implement=a_B + _point_acc(pts["implement_cog"] - B, w4, e4),
+        acc_payload=a_B + _point_acc(pts["payload"] - B, w4, e4),
+    )
+
+
+def _lift(xz: F64) -> F64:
+    return np.stack([xz[..., 0], np.zeros(xz.shape[:-1]), xz[..., 1]], axis=-1)
+
+
+class DynamicStability:
+    """Force-Angle per sample with the chassis acceleration and the loader's inertial forces.
+
+    Args:
+        stability: The static assessment (machine, payload point) whose polygons and COG are
+            used.
+        cutoff_hz, zeta, order: State filter of the angle derivatives and of the IMU specific
+            force (:class:`~loadtwin.estimation.signals.StateFilter`).
+        payload_inertia: Payload principal moment about the y axis per kg [m²] (a heap in a
+            bucket ≈ 0.04); 0 treats the payload as a point mass.
+    """
+
+    def __init__(
+        self,
+        stability: VehicleStability,
+        *,
+        cutoff_hz: float = 1.5,
+        zeta: float = 1.0,
+        order: int = 4,
+        payload_inertia: float = 0.0,
+    ) -> None:
+        self.vs = stability
+        self.cutoff_hz = cutoff_hz
+        self.zeta = zeta
+        self.order = order
+        self.payload_inertia = payload_inertia
+        self.mass_no_payload = vehicle_com(stability.machine, 0.0, 0.0).mass_no_payload  # [kg]
+
+    def loads(
+        self, df: Any, payload_mass: ArrayLike, cog_chassis: F64, dt: float
+    ) -> tuple[F64, F64, F64]:
+        """Net force [N] and moment about the COG [N·m] excluding support reactions.
+
+        Args:
+            df: The log (``acc_*``, ``arm_angle``, ``implement_angle``).
+            payload_mass: (N,) [kg]. cog_chassis: (N, 3) whole-vehicle COG, chassis frame [m].
+            dt: Sample period [s].
+
+        Returns:
+            ``(force, moment, specific_force)`` in the chassis frame, each (N, 3).
+        """
+        m = self.vs.machine
+        ld = m.spec.loader
+        n = len(df)
+        pm = np.broadcast_to(np.asarray(payload_mass, float), (n,))
+        pm = np.where(np.isfinite(pm), pm, 0.0)
+        mot = loader_motion(
+            m,
+            df["arm_angle"].to_numpy(float),
+            df["implement_angle"].to_numpy(float),
+            dt,
+            self.vs.payload_point,
+            cutoff_hz=self.cutoff_hz,
+            zeta=self.zeta,
+            order=self.order,
+        )
+        filt = StateFilter(self.cutoff_hz, self.zeta, dt, self.order)
+        spec = np.stack([_states(filt, df[c].to_numpy(float))[0] for c in ACC_COLUMNS], axis=-1)
+        M = self.mass_no_payload + pm  # [kg]
+        pts = loader_points(m, mot.phi, mot.psi - mot.phi, self.vs.payload_point)
+        bodies = (
+            (np.full(n, ld.arm.mass), pts["arm_cog"], mot.acc_arm),
+            (np.full(n, ld.implement.mass), pts["implement_cog"], mot.acc_implement),
+            (pm, pts["payload"], mot.acc_payload),
+        )
+        force = -M[:, None] * spec  # gravity + chassis inertia [N]
+        moment = np.zeros((n, 3))
+        for mi, p, a in bodies:
+            f_i = -mi[:, None] * _lift(a)  # inertial force [N]
+            force = force + f_i
+            moment = moment + np.cross(_lift(p) - cog_chassis, f_i)
+        # −I·α: the loader angles turn about −y, so α = −q̈·ŷ and −I·α = +I·q̈·ŷ.
+        moment[:, 1] += ld.arm.inertia * mot.phi_ddot
+        moment[:, 1] += (ld.implement.inertia + self.payload_inertia * pm) * mot.psi_ddot
+        return force, moment, spec
+
+    def evaluate_log(
+        self, df: Any, payload_mass: ArrayLike, static: dict[str, NDArray[Any]] | None = None
+    ) -> dict[str, NDArray[Any]]:
+        """Per-sample Force-Angle over a log.
+
+        Args:
+            df: The log (pandas DataFrame with the schema's columns).
+            payload_mass: (N,) or scalar [kg] (NaN: not assessed).
+            static: The result of ``stability.evaluate_log(df, payload_mass)`` if already
+                computed (its world COG is reused).
+
+        Returns:
+            ``fa_min_theta`` [rad], ``fa_edge`` (str, its edge), ``fa_min_beta`` [N·m] (the
+            paper's β: θ weighted by the restoring moment), ``fa_theta_<edge>`` [rad] per
+            edge, ``force_x/y/z`` [N] (world), and ``fa_static_min_theta`` [rad] (gravity
+            only, for comparison).
+        """
+        n = len(df)
+        pm = np.broadcast_to(np.asarray(payload_mass, float), (n,))
+        if static is None:
+            static = self.vs.evaluate_log(df, pm)
+        t = df["t"].to_numpy(float)
+        dt = float(np.median(np.diff(t))) if n > 1 else 1e-3
+        att = df[["roll", "pitch", "axle_roll"]].to_numpy(float)
+        cog_w = np.stack([static[c] for c in ("cog_x", "cog_y", "cog_z")], axis=-1)
+        R = attitude_matrix(att[:, 0], att[:, 1])  # (N, 3, 3), NaN where the attitude is
+        cog_c = np.einsum("nji,nj->ni", R, cog_w)  # Rᵀ·c
+        force_c, moment_c, _ = self.loads(df, pm, cog_c, dt)
+        force_w = np.einsum("nij,nj->ni", R, force_c)
+        moment_w = np.einsum("nij,nj->ni", R, moment_c)
+        g = self.vs.machine.spec.model.gravity
+        out: dict[str, NDArray[Any]] = {
+            "fa_min_theta": np.full(n, np.nan),
+            "fa_min_beta": np.full(n, np.nan),
+            "fa_static_min_theta": np.full(n, np.nan),
+            "force_x": force_w[:, 0],
+            "force_y": force_w[:, 1],
+            "force_z": force_w[:, 2],
+        }
+        out["fa_edge"] = np.full(n, "", dtype=object)
+        ok = (
+            np.isfinite(cog_w).all(axis=1)
+            & np.isfinite(force_w).all(axis=1)
+            & np.isfinite(moment_w).all(axis=1)
+        )
+        idx = np.flatnonzero(ok)
+        if idx.size == 0:
+            return out
+        change = np.ones(idx.size, dtype=bool)
+        change[1:] = np.any(att[idx[1:]] != att[idx[:-1]], axis=1)
+        starts = np.flatnonzero(change)
+        ends = np.append(starts[1:], idx.size)
+        for s, e in zip(starts, ends, strict=True):
+            rows = idx[s:e]
+            r, p, ax = att[rows[0]]
+            poly = self.vs.polygon(r, p, ax)
+            fa = force_angle(poly, cog_w[rows], force_w[rows], moment_w[rows])
+            out["fa_min_theta"][rows] = fa.min_theta
+            out["fa_min_beta"][rows] = fa.min_beta
+            out["fa_edge"][rows] = edge_name_of(poly.edge_names, fa.critical_index_angle)
+            weight = ((self.mass_no_payload + pm[rows]) * g)[:, None] * poly.gravity[None, :]
+            out["fa_static_min_theta"][rows] = force_angle(poly, cog_w[rows], weight).min_theta
+            for k, name in enumerate(poly.edge_names):
+                col = f"fa_theta_{name}"
+                if col not in out:
+                    out[col] = np.full(n, np.nan)
+                out[col][rows] = fa.theta[:, k]
+        return out

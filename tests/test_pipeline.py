@@ -1,0 +1,359 @@
+"""The assessment pipeline (estimator + stability per sample) and the display adapter.
+
+The estimator here is a fake with the estimators' streaming contract, so that the numbers of
+the composition can be checked exactly against the pieces called one by one
+(`reference_evaluation`); the real estimators run in tests/test_e2e_browser.py.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import pytest
+
+from loadtwin.display import DisplayFrame, DisplayGeometry
+from loadtwin.display.adapter import (
+    DisplayBridge,
+    frame_from,
+    frame_from_update,
+    geometry_from_machine,
+)
+from loadtwin.io.schema import SENSOR_NAMES
+from loadtwin.machine import load_machine
+from loadtwin.realtime.packets import Fault, Status, encode_sensor
+from loadtwin.realtime.pipeline import (
+    RULE_NAMES,
+    AssessmentPipeline,
+    axle_stop,
+    make_rule,
+    reference_evaluation,
+)
+from loadtwin.realtime.service import Pipeline, Service
+from loadtwin.realtime.stream import SensorWatchdog
+from loadtwin.stability import StatusThresholds
+
+MACHINE = load_machine()
+
+
+class FakeEstimator:
+    """Streaming-contract fake: a fixed payload, valid from sample ``valid_from`` on."""
+
+    def __init__(self, mass: float = 500.0, sigma: float = 15.0, valid_from: int = 0) -> None:
+        self.mass, self.sigma, self.valid_from = mass, sigma, valid_from
+        self.n = 0
+        self.resets = 0
+
+    def update(self, sample: Mapping[str, float]) -> dict[str, Any]:
+        self.n += 1
+        valid = self.n > self.valid_from
+        return {
+            "t": sample["t"],
+            "payload_mass": self.mass + 3.0,
+            "payload_mass_mvrms": self.mass if valid else math.nan,
+            "payload_sigma": self.sigma,
+            "valid": valid,
+        }
+
+    def reset(self) -> None:
+        self.resets += 1
+        self.n = 0
+
+
+def sample(t: float = 0.0, **kw: float) -> dict[str, float]:
+    s = dict.fromkeys(SENSOR_NAMES, 0.0)
+    s.update(t=t, acc_z=9.81, arm_angle=0.2, implement_angle=-0.3, p_arm_cap=8e6, p_arm_rod=1e6)
+    s.update(kw)
+    return s
+
+
+def random_samples(n: int, seed: int = 3) -> list[dict[str, float]]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        roll, pitch = rng.uniform(-0.15, 0.15, 2)
+        out.append(
+            sample(
+                0.001 * i,
+                roll=roll,
+                pitch=pitch,
+                axle_roll=roll + rng.uniform(-0.2, 0.2),  # on a stop now and then
+                arm_angle=rng.uniform(-0.7, 0.7),
+                implement_angle=rng.uniform(-1.0, 0.9),
+            )
+        )
+    return out
+
+
+def test_is_a_pipeline() -> None:
+    assert isinstance(AssessmentPipeline(MACHINE, FakeEstimator()), Pipeline)
+
+
+def test_rules_by_name() -> None:
+    assert [make_rule(n, MACHINE).name for n in RULE_NAMES] == list(RULE_NAMES)
+    assert make_rule("rated-capacity", MACHINE).factor == 0.5  # type: ignore[union-attr]
+    with pytest.raises(ValueError, match="unknown rule"):
+        make_rule("nope")
+
+
+@pytest.mark.parametrize("rule", RULE_NAMES)
+def test_numbers_equal_the_pieces(rule: str) -> None:
+    """COG, polygon, margins, allowable and tipping mass equal calling the pieces directly."""
+    est = FakeEstimator(mass=700.0, sigma=20.0)
+    pipe = AssessmentPipeline(MACHINE, est, rule=rule, k_sigma=2.0)
+    stops = set()
+    for s in random_samples(150):
+        r = pipe.process(s)
+        ref = reference_evaluation(MACHINE, s, 700.0, 20.0, rule=pipe.rule, k_sigma=2.0)
+        stops.add(ref["axle_on_stop"])
+        assert r.valid and r.payload_mvrms == 700.0 and r.payload_mass == 703.0
+        np.testing.assert_allclose(r.cog, ref["cog"], rtol=0, atol=1e-12)
+        assert r.support_polygon is not None
+        np.testing.assert_allclose(r.support_polygon, ref["polygon"], rtol=0, atol=1e-12)
+        assert tuple(r.margins) == ref["edge_names"]
+        np.testing.assert_allclose(list(r.margins.values()), ref["margins"], atol=1e-12)
+        assert r.min_margin == pytest.approx(ref["min_margin"], abs=1e-12)
+        assert r.extra["critical_edge"] == ref["critical_edge"]
+        for key, got in (("allowable_kg", r.allowable_kg), ("tipping_mass",
+                         r.extra["tipping_mass"]), ("load_ratio", r.extra["load_ratio"])):  # fmt: skip
+            want = ref[key]
+            if math.isinf(want):
+                assert got == want
+            else:
+                assert got == pytest.approx(want, rel=1e-9, abs=1e-9), key
+        assert r.status in ("ok", "warning", "danger")
+    assert stops >= {None, "left", "right"}  # the three polygon modes were exercised
+
+
+def test_axle_stop_convention() -> None:
+    """Chassis rolled left-side-down relative to the axle rests on the front-left wheel."""
+    stop = MACHINE.spec.front_axle.roll_stop
+    assert axle_stop(MACHINE, -stop - 0.01, 0.0) == "left"
+    assert axle_stop(MACHINE, stop + 0.01, 0.0) == "right"
+    assert axle_stop(MACHINE, 0.05, 0.0) is None
+
+
+def test_conservative_payload_drives_allowable() -> None:
+    """allowable = capacity − (m + k·σ): a larger sigma lowers it by k·Δσ exactly."""
+    s = sample(1.0, arm_angle=0.4)
+    a = AssessmentPipeline(MACHINE, FakeEstimator(600.0, 10.0), k_sigma=2.0).process(s)
+    b = AssessmentPipeline(MACHINE, FakeEstimator(600.0, 60.0), k_sigma=2.0).process(s)
+    cap = a.extra["tipping_mass"]
+    assert a.allowable_kg == pytest.approx(cap - 620.0)
+    assert b.allowable_kg == pytest.approx(cap - 720.0)
+    assert a.extra["load_ratio"] == pytest.approx(620.0 / cap)
+
+
+def test_unknown_before_valid_payload() -> None:
+    pipe = AssessmentPipeline(MACHINE, FakeEstimator(valid_from=5), hold_s=0.0)
+    out = [pipe.process(sample(0.01 * i)) for i in range(10)]
+    for r in out[:5]:
+        assert r.status == "unknown" and not r.valid
+        assert math.isnan(r.min_margin) and math.isnan(r.allowable_kg)
+        assert np.isnan(r.cog).all() and r.support_polygon is None and r.margins == {}
+    for r in out[5:]:
+        assert r.status != "unknown" and r.valid and np.isfinite(r.cog).all()
+
+
+@pytest.mark.parametrize("channel", ["pitch", "roll", "axle_roll", "arm_angle", "implement_angle"])
+def test_unknown_on_nan(channel: str) -> None:
+    """A NaN attitude or angle is a sensor fault: unknown, then back once the data is good."""
+    pipe = AssessmentPipeline(MACHINE, FakeEstimator())
+    before = pipe.process(sample(0.0)).status
+    assert before != "unknown"
+    r = pipe.process(sample(0.001, **{channel: math.nan}))
+    assert r.status == "unknown" and r.extra["sensor_fault"]
+    assert math.isnan(r.min_margin) and np.isnan(r.cog).all()
+    assert pipe.process(sample(0.002)).status == before
+
+
+def test_unknown_on_nan_payload() -> None:
+    class NanEstimator(FakeEstimator):
+        def update(self, s: Mapping[str, float]) -> dict[str, Any]:
+            return {**super().update(s), "payload_mass_mvrms": math.nan}
+
+    r = AssessmentPipeline(MACHINE, NanEstimator(), hold_s=0.0).process(sample())
+    assert r.status == "unknown" and math.isnan(r.allowable_kg)
+
+
+def test_hold_last_valid_payload() -> None:
+    """An invalid estimate keeps the last valid payload for hold_s, then unknown."""
+
+    class Flaky(FakeEstimator):
+        def update(self, s: Mapping[str, float]) -> dict[str, Any]:
+            row = super().update(s)
+            if s["t"] >= 1.0:
+                row.update(valid=False, payload_mass_mvrms=9999.0)
+            return row
+
+    pipe = AssessmentPipeline(MACHINE, Flaky(mass=400.0), hold_s=0.5)
+    pipe.process(sample(0.9))
+    r = pipe.process(sample(1.2))
+    assert r.status != "unknown" and r.extra["payload_held"] and r.extra["payload_used"] == 400.0
+    assert not r.valid and r.payload_mvrms == 9999.0  # the estimator's own numbers pass through
+    r = pipe.process(sample(1.5))
+    assert r.status == "unknown" and not r.extra["payload_held"]
+
+
+def test_status_hysteresis_and_danger() -> None:
+    """A heavy load raised high is danger at once; lowering it clears only after the hold."""
+    # Load-ratio thresholds only (the margin to the stability triangle's side edges is small
+    # on this machine even unloaded).
+    th = StatusThresholds(margin_warning=None, margin_danger=None, hold_time=0.5)
+    pipe = AssessmentPipeline(MACHINE, FakeEstimator(mass=2900.0, sigma=20.0), thresholds=th)
+    assert pipe.process(sample(0.0, arm_angle=0.6)).status == "warning"  # arm high: ratio 0.68
+    assert pipe.process(sample(0.1, arm_angle=-0.2)).status == "danger"  # load forward and low
+    pipe.estimator.mass = 100.0  # type: ignore[attr-defined]
+    assert pipe.process(sample(0.2, arm_angle=-0.2)).status == "danger"  # hold
+    assert pipe.process(sample(0.8, arm_angle=-0.2)).status == "ok"
+
+
+def test_time_going_back_resets() -> None:
+    est = FakeEstimator()
+    pipe = AssessmentPipeline(MACHINE, est)
+    for i in range(5):
+        assert pipe.process(sample(10.0 + i)).status != "unknown"
+    assert pipe.process(sample(0.0)).status != "unknown"  # not stuck at unknown
+    assert est.resets == 1
+
+
+def test_in_service_status_and_faults() -> None:
+    """Through the service: status code and the invalid-estimate fault bit."""
+    pipe = AssessmentPipeline(MACHINE, FakeEstimator(valid_from=2))
+    svc = Service(pipe, SensorWatchdog(freeze_times=dict.fromkeys(SENSOR_NAMES)))
+    res = []
+    for i in range(4):
+        vals = [sample(0.001 * i)[n] for n in SENSOR_NAMES]
+        r = svc.handle(encode_sensor(i, 0.001 * i, vals), recv_time=float(i) * 0.001)
+        assert r is not None
+        res.append(r)
+    assert res[0].status is Status.UNKNOWN and Fault.INVALID_ESTIMATE in res[0].faults
+    assert res[3].status is not Status.UNKNOWN and res[3].faults == Fault.NONE
+    assert math.isfinite(res[3].allowable_kg) and res[3].cog[2] > 0.5
+
+
+def test_benchmark_per_sample(capsys: pytest.CaptureFixture[str]) -> None:
+    """Prints the pipeline's own cost per sample (trivial estimator); no timing assertion."""
+    samples = random_samples(200)
+    # The twin's IMU is 100 Hz: the attitude changes every 10th sample at 1 kHz.
+    held = [dict(s, roll=samples[i // 10 * 10]["roll"], pitch=samples[i // 10 * 10]["pitch"],
+                 axle_roll=samples[i // 10 * 10]["axle_roll"]) for i, s in enumerate(samples)]  # fmt: skip
+    figures = {}
+    for name, data in (("attitude every sample", samples), ("attitude at 100 Hz", held)):
+        pipe = AssessmentPipeline(MACHINE, FakeEstimator())
+        n = 0
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < 0.3:
+            for s in data:
+                pipe.process(s)
+            n += len(data)
+        figures[name] = (time.perf_counter() - t0) / n * 1e6
+    with capsys.disabled():
+        for name, us in figures.items():
+            print(f"\n[benchmark] AssessmentPipeline.process, {name}: {us:.1f} µs/sample")
+
+
+# ------------------------------------------------------------------------------ adapter
+def test_geometry_from_machine() -> None:
+    g = geometry_from_machine(MACHINE)
+    assert isinstance(g, DisplayGeometry)
+    assert g.implement_width == MACHINE.spec.loader.implement.width
+    assert g.wheel_widths[2] == MACHINE.spec.wheels.rl.width
+
+
+def test_frame_from_geometry() -> None:
+    """World poses from the kinematics: chord length a3, wheels, zone on the ground, COG."""
+    s = sample(2.0, roll=0.05, pitch=-0.04, axle_roll=0.02, arm_angle=0.3, implement_angle=-0.4)
+    r = AssessmentPipeline(MACHINE, FakeEstimator()).process(s)
+    f = frame_from(MACHINE, s, r)
+    assert isinstance(f, DisplayFrame)
+    R = f.chassis_rotation
+    A, B = f.arm_pivot, f.implement_pivot
+    assert np.linalg.norm(B - A) == pytest.approx(MACHINE.a3)
+    # the chord's angle above the chassis x axis is phi = arm_angle (sign 1, zero 0)
+    d = R.T @ (B - A)
+    assert math.atan2(d[2], d[0]) == pytest.approx(0.3)
+    # implement x axis in the chassis frame at phi + theta4
+    ex = R.T @ f.implement_rotation[:, 0]
+    assert math.atan2(ex[2], ex[0]) == pytest.approx(0.3 - 0.4)
+    np.testing.assert_allclose(R.T @ f.wheel_centers[2], MACHINE.spec.wheels.rl.center, atol=1e-12)
+    np.testing.assert_allclose(f.cog, r.cog)
+    assert f.support_polygon.shape == (len(r.margins), 3)
+    assert np.abs(f.support_polygon[:, 2]).max() < 0.2  # near the ground
+    assert f.status == r.status and f.t == 2.0
+    assert f.payload_mvrms == r.payload_mvrms and f.margins == dict(r.margins)
+
+
+def test_frame_without_numbers() -> None:
+    r = AssessmentPipeline(MACHINE, FakeEstimator(valid_from=10), hold_s=0).process(sample())
+    f = frame_from(MACHINE, None, r)  # angles taken from the result
+    assert f.status == "unknown" and np.isnan(f.cog).all() and f.support_polygon.shape[0] == 0
+
+
+class FakeDisplay:
+    def __init__(self) -> None:
+        self.frames: list[DisplayFrame] = []
+
+    def update(self, frame: DisplayFrame) -> None:
+        self.frames.append(frame)
+
+
+def test_display_bridge_throttles_and_follows_status() -> None:
+    pipe = AssessmentPipeline(MACHINE, FakeEstimator(valid_from=3))
+    svc = Service(pipe, SensorWatchdog(freeze_times=dict.fromkeys(SENSOR_NAMES)))
+    now = [0.0]
+    disp = FakeDisplay()
+    bridge = DisplayBridge(MACHINE, disp, rate_hz=10.0, clock=lambda: now[0])
+    for i in range(300):  # 1 kHz for 0.3 s
+        now[0] = 0.001 * i
+        vals = [sample(0.001 * i)[n] for n in SENSOR_NAMES]
+        svc.handle(encode_sensor(i, 0.001 * i, vals), recv_time=now[0])
+        assert svc.last_update is not None
+        bridge(svc.last_update)
+    assert bridge.calls == 300
+    # first frame, the status change unknown -> ok at sample 3, then every 0.1 s
+    assert 4 <= bridge.frames <= 6
+    assert disp.frames[0].status == "unknown" and disp.frames[1].status != "unknown"
+    # a stale tick turns the display to unknown with the banner, last numbers kept
+    now[0] = 1.0
+    assert svc.tick(now[0]) is not None and svc.last_update is not None
+    bridge(svc.last_update)
+    last = disp.frames[-1]
+    assert last.status == "unknown" and last.sensor_fault and "stale" in last.fault_text
+    assert math.isfinite(last.payload_mvrms)
+
+
+def test_frame_from_update_without_pipeline() -> None:
+    svc = Service(AssessmentPipeline(MACHINE, FakeEstimator()))
+    svc.handle(encode_sensor(0, 0.0, [sample()[n] for n in SENSOR_NAMES]), recv_time=0.0)
+    up = svc.last_update
+    assert up is not None
+    f = frame_from_update(MACHINE, up)
+    assert f is not None and f.status == up.result.status.name.lower() != "unknown"
+    assert not f.sensor_fault
+
+
+def test_display_bridge_flickering_status_is_bounded() -> None:
+    """A status alternating on every packet does not make the bridge build every packet."""
+
+    class Flicker(FakeEstimator):
+        def update(self, s: Mapping[str, float]) -> dict[str, Any]:
+            return {**super().update(s), "valid": self.n % 2 == 0}
+
+    svc = Service(AssessmentPipeline(MACHINE, Flicker(), hold_s=0.0),
+                  SensorWatchdog(freeze_times=dict.fromkeys(SENSOR_NAMES)))  # fmt: skip
+    now = [0.0]
+    bridge = DisplayBridge(MACHINE, FakeDisplay(), rate_hz=10.0, clock=lambda: now[0])
+    statuses = set()
+    for i in range(1000):  # 1 kHz for 1 s
+        now[0] = 0.001 * i
+        vals = [sample(0.001 * i)[n] for n in SENSOR_NAMES]
+        svc.handle(encode_sensor(i, 0.001 * i, vals), recv_time=now[0])
+        assert svc.last_update is not None
+        statuses.add(svc.last_update.result.status)
+        bridge(svc.last_update)
+    assert len(statuses) == 2
+    assert bridge.frames <= 1000 * 0.001 / 0.005 + 1  # one per 5 ms at most

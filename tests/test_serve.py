@@ -1,0 +1,243 @@
+"""The ``serve``, ``replay`` and ``demo`` commands: CLI wiring, results over UDP, clean stops.
+
+Uses the real twin and the real estimator (a calibration from a 30 s twin calibration run,
+made once per module); no browser here (``test_e2e_browser.py`` drives one).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from loadtwin.cli import main
+from loadtwin.commands.demo import demo_calibration, heavy_scenario
+from loadtwin.commands.serve import load_estimator, start_service
+from loadtwin.machine import load_machine
+from loadtwin.realtime.packets import Status, decode_result
+from loadtwin.realtime.pipeline import AssessmentPipeline
+
+pytest.importorskip("mujoco")
+
+MACHINE = load_machine()
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    from loadtwin.estimation import make_estimator
+    from loadtwin.twin import simulate
+
+    d = tmp_path_factory.mktemp("serve")
+    cal = simulate("calibration", MACHINE, seed=0, duration=30.0)
+    make_estimator("dynamic", MACHINE).calibrate(cal.df, 0.0).save(d / "cal.json")
+    simulate("tuerlinckx2025", MACHINE, seed=0, duration=4.0).write(d / "known.parquet")
+    return {"cal": d / "cal.json", "log": d / "known.parquet", "dir": d}
+
+
+class Receiver:
+    """A UDP socket collecting result packets in a thread."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 23)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.results: list[Any] = []
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    @property
+    def address(self) -> str:
+        return f"127.0.0.1:{self.sock.getsockname()[1]}"
+
+    def _run(self) -> None:
+        while not self.stop.is_set():
+            try:
+                self.results.append(decode_result(self.sock.recv(256)))
+            except TimeoutError:
+                continue
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(2.0)
+        self.sock.close()
+
+
+@pytest.fixture
+def receiver() -> Iterator[Receiver]:
+    r = Receiver()
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+def test_load_estimator_is_the_streaming_contract(runs: dict[str, Path]) -> None:
+    est = load_estimator(runs["cal"], MACHINE)
+    row = est.update({"t": 0.0, "pitch": 0.0, "arm_angle": 0.0, "implement_angle": 0.0,
+                      "p_arm_cap": 5e6, "p_arm_rod": 1e6, "p_imp_cap": 2e6, "p_imp_rod": 1e6})  # fmt: skip
+    assert {"payload_mass", "payload_mass_mvrms", "payload_sigma", "valid"} <= set(row)
+
+
+def test_serve_cli_replay_cli_publish(
+    runs: dict[str, Path], receiver: Receiver, free_udp_port: int, tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:  # fmt: skip
+    """``loadtwin serve`` (no display) answers every packet ``loadtwin replay`` sends."""
+    codes: list[int] = []
+    rec = tmp_path / "run.mcap"
+    argv = ["serve", "--calibration", str(runs["cal"]), "--udp", f"127.0.0.1:{free_udp_port}",
+            "--publish", receiver.address, "--no-display", "--record", str(rec),
+            "--duration", "6"]  # fmt: skip
+    th = threading.Thread(target=lambda: codes.append(main(argv)))
+    th.start()
+    time.sleep(1.0)  # the service binds
+    assert main(["replay", str(runs["log"]), "--to", f"127.0.0.1:{free_udp_port}",
+                 "--speed", "4"]) == 0  # fmt: skip
+    th.join(15.0)
+    assert codes == [0]
+    out = capsys.readouterr()
+    assert f"sensor packets to udp 127.0.0.1:{free_udp_port}" in out.out
+    assert "operator display" not in out.out
+    assert re.search(r"received 4000, accepted 4000, malformed 0", out.out), out.out
+    assert "sent 4000/4000 packets" in out.err
+    res = [r for r in receiver.results if not r.is_tick]
+    assert len(res) == 4000 and [r.seq for r in res] == list(range(4000))
+    late = [r for r in res if r.t > 2.0]
+    assert all(r.status is not Status.UNKNOWN for r in late)
+    assert all(abs(r.payload_mvrms - 475.0) < 3 * r.payload_sigma for r in late)
+    assert all(math.isfinite(r.allowable_kg) and r.cog[2] > 0.5 for r in late)
+    assert rec.stat().st_size > 10_000
+
+
+def test_serve_prints_display_url_and_binds_localhost(runs: dict[str, Path]) -> None:
+    with start_service(MACHINE, load_estimator(runs["cal"], MACHINE), udp=("127.0.0.1", 0),
+                       http=("127.0.0.1", 0)) as s:  # fmt: skip
+        assert s.udp_address[0] == "127.0.0.1"
+        assert s.url is not None and s.url.startswith("http://127.0.0.1:")
+        assert isinstance(s.pipeline, AssessmentPipeline) and s.bridge is not None
+    assert not s.server.running
+
+
+def test_serve_bad_arguments(runs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["serve", "--calibration", str(runs["dir"] / "missing.json")]) == 2
+    assert "missing.json" in capsys.readouterr().err
+    assert main(["serve", "--calibration", str(runs["cal"]), "--udp", "nonsense"]) == 2
+    assert "HOST:PORT" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["serve", "--calibration", str(runs["cal"]), "--rule", "nope"])
+
+
+def _start(argv: list[str], env: dict[str, str] | None = None) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "loadtwin.cli", *argv], stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, env={**os.environ, **(env or {})},
+    )  # fmt: skip
+
+
+def _wait_for(proc: subprocess.Popen[str], pattern: str, timeout: float) -> list[str]:
+    """Lines of stdout until one matches ``pattern``."""
+    assert proc.stdout is not None
+    lines: list[str] = []
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if re.search(pattern, line):
+            return lines
+    proc.kill()
+    raise AssertionError(f"{pattern!r} not seen in: {''.join(lines)}")
+
+
+def test_serve_ctrl_c_stops_cleanly(runs: dict[str, Path], free_port: int) -> None:
+    proc = _start(["serve", "--calibration", str(runs["cal"]), "--udp", "127.0.0.1:0",
+                   "--http", f"127.0.0.1:{free_port}"])  # fmt: skip
+    try:
+        lines = _wait_for(proc, r"running \(Ctrl-C to stop\)", 60.0)
+        assert any(f"operator display at http://127.0.0.1:{free_port}/" in x for x in lines)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=20.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out
+    assert "interrupted, stopping" in out and "received 0" in out
+    assert "Traceback" not in out
+
+
+def test_demo_runs_by_itself_and_stops_on_ctrl_c(tmp_path: Path, free_port: int) -> None:
+    """A fresh cache: the demo calibrates, serves, the twin sends; Ctrl-C ends it cleanly."""
+    env = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
+    proc = _start(["demo", "--http", f"127.0.0.1:{free_port}", "--udp", "127.0.0.1:0",
+                   "--no-browser-wait", "--duration", "60"], env)  # fmt: skip
+    try:
+        lines = _wait_for(proc, r"work cycle, 300 kg", 90.0)
+        text = "".join(lines)
+        assert "calibration saved to" in text and str(tmp_path / "cache" / "loadtwin") in text
+        assert f"operator display at http://127.0.0.1:{free_port}/" in text
+        time.sleep(3.0)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=20.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out
+    m = re.search(r"twin sent (\d+) packets; received (\d+), accepted (\d+)", out)
+    assert m, out
+    sent, received, accepted = (int(g) for g in m.groups())
+    # ~1 kHz for ~3 s; the last few ms in flight or queued at the stop are not processed
+    assert sent > 1500 and 0.95 * sent <= accepted <= received <= sent
+    assert "Traceback" not in out
+    assert len(list((tmp_path / "cache" / "loadtwin").glob("demo-calibration-*.json"))) == 1
+
+
+def test_demo_calibration_is_cached(tmp_path: Path) -> None:
+    said: list[str] = []
+    p1 = demo_calibration(MACHINE, directory=tmp_path, duration=30.0, log=said.append)
+    assert any("calibrating" in s for s in said)
+    said.clear()
+    p2 = demo_calibration(MACHINE, directory=tmp_path, duration=30.0, log=said.append)
+    assert p1 == p2 and said == [] and MACHINE.hash in p1.name
+    p1.write_text("{}")  # a broken cache file is replaced
+    p3 = demo_calibration(MACHINE, directory=tmp_path, duration=30.0, log=said.append)
+    assert p3 == p1 and any("unusable" in s for s in said)
+    load_estimator(p3, MACHINE)
+
+
+def test_demo_heavy_segment_is_a_valid_scenario() -> None:
+    sc = heavy_scenario(2200.0)
+    assert sc.payload == 2200.0 and not sc.start_loaded
+    assert sc.initial_arm == -0.6 and sc.duration == pytest.approx(46.0)
+
+
+def test_benchmark_latency_1khz(runs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    """Round trip over UDP at 1 kHz with the real pipeline (printed; no timing assertion).
+
+    ``measure_latency``'s samples jitter every channel, the attitude too, so the stability
+    helper's polygon cache misses on every packet: the worst case for the pipeline.
+    """
+    from loadtwin.realtime import Service, measure_latency
+
+    def factory() -> Service:
+        return Service(AssessmentPipeline(MACHINE, load_estimator(runs["cal"], MACHINE)))
+
+    st = measure_latency(factory, rate_hz=1000.0, duration_s=2.0)
+    with capsys.disabled():
+        print(f"\n[benchmark] serve round trip at 1 kHz, real pipeline: p50 {st.p50_ms:.2f} ms, "
+              f"p99 {st.p99_ms:.2f} ms, max {st.max_ms:.1f} ms, {st.received}/{st.sent} "
+              f"answered, process CPU {st.cpu_share:.0%} of a core")  # fmt: skip
+    assert st.received > 0.9 * st.sent

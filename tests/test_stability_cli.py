@@ -1,0 +1,171 @@
+"""``loadtwin stability``: strict JSON, the per-sample table equal to the Python API, the plot,
+rules and errors. One twin calibration log and one work cycle, shared by the module."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from loadtwin.cli import main
+from loadtwin.estimation import load_calibration, make_estimator
+from loadtwin.io.logs import read_log
+from loadtwin.machine import load_machine
+from loadtwin.stability import RatedCapacityRule, VehicleStability
+from loadtwin.stability.report import stability_frame
+from loadtwin.twin.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("stab")
+    cal_log = simulate("calibration", seed=3, out=d / "cal.parquet")
+    est = make_estimator("dynamic", "reference").calibrate([cal_log.df], [0.0])
+    est.save(d / "cal.json")
+    simulate("work-cycle", seed=3, out=d / "wc.parquet")
+    return d
+
+
+def _strict(text: str) -> dict:
+    def bad(c: str) -> None:
+        raise AssertionError(f"non-strict JSON constant {c}")
+
+    out: dict = json.loads(text, parse_constant=bad)
+    return out
+
+
+def test_json_table_and_plot(files, capsys):
+    d = files
+    code = main(
+        [
+            "stability",
+            "--calibration",
+            str(d / "cal.json"),
+            str(d / "wc.parquet"),
+            "--json",
+            "--plot",
+            str(d / "wc.png"),
+            "--out",
+            str(d / "stab.parquet"),
+        ]
+    )
+    assert code == 0
+    s = _strict(capsys.readouterr().out)
+    for key in (
+        "min_margin_m",
+        "critical_edge",
+        "min_allowable_kg",
+        "status_fraction",
+        "force_angle",
+        "truth",
+    ):
+        assert key in s
+    assert s["rule"] == "tipping" and s["samples"] == 35000
+    assert math.isclose(sum(s["status_fraction"].values()), 1.0)
+    assert s["critical_edge"] in ("front-left", "front-right", "rear")
+    tr = s["truth"]
+    assert tr["cog_error_mm"]["known_payload"]["norm"]["rms"] < 60.0
+    assert set(tr["wheel_lift"]) >= {"predicted", "actual", "dt_s"}
+    assert (d / "wc.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    # the table is the Python API's, sample for sample
+    table = pd.read_parquet(d / "stab.parquet")
+    m = load_machine("reference")
+    log = read_log(d / "wc.parquet")
+    e = load_calibration(d / "cal.json", m).estimate(log)
+    ref = stability_frame(
+        VehicleStability(m),
+        log.df,
+        e["payload_mass"].to_numpy(),
+        e["payload_sigma"].to_numpy(),
+        e["valid"].to_numpy(),
+    )
+    assert list(table.columns) == list(ref.columns)
+    for c in ref.columns:
+        if not pd.api.types.is_numeric_dtype(ref[c]) or ref[c].dtype == bool:
+            assert (table[c].astype(str).to_numpy() == ref[c].astype(str).to_numpy()).all(), c
+        else:
+            np.testing.assert_allclose(
+                table[c].to_numpy(), ref[c].to_numpy(), rtol=0, atol=0, equal_nan=True, err_msg=c
+            )
+    assert s["min_margin_m"] == pytest.approx(np.nanmin(table["min_margin"]))
+    assert s["min_allowable_kg"] == pytest.approx(np.nanmin(table["allowable_kg"]))
+    for name in ("ok", "warning", "danger", "unknown"):
+        assert s["status_fraction"][name] == pytest.approx((table["status"] == name).mean())
+
+
+def test_rules_and_text_output(files, capsys):
+    d = files
+    out = d / "rc.csv"
+    code = main(
+        [
+            "stability",
+            "--calibration",
+            str(d / "cal.json"),
+            str(d / "wc.parquet"),
+            "--rule",
+            "rated-capacity",
+            "--preset",
+            "pallet-forks",
+            "--k-sigma",
+            "1",
+            "--out",
+            str(out),
+        ]
+    )
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "rated-capacity" in text and "min margin" in text and "COG error" in text
+    t = pd.read_csv(out)
+    f = RatedCapacityRule.preset("pallet-forks").factor
+    good = np.isfinite(t["tipping_mass"]) & np.isfinite(t["payload_mass"])
+    expect = f * t["tipping_mass"] - (t["payload_mass"] + 1.0 * t["payload_sigma"])
+    np.testing.assert_allclose(t["allowable_kg"][good], expect[good], rtol=1e-9, atol=1e-6)
+
+    assert (
+        main(
+            [
+                "stability",
+                "--calibration",
+                str(d / "cal.json"),
+                str(d / "wc.parquet"),
+                "--rule",
+                "rear-axle-share",
+                "--json",
+            ]
+        )
+        == 0
+    )
+    assert _strict(capsys.readouterr().out)["rule"] == "rear-axle-share"
+
+
+def test_errors_name_the_problem(files, capsys):
+    d = files
+    cal, log = str(d / "cal.json"), str(d / "wc.parquet")
+    assert main(["stability", "--calibration", cal, log, "--preset", "bucket"]) == 1
+    assert "--preset" in capsys.readouterr().err
+    assert (
+        main(
+            [
+                "stability",
+                "--calibration",
+                cal,
+                log,
+                "--rule",
+                "rated-capacity",
+                "--preset",
+                "shovel",
+            ]
+        )
+        == 1
+    )
+    assert "shovel" in capsys.readouterr().err
+    assert main(["stability", "--calibration", str(d / "missing.json"), log]) == 1
+    assert "missing.json" in capsys.readouterr().err
+    assert main(["stability", "--calibration", cal, str(d / "missing.parquet")]) == 1
+    assert "missing.parquet" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["stability", log])  # --calibration is required

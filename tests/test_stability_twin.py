@@ -1,0 +1,159 @@
+"""Stability validated on the MuJoCo twin: tip test, COG against the truth, Force-Angle with
+inertial forces. A representative subset; the full 18-case table is generated into
+docs/stability.md by ``python -m loadtwin.stability.report --write docs/stability.md``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from loadtwin.dynamics.com import attitude_matrix
+from loadtwin.machine import load_machine
+from loadtwin.stability import VehicleStability, support_polygon
+from loadtwin.stability.dynamic import DynamicStability
+from loadtwin.stability.report import (
+    TipCase,
+    cog_error,
+    first_lift,
+    lifted_wheels,
+    run_tip_case,
+    tip_table,
+    validate_tip,
+)
+from loadtwin.twin.simulate import Twin
+
+G = 9.81
+
+
+@pytest.fixture(scope="module")
+def machine():
+    return load_machine("reference")
+
+
+# --- pure helpers -------------------------------------------------------------------------
+def test_lifted_wheels_per_edge(machine):
+    vs = VehicleStability(machine)
+    poly = vs.polygon(0.0, 0.0, 0.0)
+    assert lifted_wheels(poly, "front-left") == ("rr",)
+    assert lifted_wheels(poly, "front-right") == ("rl",)
+    assert lifted_wheels(poly, "rear") == ("fl", "fr")
+    contacts, pivot = vs.contacts_world(0.0, 0.0, 0.0)
+    quad = support_polygon(contacts, pivot, "left")
+    assert lifted_wheels(quad, "front") == ("rl", "rr")
+    assert lifted_wheels(quad, "left") == ("fr", "rr")
+    assert lifted_wheels(quad, "right") == ("fl", "rl")
+
+
+def test_first_lift_skips_contact_chatter():
+    """Single-sample zeros (the twin's contact chatter) are not a lift-off; 20 ms are."""
+    n = 1000
+    fz = np.full(n, 5000.0)
+    fz[100:400:2] = 0.0  # chatter: every other sample
+    fz[700:] = 0.0  # the real lift-off
+    df = pd.DataFrame({"t": np.arange(n) * 1e-3, "true_fz_rl": fz, "true_fz_rr": np.full(n, 1e4)})
+    assert first_lift(df, ("rl", "rr")) == (700, "rl")
+    assert first_lift(df, ("rr",)) is None
+
+
+def _static_log(machine, pitch, roll, arm, imp, acc=None, n=400):
+    R = attitude_matrix(roll, pitch)
+    f = R.T @ np.array([0.0, 0.0, G]) if acc is None else np.asarray(acc, float)
+    cols = {
+        "t": np.arange(n) * 1e-3,
+        "pitch": pitch,
+        "roll": roll,
+        "axle_roll": roll,
+        "arm_angle": arm,
+        "implement_angle": imp,
+        "acc_x": f[0],
+        "acc_y": f[1],
+        "acc_z": f[2],
+    }
+    return pd.DataFrame({k: np.broadcast_to(v, (n,)) for k, v in cols.items()})
+
+
+def test_force_angle_at_rest_is_static(machine):
+    """Machine at rest (specific force = gravity, no loader motion): the Force-Angle with
+    inertia equals the gravity-only one, and is zero where the static margin is zero."""
+    vs = VehicleStability(machine)
+    dyn = DynamicStability(vs)
+    for pitch, roll in [(0.0, 0.0), (0.17, 0.0), (0.0, 0.17)]:
+        df = _static_log(machine, pitch, roll, 0.3, 0.2)
+        m_tip = float(vs.evaluate(pitch, roll, roll, 0.3, 0.2, 0.0).allowable.tipping_mass)
+        for m in (0.0, 0.5 * m_tip, m_tip):
+            o = dyn.evaluate_log(df, m)
+            np.testing.assert_allclose(o["fa_min_theta"], o["fa_static_min_theta"], atol=1e-9)
+        assert o["fa_min_theta"][-1] == pytest.approx(0.0, abs=1e-9)  # at the tipping payload
+
+
+def test_braking_tips_forward(machine):
+    """A chassis decelerating at 2 m/s² (specific force −2 m/s² in x) moves the net force
+    forward: the Force-Angle of the front edges drops below the static one."""
+    vs = VehicleStability(machine)
+    df = _static_log(machine, 0.0, 0.0, 0.3, 0.2, acc=(-2.0, 0.0, G))
+    o = DynamicStability(vs).evaluate_log(df, 1000.0)
+    assert o["fa_edge"][-1] in ("front-left", "front-right")
+    assert o["fa_min_theta"][-1] < o["fa_static_min_theta"][-1] - 0.05
+
+
+# --- the tip test ----------------------------------------------------------------------------
+LEVEL = TipCase(0.1, "level", 0.0)
+NOSE_DOWN = TipCase(-0.4, "nose-down 10°", 0.0)
+BALLAST_HIGH = TipCase(0.6, "level", 1000.0)
+
+
+@pytest.fixture(scope="module")
+def tip_results():
+    """Three representative cases, known payload (the built-in, arm-locked tip test)."""
+    return [run_tip_case(c)[0] for c in (LEVEL, NOSE_DOWN, BALLAST_HIGH)]
+
+
+def test_tip_geometry_and_compliance_within_2_percent(tip_results):
+    """Where the static model holds physically (forward tipping: level and nose-down ground),
+    the stability geometry, the COG and the compliance model together predict the twin's tip
+    from the ramp-start readings within 2 % (the twin's as-built machine)."""
+    for r in tip_results:
+        assert r.twin_tip is not None and r.twin_wheel in r.lifted
+        assert abs(r.error(r.compliant_as_built)) < 0.02, r
+
+
+def test_tip_prediction_errors_explained(tip_results):
+    """The plain prediction from the ramp start (nominal file, rigid tyres) overestimates the
+    tipping payload: the chassis pitches nose-down on its tyres and suspension as the load
+    grows. The compliance model predicts that pitch and lowers the prediction; what it leaves
+    with the nominal file is the perturbation (a few % of mass, cm of COG)."""
+    for r in tip_results:
+        assert r.error() > 0.05  # non-conservative by 5-30 %
+        assert r.pitch_change > 0.03  # [rad] nose-down while the load grows
+        assert r.pitch_change_predicted == pytest.approx(r.pitch_change, rel=0.15)
+        assert r.error(r.compliant) < r.error()
+        assert abs(r.error(r.compliant) - r.error(r.compliant_as_built)) < 0.08
+
+
+def test_tip_with_estimated_payload():
+    """The estimated payload (dynamic estimator calibrated on the twin's calibration log)
+    shifts the predicted tip by the estimator's own error; its error at the tip is within 3σ."""
+    (r,) = validate_tip([LEVEL], estimate=True)
+    e = r.estimated
+    assert e is not None and "skipped" not in e
+    assert abs(e["error"]) < 3.0 * e["sigma"]
+    err_est = (e["tip"] - e["twin_tip"]) / e["twin_tip"]
+    err_known = (r.predicted - e["twin_tip"]) / e["twin_tip"]
+    assert abs(err_est - err_known) <= abs(e["error"]) / e["twin_tip"] + 0.005
+    md = tip_table([r])
+    assert md.count("\n") == 3 and "level" in md
+
+
+# --- COG against the truth -------------------------------------------------------------------
+def test_cog_against_truth_over_a_work_cycle():
+    """With the known payload the COG matches the twin's within the perturbation (nominal file)
+    and within a few mm horizontally with the twin's as-built machine."""
+    tw = Twin("reference", "work-cycle", seed=0)
+    df = tw.run().df
+    known = df["true_payload_mass"].to_numpy(float)
+    nominal = cog_error(VehicleStability(tw.machine_nominal).evaluate_log(df, known), df)
+    built = cog_error(VehicleStability(tw.machine).evaluate_log(df, known), df)
+    assert nominal["norm"]["rms"] < 60.0  # [mm]
+    assert built["horizontal"]["rms"] < 10.0
+    assert built["norm"]["rms"] < 40.0  # z: the chassis sinks on its tyres
