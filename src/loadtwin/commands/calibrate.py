@@ -1,0 +1,127 @@
+"""``loadtwin calibrate METHOD LOG... --out CAL.json``: calibrate a payload estimator.
+
+Each log is paired with its known payload (``--known-payload KG``, one per log, in order; a
+``dynamic`` calibration from a single no-payload log may omit it). Settings go through the
+named options below or ``--set KEY=VALUE`` (a JSON value, else text), for any setting of the
+method (``loadtwin calibrate dynamic --help`` lists the common ones; ``docs/estimators.md`` all).
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import sys
+from typing import Any
+
+from loadtwin.commands import add_machine_option
+
+# option dest → (setting name, help)
+_OPTIONS: dict[str, tuple[str, str, Any]] = {
+    "damping": ("damping", "dynamic: none | ideal (paper) | ls", str),
+    "friction": ("friction", "dynamic: viscous | coulomb | coulomb_tanh | line_loss | full | "
+                 "full_tanh", str),
+    "latency": ("latency", "none | machine | identify (dynamic)", str),
+    "payload_point": ("payload_point", "implement | nominal | estimate (dynamic)", str),
+    "accel_gate": ("accel_gate", "dynamic: invalid above this |θ̈| [rad/s²]", float),
+    "cutoff_hz": ("cutoff_hz", "state-filter natural frequency [Hz]", float),
+    "window_s": ("window_s", "moving-window length [s]", float),
+}
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
+    from loadtwin.estimation import ESTIMATORS
+
+    p = sub.add_parser(
+        "calibrate", help="calibrate a payload estimator from logs with known payloads",
+        description="Calibrate a payload estimator (interpolation, static, dynamic) and write "
+        "its calibration file (JSON). Estimators read only the sensor channels of the logs.")
+    p.add_argument("method", choices=sorted(ESTIMATORS), metavar="METHOD",
+                   help=f"one of: {', '.join(sorted(ESTIMATORS))}")
+    p.add_argument("logs", nargs="+", metavar="LOG", help="calibration log(s) (Parquet or CSV)")
+    p.add_argument("--out", required=True, metavar="CAL.json", help="calibration file to write")
+    p.add_argument("--known-payload", type=float, action="append", default=None, metavar="KG",
+                   help="known payload of each log [kg], in the order of the logs (repeat)")
+    add_machine_option(p)
+    for dest, (_, hlp, typ) in _OPTIONS.items():
+        p.add_argument("--" + dest.replace("_", "-"), dest=dest, type=typ, default=None,
+                       help=hlp)
+    p.add_argument("--eta", default=None, metavar="machine|identify|A,I",
+                   help="pressure factors η_P: the machine file's, identified (dynamic, ls), or "
+                   "two numbers arm,implement")
+    p.add_argument("--median", action="store_true", help="also output the moving median")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="any estimator setting (JSON value), repeatable")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    p.set_defaults(run=run)
+
+
+def _parse_set(items: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for it in items:
+        if "=" not in it:
+            raise SystemExit(f"loadtwin calibrate: --set needs KEY=VALUE, got {it!r}")
+        k, v = it.split("=", 1)
+        try:
+            out[k.strip()] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k.strip()] = v
+    return out
+
+
+def settings_from_args(method: str, args: argparse.Namespace) -> dict[str, Any]:
+    """The estimator settings the options ask for (checked against the method's)."""
+    from loadtwin.estimation import ESTIMATORS
+
+    cls = ESTIMATORS[method]
+    allowed = set(inspect.signature(cls.__init__).parameters) - {"self", "machine"}
+    s: dict[str, Any] = {}
+    for dest, (name, _, _) in _OPTIONS.items():
+        v = getattr(args, dest, None)
+        if v is not None:
+            s[name] = v
+    if getattr(args, "eta", None) is not None:
+        e = args.eta
+        s["eta"] = e if e in ("machine", "identify") else [float(x) for x in e.split(",")]
+    if getattr(args, "median", False):
+        s["median"] = True
+    s.update(_parse_set(getattr(args, "set", [])))
+    bad = sorted(set(s) - allowed)
+    if bad:
+        raise SystemExit(f"loadtwin calibrate: {', '.join(bad)} is not a setting of {method} "
+                         f"(settings: {', '.join(sorted(allowed))})")
+    return s
+
+
+def summary(est: Any) -> dict[str, Any]:
+    """A JSON-friendly summary of a calibrated estimator."""
+    from loadtwin.estimation.calfile import to_json
+
+    learned = {n: getattr(est, n) for n in type(est).learned_names if n != "report_"}
+    return to_json({"method": est.method, "machine": est.machine.identity,
+                    "settings": est.get_params(), "learned": learned,
+                    "filter_delay_s": est.filter_delay})
+
+
+def run(args: argparse.Namespace) -> int:
+    from loadtwin.estimation import make_estimator
+    from loadtwin.machine import load_machine
+
+    machine = load_machine(args.machine)
+    est = make_estimator(args.method, machine, **settings_from_args(args.method, args))
+    known = args.known_payload
+    if known is not None and len(known) != len(args.logs):
+        print(f"loadtwin calibrate: {len(args.logs)} logs but {len(known)} --known-payload",
+              file=sys.stderr)
+        return 2
+    est.calibrate(args.logs, known)
+    path = est.save(args.out)
+    info = summary(est)
+    if args.json:
+        print(json.dumps(info, allow_nan=False))
+    else:
+        print(f"wrote {path} ({args.method} calibration for machine {machine.name!r}, "
+              f"hash {machine.hash})")
+        for k, v in info["learned"].items():
+            print(f"  {k:<20} {v}")
+    return 0

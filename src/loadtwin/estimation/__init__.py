@@ -1,0 +1,77 @@
+"""Payload estimators: ``interpolation`` (Kyrtsos & Worrell 1990), ``static`` (Yung et al. 2016)
+and ``dynamic`` (Tuerlinckx et al. 2025 after Ferlibas & Ghabcheloo 2021).
+
+All follow one contract (:class:`~loadtwin.estimation.base.PayloadEstimator`)::
+
+    est = make_estimator("dynamic", machine, damping="ideal")
+    est.calibrate([empty_log, loaded_log], known_payloads=[0, 475])   # -> est
+    df = est.estimate(log)          # one row per sample: payload_mass, payload_mass_mvrms, ...
+    row = est.update(sample)        # streaming, same numbers as estimate
+    est.save("cal.json")
+    est = load_calibration("cal.json", machine)
+
+See ``docs/estimators.md``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from loadtwin.errors import CalibrationFileError
+from loadtwin.estimation.base import BASE_COLUMNS, PayloadEstimator, as_log, sensor_frame
+from loadtwin.estimation.calfile import SCHEMA_VERSION, read_calibration
+from loadtwin.estimation.dynamic import DynamicEstimator
+from loadtwin.estimation.interpolation import InterpolationEstimator
+from loadtwin.estimation.metrics import evaluate
+from loadtwin.estimation.static import StaticEstimator
+from loadtwin.machine import Machine, load_machine
+
+ESTIMATORS: dict[str, type[PayloadEstimator]] = {
+    "interpolation": InterpolationEstimator,
+    "static": StaticEstimator,
+    "dynamic": DynamicEstimator,
+}
+"""Method name → estimator class."""
+
+
+def make_estimator(method: str, machine: Machine | str | Path = "reference",
+                   **settings: Any) -> PayloadEstimator:
+    """A new (uncalibrated) estimator of ``method`` with ``settings``."""
+    try:
+        cls = ESTIMATORS[method]
+    except KeyError:
+        raise ValueError(f"unknown method {method!r}; choose from {sorted(ESTIMATORS)}") from None
+    return cls(machine, **settings)
+
+
+def load_calibration(path: str | Path, machine: Machine | str | Path = "reference"
+                     ) -> PayloadEstimator:
+    """The calibrated estimator stored in a calibration file (any method).
+
+    Raises:
+        CalibrationFileError: malformed, newer schema, unknown method, or another machine.
+    """
+    m = load_machine(machine)
+    doc = read_calibration(path, m)
+    cls = ESTIMATORS.get(doc["method"])
+    if cls is None:
+        raise CalibrationFileError(f"unknown method {doc['method']!r}", path=str(path),
+                                   field="method")
+    return cls._from_doc(doc, m, str(path))
+
+
+__all__ = [
+    "BASE_COLUMNS",
+    "ESTIMATORS",
+    "SCHEMA_VERSION",
+    "DynamicEstimator",
+    "InterpolationEstimator",
+    "PayloadEstimator",
+    "StaticEstimator",
+    "as_log",
+    "evaluate",
+    "load_calibration",
+    "make_estimator",
+    "sensor_frame",
+]

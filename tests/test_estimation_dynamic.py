@@ -1,0 +1,122 @@
+"""The dynamic estimator on synthetic logs (the project's own model plus damping, friction,
+line loss, noise, latency): identification, damping compensation, refusals, options."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from loadtwin.errors import CalibrationError
+from loadtwin.estimation import DynamicEstimator, evaluate
+from loadtwin.estimation.synthetic import synthetic_log
+
+RATE = 500.0
+CLEAN = dict(damping=0.0, coulomb=0.0, line_loss=0.0, noise=False, offsets=False,
+             latency=False, perturb=False)
+
+
+@pytest.fixture(scope="module")
+def real():
+    """Realistic synthetic logs of one machine (machine_seed 0)."""
+    kw = dict(rate=RATE)
+    return {"cal0": synthetic_log(payload=0.0, seed=21, duration=90.0, **kw),
+            "cal475": synthetic_log(payload=475.0, seed=22, duration=90.0, **kw),
+            "test": synthetic_log(payload=475.0, seed=23, duration=60.0, **kw)}
+
+
+def _metrics(est, log):
+    return evaluate(est.estimate(log), log.df["true_payload_mass"].to_numpy())
+
+
+def test_clean_model_is_recovered():
+    cal = synthetic_log(payload=0.0, seed=1, duration=60.0, rate=RATE, **CLEAN)
+    test = synthetic_log(payload=475.0, seed=2, duration=40.0, rate=RATE, **CLEAN)
+    est = DynamicEstimator(damping="none").calibrate(cal)
+    nominal = np.array(est.report_["nominal_pi"])
+    np.testing.assert_allclose(est.pi_[2:], nominal[2:], rtol=2e-3, atol=1.0)  # gravity [kg·m]
+    np.testing.assert_allclose(est.pi_[:2], nominal[:2], rtol=0.05)  # inertia terms
+    assert 1.0 <= est.condition_number_ < 100
+    m = _metrics(est, test)
+    assert m["E_mvrms_percent"] < 0.2 and m["E_percent"] < 1.0
+    assert m["valid_fraction"] > 0.9
+
+
+def test_damping_compensation_lowers_mvrms_error_threefold(real):
+    none = DynamicEstimator(damping="none").calibrate(real["cal0"])
+    paper = DynamicEstimator(damping="ideal").calibrate([real["cal0"], real["cal475"]],
+                                                       [0.0, 475.0])
+    ls = DynamicEstimator(damping="ls").calibrate(real["cal475"], 475.0)  # (b): loaded log alone
+    e_none = _metrics(none, real["test"])["E_mvrms_percent"]
+    e_paper = _metrics(paper, real["test"])["E_mvrms_percent"]
+    e_ls = _metrics(ls, real["test"])["E_mvrms_percent"]
+    assert e_paper * 3 <= e_none and e_ls * 3 <= e_none
+    # the identified C_HC is of the machine file's order (3.9e5 N·s/m on the arm)
+    assert 2e5 < paper.friction_arm_[0] < 8e5 and 2e5 < ls.friction_arm_[0] < 8e5
+
+
+def test_friction_latency_options_improve_on_the_paper(real):
+    paper = DynamicEstimator().calibrate(real["cal0"])
+    best = DynamicEstimator(damping="ls", friction="full", latency="identify").calibrate(
+        real["cal0"])
+    # synthetic sensors: 60 ms camera latency + half a 30 Hz frame − 1 ms pressure latency
+    assert best.latency_s_ == pytest.approx(0.0757, abs=0.01)
+    e0 = _metrics(paper, real["test"])
+    e1 = _metrics(best, real["test"])
+    assert e1["E_mvrms_percent"] < e0["E_mvrms_percent"]
+    assert e1["E_percent"] < e0["E_percent"]
+    assert e1["within_2sigma"] > 0.8  # payload_sigma is a usable bound
+
+
+def test_eta_identified_near_one(real):
+    """With a model that has what the machine has, the identified η is near its true 1; with
+    the paper's bare viscous model η drifts to absorb what the model lacks (Table 1's 0.58 and
+    0.69 are such fits)."""
+    est = DynamicEstimator(damping="ls", eta="identify", friction="full", latency="machine",
+                           payload_point="nominal").calibrate(
+        [real["cal0"], real["cal475"]], [0.0, 475.0])
+    ea, ei = est.report_["eta_identified"]
+    assert ea == pytest.approx(1.0, abs=0.03) and ei == pytest.approx(1.0, abs=0.05)
+    assert est.eta_ == pytest.approx([ea, ea, ei, ei])
+    assert _metrics(est, real["test"])["E_mvrms_percent"] < 1.0
+    with pytest.raises(CalibrationError, match="non-zero payload"):
+        DynamicEstimator(damping="ls", eta="identify").calibrate(real["cal0"])
+
+
+def test_refuses_logs_that_do_not_excite():
+    hold = synthetic_log(payload=0.0, motion="hold", duration=20.0, rate=RATE)
+    with pytest.raises(CalibrationError, match="arm needs more motion"):
+        DynamicEstimator().calibrate(hold)
+    lifts = synthetic_log(payload=0.0, motion="lifts", duration=40.0, rate=RATE)
+    with pytest.raises(CalibrationError, match="implement needs more motion"):
+        DynamicEstimator().calibrate(lifts)
+
+
+def test_validity_gates(real):
+    est = DynamicEstimator(accel_gate=0.2).calibrate(real["cal0"])
+    out = est.estimate(real["test"])
+    v = out["valid"].to_numpy()
+    assert v.any() and not v.all()
+    assert np.all(np.abs(out.loc[v, "acc_arm"]) <= 0.2)
+    assert np.all(np.abs(out.loc[v, "denominator"]) >= 0.3 * 9.81 * 2.85)
+    assert out.loc[v, "in_range"].all()
+    # a state outside the calibrated range is not valid
+    df = real["test"].df.copy()
+    df.loc[10000:12000, "implement_angle"] = 1.5
+    out2 = est.estimate(df)
+    assert not out2["valid"].iloc[10500:12000].any()
+    assert not out2["in_range"].iloc[10500:12000].any()
+
+
+def test_payload_cog_along_the_implement():
+    cal = synthetic_log(payload=0.0, seed=1, duration=60.0, rate=RATE, **CLEAN)
+    test = synthetic_log(payload=800.0, seed=2, duration=40.0, rate=RATE, **CLEAN)
+    est = DynamicEstimator(damping="none", payload_point="estimate").calibrate(cal)
+    out = est.estimate(test)
+    x = out["payload_x"].to_numpy()
+    assert np.nanmedian(x[len(x) // 2:]) == pytest.approx(0.50, abs=0.02)  # payload_point x
+    assert _metrics(est, test)["E_mvrms_percent"] < 0.5
+
+
+def test_streaming_cost_and_filter_delay(real):
+    est = DynamicEstimator().calibrate(real["cal0"])
+    assert est.filter_delay == pytest.approx(4 / (2 * np.pi * 1.5), rel=1e-12)
