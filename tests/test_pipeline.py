@@ -101,9 +101,10 @@ def test_rules_by_name() -> None:
 
 @pytest.mark.parametrize("rule", RULE_NAMES)
 def test_numbers_equal_the_pieces(rule: str) -> None:
-    """COG, polygon, margins, allowable and tipping mass equal calling the pieces directly."""
+    """COG, polygon, margins, allowable and tipping mass equal calling the pieces directly
+    (the rigid model: compliance off)."""
     est = FakeEstimator(mass=700.0, sigma=20.0)
-    pipe = AssessmentPipeline(MACHINE, est, rule=rule, k_sigma=2.0)
+    pipe = AssessmentPipeline(MACHINE, est, rule=rule, k_sigma=2.0, compliance=False)
     stops = set()
     for s in random_samples(150):
         r = pipe.process(s)
@@ -126,6 +127,46 @@ def test_numbers_equal_the_pieces(rule: str) -> None:
                 assert got == pytest.approx(want, rel=1e-9, abs=1e-9), key
         assert r.status in ("ok", "warning", "danger")
     assert stops >= {None, "left", "right"}  # the three polygon modes were exercised
+
+
+@pytest.mark.parametrize("rule", RULE_NAMES)
+def test_compliance_streaming_equals_batch(rule: str) -> None:
+    """With the compliance (the default) the pipeline's tipping mass, allowable weight and load
+    ratio equal ``VehicleStability.evaluate_log`` on the same samples and payload (the same
+    decimation rule); the margins and COG are still the rigid pieces'."""
+    import pandas as pd
+
+    from loadtwin.stability import VehicleStability
+
+    rng = np.random.default_rng(8)
+    data, t = [], 0.0
+    for _ in range(6):  # 6 poses held for 0.2 s each, sensor noise on top
+        pose = sample(roll=rng.uniform(-0.1, 0.1), pitch=rng.uniform(-0.1, 0.1),
+                      arm_angle=rng.uniform(-0.6, 0.6), implement_angle=rng.uniform(-0.8, 0.8))  # fmt: skip
+        pose["axle_roll"] = pose["roll"]
+        for _ in range(200):
+            s = dict(pose, t=t)
+            for c in ("pitch", "roll", "arm_angle", "implement_angle"):
+                s[c] += rng.normal(0.0, 0.002)
+            data.append(s)
+            t += 0.001
+    pipe = AssessmentPipeline(MACHINE, FakeEstimator(mass=900.0, sigma=25.0), rule=rule)
+    res = [pipe.process(s) for s in data]
+    df = pd.DataFrame(data)
+    used = np.array([r.extra["payload_used"] for r in res])
+    out = VehicleStability(MACHINE, pipe.rule).evaluate_log(df, used, 25.0)
+    for i, r in enumerate(res):
+        assert r.extra["tipping_mass"] == pytest.approx(out["tipping_mass"][i], rel=1e-9)
+        assert r.extra["tipping_mass"] <= r.extra["tipping_mass_rigid"]  # k <= 1
+        assert r.allowable_kg == pytest.approx(out["allowable_kg"][i], rel=1e-9, abs=1e-9)
+        assert r.extra["load_ratio"] == pytest.approx(out["load_ratio"][i], rel=1e-9)
+        ref = reference_evaluation(MACHINE, data[i], 900.0, 25.0, rule=pipe.rule)
+        np.testing.assert_allclose(list(r.margins.values()), ref["margins"], atol=1e-12)
+        assert r.extra["tipping_mass_rigid"] == pytest.approx(ref["tipping_mass"], rel=1e-9)
+    lower = [r.extra["tipping_mass"] < r.extra["tipping_mass_rigid"] for r in res]
+    assert np.mean(lower) > 0.6  # one pose tips sideways, where the model would gain: capped
+    cache = pipe.stability.compliance_cache
+    assert cache is not None and 6 <= cache.refreshes <= 1.2 / 0.05 + 1
 
 
 def test_axle_stop_convention() -> None:
@@ -243,14 +284,16 @@ def test_benchmark_per_sample(capsys: pytest.CaptureFixture[str]) -> None:
                  axle_roll=samples[i // 10 * 10]["axle_roll"]) for i, s in enumerate(samples)]  # fmt: skip
     figures = {}
     for name, data in (("attitude every sample", samples), ("attitude at 100 Hz", held)):
-        pipe = AssessmentPipeline(MACHINE, FakeEstimator())
-        n = 0
-        t0 = time.perf_counter()
-        while time.perf_counter() - t0 < 0.3:
-            for s in data:
-                pipe.process(s)
-            n += len(data)
-        figures[name] = (time.perf_counter() - t0) / n * 1e6
+        for compliance in (False, True):
+            pipe = AssessmentPipeline(MACHINE, FakeEstimator(), compliance=compliance)
+            n = 0
+            t0 = time.perf_counter()
+            while time.perf_counter() - t0 < 0.3:
+                for s in data:
+                    pipe.process(s)
+                n += len(data)
+            key = f"{name}, compliance {'on' if compliance else 'off'}"
+            figures[key] = (time.perf_counter() - t0) / n * 1e6
     with capsys.disabled():
         for name, us in figures.items():
             print(f"\n[benchmark] AssessmentPipeline.process, {name}: {us:.1f} µs/sample")

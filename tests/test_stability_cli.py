@@ -124,6 +124,18 @@ def test_rules_and_text_output(files, capsys):
     good = np.isfinite(t["tipping_mass"]) & np.isfinite(t["payload_mass"])
     expect = f * t["tipping_mass"] - (t["payload_mass"] + 1.0 * t["payload_sigma"])
     np.testing.assert_allclose(t["allowable_kg"][good], expect[good], rtol=1e-9, atol=1e-6)
+    assert (t["tipping_mass"][good] <= t["tipping_mass_rigid"][good]).all()
+    assert (t["tipping_mass"][good] < t["tipping_mass_rigid"][good]).mean() > 0.9
+
+    # --no-compliance: the rigid tipping payload (the default run's tipping_mass_rigid)
+    rigid = d / "rigid.csv"
+    args = ["stability", "--calibration", str(d / "cal.json"), str(d / "wc.parquet")]
+    assert main([*args, "--rule", "rated-capacity", "--preset", "pallet-forks",
+                 "--k-sigma", "1", "--no-compliance", "--out", str(rigid)]) == 0  # fmt: skip
+    assert "no compliance" in capsys.readouterr().out
+    r = pd.read_csv(rigid)
+    np.testing.assert_array_equal(r["tipping_mass"], r["tipping_mass_rigid"])
+    np.testing.assert_allclose(r["tipping_mass"], t["tipping_mass_rigid"], rtol=1e-12)
 
     assert (
         main(

@@ -1,6 +1,6 @@
 """Stability validated on the MuJoCo twin: tip test, COG against the truth, Force-Angle with
 inertial forces. A representative subset; the full 18-case table is generated into
-docs/stability.md by ``python -m loadtwin.stability.report --write docs/stability.md``."""
+docs/stability.md by ``python -m loadtwin.stability.validation --write docs/stability.md``."""
 
 from __future__ import annotations
 
@@ -12,15 +12,8 @@ from loadtwin.dynamics.com import attitude_matrix
 from loadtwin.machine import load_machine
 from loadtwin.stability import VehicleStability, support_polygon
 from loadtwin.stability.dynamic import DynamicStability
-from loadtwin.stability.report import (
-    TipCase,
-    cog_error,
-    first_lift,
-    lifted_wheels,
-    run_tip_case,
-    tip_table,
-    validate_tip,
-)
+from loadtwin.stability.report import cog_error, first_lift, lifted_wheels
+from loadtwin.stability.validation import TipCase, run_tip_case, tip_table, validate_tip
 from loadtwin.twin.simulate import Twin
 
 G = 9.81
@@ -75,8 +68,9 @@ def _static_log(machine, pitch, roll, arm, imp, acc=None, n=400):
 
 def test_force_angle_at_rest_is_static(machine):
     """Machine at rest (specific force = gravity, no loader motion): the Force-Angle with
-    inertia equals the gravity-only one, and is zero where the static margin is zero."""
-    vs = VehicleStability(machine)
+    inertia equals the gravity-only one, and is zero where the static margin is zero (the
+    rigid tipping payload: the margin of the current attitude)."""
+    vs = VehicleStability(machine, compliance=False)
     dyn = DynamicStability(vs)
     for pitch, roll in [(0.0, 0.0), (0.17, 0.0), (0.0, 0.17)]:
         df = _static_log(machine, pitch, roll, 0.3, 0.2)
@@ -119,16 +113,29 @@ def test_tip_geometry_and_compliance_within_2_percent(tip_results):
 
 
 def test_tip_prediction_errors_explained(tip_results):
-    """The plain prediction from the ramp start (nominal file, rigid tyres) overestimates the
-    tipping payload: the chassis pitches nose-down on its tyres and suspension as the load
+    """The rigid prediction from the ramp start (nominal file, compliance off) overestimates
+    the tipping payload: the chassis pitches nose-down on its tyres and suspension as the load
     grows. The compliance model predicts that pitch and lowers the prediction; what it leaves
     with the nominal file is the perturbation (a few % of mass, cm of COG)."""
     for r in tip_results:
-        assert r.error() > 0.05  # non-conservative by 5-30 %
+        assert r.error(r.rigid) > 0.05  # non-conservative by 5-30 %
         assert r.pitch_change > 0.03  # [rad] nose-down while the load grows
         assert r.pitch_change_predicted == pytest.approx(r.pitch_change, rel=0.15)
-        assert r.error(r.compliant) < r.error()
-        assert abs(r.error(r.compliant) - r.error(r.compliant_as_built)) < 0.08
+        assert r.error() < r.error(r.rigid)
+        assert abs(r.error() - r.error(r.compliant_as_built)) < 0.08
+
+
+def test_operator_prediction_with_compliance(tip_results):
+    """What the operator is shown (``VehicleStability`` with the nominal file, compliance on by
+    default, from the ramp-start readings) is the validated compliance model, and it misses
+    the twin's tip by what the twin's as-built perturbation explains: the validation measures
+    +4.7 … +7.5 % on level and nose-down ground with the nominal file, −0.8 … +0.4 % with the
+    as-built machine (seed 0), so the nominal tolerance is the 2 % of the model plus the
+    perturbation's 6 % (the rigid prediction: +6 … +28 %)."""
+    for r in tip_results:
+        assert r.predicted == pytest.approx(r.compliant, rel=1e-9)
+        assert -0.02 < r.error() < 0.08, r
+        assert r.error() < r.error(r.rigid)
 
 
 def test_tip_with_estimated_payload():

@@ -1,4 +1,5 @@
-"""Machine-level stability: geometry by hand, tipping mass, fast path equal to general path."""
+"""Machine-level stability: geometry by hand, tipping mass, fast path equal to general path,
+the compliance correction (model, cache, batch = streaming, off = the previous numbers)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,13 @@ import pytest
 from loadtwin.dynamics import vehicle_com
 from loadtwin.machine import load_machine
 from loadtwin.stability import RatedCapacityRule, RearAxleShareRule
+from loadtwin.stability.compliance import (
+    ComplianceModel,
+    ComplianceRefresh,
+    deflection,
+    static_wheel_loads,
+)
+from loadtwin.stability.validation import RoundTyreStability, edge_tipping_masses
 from loadtwin.stability.vehicle import FastVehicleStability, VehicleStability
 
 
@@ -37,8 +45,9 @@ def test_level_ground_triangle_by_hand(machine):
 
 
 def test_tipping_mass_puts_cog_on_the_edge(machine):
-    """Adding exactly M_tip at the payload point gives a zero margin on the tipping edge."""
-    vs = VehicleStability(machine)
+    """Rigid model: adding exactly M_tip at the payload point gives a zero margin on the tipping
+    edge at the same attitude."""
+    vs = VehicleStability(machine, compliance=False)
     for att in [(0.0, 0.0, 0.0), (0.17, 0.0, 0.0), (0.0, -0.17, -0.17), (0.05, 0.1, -0.1)]:
         pitch, roll, axle = att
         a = vs.evaluate(pitch, roll, axle, 0.6, -0.3, 0.0)
@@ -66,11 +75,13 @@ def test_axle_on_stop_gives_quadrilateral(machine):
     assert b.axle_on_stop == "left"
 
 
+@pytest.mark.parametrize("compliance", [False, True])
 @pytest.mark.parametrize("rule", [None, RatedCapacityRule(0.5), RearAxleShareRule(0.2)])
-def test_fast_path_equals_general_path(machine, rule):
-    """The streaming path reproduces the vectorized one to rounding (1e-9 relative)."""
-    vs = VehicleStability(machine, rule=rule)
-    fs = FastVehicleStability(machine, rule=rule)
+def test_fast_path_equals_general_path(machine, rule, compliance):
+    """The streaming path reproduces the vectorized one to rounding (1e-9 relative). Without a
+    time every sample here moves beyond the refresh steps: the cache refreshes each time."""
+    vs = VehicleStability(machine, rule=rule, compliance=compliance)
+    fs = FastVehicleStability(machine, rule=rule, compliance=compliance)
     rng = np.random.default_rng(11)
     for _ in range(200):
         p, r = rng.normal(0, 0.1, 2)
@@ -116,3 +127,221 @@ def test_evaluate_log_groups_attitudes(machine):
     df.loc[5, "roll"] = np.nan
     out = VehicleStability(machine).evaluate_log(df, pm)
     assert np.isnan(out["min_margin"][5]) and np.isfinite(out["min_margin"][6])
+
+
+# --- compliance ------------------------------------------------------------------------------
+STATES = [  # pitch, roll, axle_roll, arm, implement [rad], payload, sigma [kg]
+    (0.0, 0.0, 0.0, 0.1, 0.0, 500.0, 20.0),
+    (0.17, 0.0, 0.0, -0.4, 0.3, 800.0, 30.0),
+    (0.03, 0.1, 0.08, 0.6, -0.3, 1200.0, 50.0),
+    (0.0, 0.2, 0.040000000000000015, 0.2, 0.1, 300.0, 10.0),  # axle on the stop
+]
+PREVIOUS = {  # FastVehicleStability before the compliance existed: tipping mass, allowable
+    None: [
+        (3145.856228494155, 2605.856228494155),
+        (2489.131844673276, 1629.1318446732762),
+        (2052.518453227831, 752.5184532278308),
+        (3335.502915750167, 3015.502915750167),
+    ],
+    0.5: [
+        (3145.856228494155, 1032.9281142470775),
+        (2489.131844673276, 384.5659223366381),
+        (2052.518453227831, -273.7407733860846),
+        (3335.502915750167, 1347.7514578750836),
+    ],
+}
+
+
+@pytest.mark.parametrize("factor", [None, 0.5])
+def test_compliance_off_gives_the_previous_numbers(machine, factor):
+    """``compliance=False``: exactly the numbers of the rigid model before the compliance
+    (recorded from that code), streaming and general path."""
+    rule = None if factor is None else RatedCapacityRule(factor)
+    fs = FastVehicleStability(machine, rule=rule, compliance=False)
+    vs = VehicleStability(machine, rule=rule, compliance=False)
+    for st, (tip, allow) in zip(STATES, PREVIOUS[factor], strict=True):
+        b = fs.evaluate_one(*st, t=0.0)
+        assert (b.tipping_mass, b.allowable_kg) == (tip, allow)
+        assert b.tipping_mass_rigid == tip
+        a = vs.evaluate(*st).allowable
+        assert a.tipping_mass == pytest.approx(tip, rel=1e-12)
+        assert a.allowable == pytest.approx(allow, rel=1e-12)
+    assert fs.compliance_cache is None and vs.compliance_model is None
+
+
+def test_compliant_below_rigid_on_level_ground(machine):
+    """Level ground: adding load pitches the machine nose-down on its tyres and suspension, so
+    the compliant tipping payload is below the rigid one (by 2 – 15 % on this machine: the
+    higher the arm, the more), the
+    allowable weight and the load ratio follow from it, the margins do not change."""
+    on = VehicleStability(machine)
+    off = VehicleStability(machine, compliance=False)
+    for arm in (-0.4, 0.1, 0.6):
+        for m in (0.0, 500.0, 1500.0):
+            a = on.evaluate(0.0, 0.0, 0.0, arm, 0.0, m, 20.0)
+            b = off.evaluate(0.0, 0.0, 0.0, arm, 0.0, m, 20.0)
+            ratio = a.allowable.tipping_mass / b.allowable.tipping_mass
+            assert 0.83 < ratio < 0.98, (arm, m, ratio)
+            assert a.tipping_mass_rigid == b.allowable.tipping_mass
+            assert a.allowable.allowable == pytest.approx(a.allowable.tipping_mass - m - 40.0)
+            assert a.allowable.load_ratio > b.allowable.load_ratio
+            np.testing.assert_array_equal(a.margins, b.margins)
+    # the payload carried now has deflected the machine already: less correction to come
+    k = [
+        on.evaluate(0.0, 0.0, 0.0, 0.1, 0.0, m).allowable.tipping_mass
+        / off.evaluate(0.0, 0.0, 0.0, 0.1, 0.0, m).allowable.tipping_mass
+        for m in (0.0, 1000.0, 2000.0)
+    ]
+    assert k[0] < k[1] < k[2] < 1.0
+
+
+def test_support_loads_are_the_twins(machine):
+    """The wheel loads of the compliance model solve the same statics as the twin's."""
+    from loadtwin.dynamics.com import attitude_matrix
+    from loadtwin.twin.mjcf import static_support
+
+    vs = VehicleStability(machine, compliance=False)
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        p, r = rng.normal(0, 0.1, 2)
+        s = dict(pitch=p, roll=r, axle_roll=r + rng.normal(0, 0.1),
+                 arm_angle=rng.uniform(-0.7, 0.7), implement_angle=rng.uniform(-1, 0.9))  # fmt: skip
+        m = rng.uniform(0, 3000)
+        N = static_wheel_loads(vs, s, m)
+        fa = machine.spec.front_axle
+        rel = s["axle_roll"] - s["roll"]
+        a = vs.evaluate(s["pitch"], s["roll"], s["axle_roll"], s["arm_angle"],
+                        s["implement_angle"], m)  # fmt: skip
+        R = attitude_matrix(s["roll"], s["pitch"])
+        cm = ComplianceModel(machine)
+        axle = np.array(cm._axle_com(rel))
+        want = static_support(machine, R.T @ a.cog, cm._M0 + m, axle, fa.mass,
+                              R.T @ np.array([0, 0, -machine.spec.model.gravity]))  # fmt: skip
+        np.testing.assert_allclose(N, [want[w] for w in ("fl", "fr", "rl", "rr")], rtol=1e-9)
+
+
+def _reference_compliant(machine, s0, m0):
+    """The compliance model composed from its public pieces (slow): wheel loads, deflection,
+    round tyres on the ground parallel to the chassis at ``s0``, fixed-point iteration."""
+    from loadtwin.dynamics.com import attitude_matrix
+
+    vs0 = VehicleStability(machine, compliance=False)
+    N0 = static_wheel_loads(vs0, s0, m0)
+    normal = attitude_matrix(s0["roll"], s0["pitch"])[:, 2]
+    m_tip, s = min(edge_tipping_masses(vs0, s0).values()), dict(s0)
+    for _ in range(8):
+        if not np.isfinite(m_tip):
+            break
+        d = deflection(machine, static_wheel_loads(vs0, s, m_tip) - N0)
+        s = dict(s0, pitch=s0["pitch"] + d.pitch, roll=s0["roll"] + d.roll,
+                 axle_roll=s0["axle_roll"] + d.axle_roll)  # fmt: skip
+        vs = RoundTyreStability(machine, normal, d.shifts, d.pivot_shift)
+        m_new = min(edge_tipping_masses(vs, s).values())
+        done, m_tip = abs(m_new - m_tip) < 0.1, m_new
+        if done:
+            break
+    return m_tip, s, vs
+
+
+def test_compliance_model_equals_its_pieces(machine):
+    """The plain-float model equals the composition of the public pieces, and its tip is a
+    fixed point: the deflected machine carrying M_tip has a zero margin."""
+    cm = ComplianceModel(machine)
+    rng = np.random.default_rng(2)
+    for i in range(12):
+        p, r = rng.normal(0, 0.08, 2)
+        ax = r + (0.2 if i % 4 == 0 else rng.normal(0, 0.05))  # sometimes on a stop
+        s0 = dict(pitch=p, roll=r, axle_roll=ax, arm_angle=rng.uniform(-0.7, 0.7),
+                  implement_angle=rng.uniform(-1.0, 0.9))  # fmt: skip
+        m0 = rng.uniform(0, 1500)
+        want, s_want, vs = _reference_compliant(machine, s0, m0)
+        got = cm.solve(*(s0[k] for k in ("pitch", "roll", "axle_roll", "arm_angle",
+                                         "implement_angle")), m0)  # fmt: skip
+        assert got.tipping_mass == pytest.approx(want, rel=1e-9)
+        assert got.readings["pitch"] == pytest.approx(s_want["pitch"], abs=1e-12)
+        assert got.rigid == pytest.approx(
+            float(VehicleStability(machine, compliance=False)
+                  .evaluate(p, r, ax, s0["arm_angle"], s0["implement_angle"], 0.0)
+                  .allowable.tipping_mass), rel=1e-9)  # fmt: skip
+        if got.iterations < 8:  # converged: on the edge of the deflected machine (0.1 kg)
+            sw = s_want
+            a = vs.evaluate(sw["pitch"], sw["roll"], sw["axle_roll"], sw["arm_angle"],
+                            sw["implement_angle"], want)  # fmt: skip
+            assert abs(a.min_margin) < 1e-4  # [m]
+
+
+def _moving_log(n=3000, dt=1e-3, step=False):
+    """A 1 kHz log: arm raised, payload filled and part dumped at 2.5 s (over 0.4 s, or as a
+    step), IMU held at 100 Hz."""
+    import pandas as pd
+
+    t = np.arange(n) * dt
+    imu = np.floor(t / 0.01) * 0.01
+    pm = np.clip(400.0 * t, 0.0, 900.0)
+    pm -= 500.0 * ((t > 2.5) if step else np.clip((t - 2.5) / 0.4, 0.0, 1.0))
+    df = pd.DataFrame({
+        "t": t,
+        "pitch": 0.02 + 0.01 * np.sin(imu) + 0.00002 * pm,
+        "roll": 0.03 * np.sin(0.7 * imu),
+        "axle_roll": 0.01,
+        "arm_angle": -0.5 + 0.4 * t,
+        "implement_angle": 0.1 * np.cos(t),
+    })  # fmt: skip
+    return df, pm, np.full(n, 15.0)
+
+
+@pytest.mark.parametrize("rule", [None, RatedCapacityRule(0.5), RearAxleShareRule(0.2)])
+def test_streaming_cache_equals_batch(machine, rule):
+    """Fed the same samples, the streaming path (cached correction) and the batch path give the
+    same numbers: both refresh by the same rule at the same samples."""
+    df, pm, ps = _moving_log()
+    rf = ComplianceRefresh()
+    out = VehicleStability(machine, rule=rule, refresh=rf).evaluate_log(df, pm, ps)
+    fs = FastVehicleStability(machine, rule=rule, refresh=rf)
+    cols = df[["t", "pitch", "roll", "axle_roll", "arm_angle", "implement_angle"]].to_numpy()
+    for i, (t, p, r, ax, arm, imp) in enumerate(cols):
+        b = fs.evaluate_one(p, r, ax, arm, imp, pm[i], ps[i], t)
+        for got, key in ((b.tipping_mass, "tipping_mass"), (b.allowable_kg, "allowable_kg"),
+                         (b.load_ratio, "load_ratio"), (b.tipping_mass_rigid, "tipping_mass_rigid"),
+                         (b.min_margin, "min_margin")):  # fmt: skip
+            assert got == pytest.approx(out[key][i], rel=1e-9, abs=1e-9), (i, key)
+    n = fs.compliance_cache.refreshes
+    assert 10 < n <= 3.0 / rf.min_interval + 1  # decimated: at most every 50 ms
+    assert (out["tipping_mass"] < out["tipping_mass_rigid"]).all()
+
+
+@pytest.mark.parametrize("step", [False, True])
+def test_decimated_correction_tracks_the_exact_one(machine, step):
+    """Between refreshes the cached correction times the per-sample rigid tipping mass stays
+    within 1 % of the correction solved at every sample (arm at 0.4 rad/s, filling at
+    400 kg/s, dumping at 1250 kg/s). A payload *step* down (500 kg in one sample) leaves the
+    correction of the heavier load, 2 % too high, until the next refresh (≤ 50 ms later)."""
+    df, pm, ps = _moving_log(step=step)
+    vs = VehicleStability(machine)
+    out = vs.evaluate_log(df, pm, ps)
+    cm = vs.compliance_model
+    cols = df[["pitch", "roll", "axle_roll", "arm_angle", "implement_angle"]].to_numpy()
+    idx = np.arange(0, len(df), 3)
+    exact = np.array([cm.solve(*cols[i], pm[i]).tipping_mass for i in idx])
+    err = out["tipping_mass"][idx] / exact - 1.0
+    after_step = (df["t"].to_numpy()[idx] > 2.5) & (df["t"].to_numpy()[idx] <= 2.5 + 0.05)
+    assert np.abs(err[~after_step] if step else err).max() < 0.01
+    assert np.sqrt(np.mean(err[~after_step] ** 2)) < 0.002
+    if step:
+        assert 0.01 < err[after_step].max() < 0.03
+
+
+def test_cache_ignores_samples_it_cannot_use(machine):
+    """A NaN payload (or reading) neither refreshes nor poisons the cached correction; a time
+    going backwards refreshes it."""
+    fs = FastVehicleStability(machine)
+    vs = VehicleStability(machine)
+    fs.evaluate_one(0.0, 0.0, 0.0, 0.1, 0.0, 500.0, 10.0, t=0.0)
+    n = fs.compliance_cache.refreshes
+    fs.evaluate_one(0.0, 0.0, 0.0, 0.4, 0.0, float("nan"), 10.0, t=1.0)
+    assert fs.compliance_cache.refreshes == n
+    b = fs.evaluate_one(0.0, 0.0, 0.0, 0.4, 0.0, 900.0, 10.0, t=1.001)
+    want = vs.evaluate(0.0, 0.0, 0.0, 0.4, 0.0, 900.0, 10.0).allowable.tipping_mass
+    assert b.tipping_mass == pytest.approx(want, rel=1e-9)
+    fs.evaluate_one(0.0, 0.0, 0.0, 0.4, 0.0, 900.0, 10.0, t=0.5)  # a replay restarted
+    assert fs.compliance_cache.refreshes == n + 2

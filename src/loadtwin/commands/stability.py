@@ -2,13 +2,16 @@
 
     loadtwin stability --calibration CAL.json LOG [--machine M]
         [--rule tipping|rated-capacity|rear-axle-share] [--preset NAME] [--k-sigma K]
-        [--json] [--plot PNG] [--out STAB.parquet]
+        [--no-compliance] [--json] [--plot PNG] [--out STAB.parquet]
 
 The calibrated estimator (:func:`loadtwin.estimation.load_calibration`) gives the payload and
 its σ per sample; :func:`loadtwin.stability.report.stability_frame` turns them into every
 stability quantity per sample (the same as the Python API); ``--out`` writes that table
 (Parquet, or CSV by suffix), ``--plot`` draws it, ``--json`` prints the summary as one strict
 JSON object (``null`` for anything not finite), otherwise a short text summary is printed.
+The tipping payload accounts for the machine's tyre and suspension compliance unless
+``--no-compliance`` (the rigid model at the current attitude; column ``tipping_mass_rigid``
+has it either way).
 """
 
 from __future__ import annotations
@@ -67,6 +70,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         metavar="K",
         help="coverage factor of the conservative payload m + K·sigma (default 2)",
     )
+    p.add_argument(
+        "--no-compliance",
+        action="store_true",
+        help="tipping payload of the rigid machine at the current attitude (default: with the "
+        "attitude change that adding load causes on the tyres and suspension)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--plot", metavar="PNG", default=None, help="draw margins, weights, status")
     p.add_argument(
@@ -99,7 +108,8 @@ def _text(s: dict[str, Any]) -> str:
     sf = s["status_fraction"]
     lines = [
         f"{s['log']}: {s['samples']} samples, {s['duration_s']:.1f} s, machine "
-        f"{s['machine']!r}, estimator {s['estimator']}, rule {s['rule']} (k = {s['k_sigma']:g})",
+        f"{s['machine']!r}, estimator {s['estimator']}, rule {s['rule']} (k = {s['k_sigma']:g}"
+        f"{'' if s.get('compliance', True) else ', no compliance'})",
         f"  min margin        {f(s['min_margin_m'], '.3f')} m over {s['critical_edge']} "
         f"at t = {f(s['min_margin_t_s'], '.2f')} s",
         f"  min allowable     {f(s['min_allowable_kg'], '.0f')} kg "
@@ -147,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
     log = read_log(args.log)
     est = load_calibration(args.calibration, machine)
     e = est.estimate(log)
-    vs = VehicleStability(machine, rule, k_sigma=args.k_sigma)
+    vs = VehicleStability(machine, rule, k_sigma=args.k_sigma, compliance=not args.no_compliance)
     df = log.df
     frame = stability_frame(
         vs,
@@ -166,6 +176,7 @@ def run(args: argparse.Namespace) -> int:
             "machine_hash": machine.hash,
             "estimator": type(est).__name__,
             "calibration": str(args.calibration),
+            "compliance": vs.compliance,
         },
     )
     if args.out:

@@ -16,16 +16,21 @@ sample ``{'t': [s], channel: value [SI], ...}``:
    the implement's ``payload_point``, the attitude ``R = Ry(pitch)·Rx(roll)`` (yaw 0, chassis
    origin at the world origin), the front contacts rolled with the axle by
    ``axle_roll − roll`` about its pivot, the allowable weight under ``rule`` from the
-   conservative end of the payload ``m + k_sigma·sigma``.
+   conservative end of the payload ``m + k_sigma·sigma``. With ``compliance=True`` (default)
+   the tipping payload (and the allowable weight and load ratio from it) accounts for the
+   attitude change that adding the load causes (tyres and suspension of the machine file;
+   :mod:`loadtwin.stability.compliance`); its correction is cached and refreshed by the
+   decimation rule (``refresh``), the same as ``VehicleStability.evaluate_log`` on the same
+   samples. ``compliance=False``: the rigid numbers of the current attitude.
 4. **Status**: :class:`loadtwin.stability.StatusMonitor` (hysteresis) on the minimum margin
    and the load ratio; ``unknown`` without a usable payload and on a sensor fault (a NaN or
    infinite attitude or angle channel). A timestamp going backwards (a replay restarted)
    resets the monitor (and the estimator, if it has ``reset()``).
 
 :func:`reference_evaluation` computes the same numbers by calling the pieces directly
-(``vehicle_com``, ``attitude_matrix``, ``support_polygon``, ``assess``, ``allowable_weight``);
-``tests/test_pipeline.py`` checks that the pipeline agrees with it and prints the per-sample
-cost.
+(``vehicle_com``, ``attitude_matrix``, ``support_polygon``, ``assess``, ``allowable_weight``:
+the rigid numbers); ``tests/test_pipeline.py`` checks that the pipeline agrees with it and
+prints the per-sample cost.
 """
 
 from __future__ import annotations
@@ -48,6 +53,7 @@ from loadtwin.machine import Machine
 from loadtwin.realtime.service import PipelineResult
 from loadtwin.stability import (
     AxleStop,
+    ComplianceRefresh,
     FastVehicleStability,
     RatedCapacityRule,
     RearAxleShareRule,
@@ -207,6 +213,8 @@ class AssessmentPipeline:
             ``"instant"``.
         hold_s: How long the last valid payload is used while the estimator reports not
             valid [s of sample time]; 0 disables.
+        compliance: Tipping payload with the machine's compliance (default True); False: rigid.
+        refresh: Decimation rule of the compliance correction (default ``ComplianceRefresh()``).
 
     Attributes:
         samples: Samples processed.
@@ -224,6 +232,8 @@ class AssessmentPipeline:
         k_sigma: float = 2.0,
         payload: Literal["mvrms", "instant"] = "mvrms",
         hold_s: float = 1.0,
+        compliance: bool = True,
+        refresh: ComplianceRefresh | None = None,
     ) -> None:
         if payload not in ("mvrms", "instant"):
             raise ValueError(f"payload must be 'mvrms' or 'instant', got {payload!r}")
@@ -235,7 +245,9 @@ class AssessmentPipeline:
         self.estimator = estimator
         self.rule = make_rule(rule, machine)
         self.k_sigma = float(k_sigma)
-        self.stability = FastVehicleStability(machine, rule=self.rule, k_sigma=self.k_sigma)
+        self.stability = FastVehicleStability(
+            machine, rule=self.rule, k_sigma=self.k_sigma, compliance=compliance, refresh=refresh
+        )
         self.thresholds = thresholds if thresholds is not None else StatusThresholds()
         self.monitor = StatusMonitor(self.thresholds)
         self.use_mvrms = payload == "mvrms"
@@ -249,6 +261,8 @@ class AssessmentPipeline:
     def reset(self) -> None:
         """Forget the status history and the held payload (and reset the estimator if it can)."""
         self.monitor.reset()
+        if self.stability.compliance_cache is not None:
+            self.stability.compliance_cache.reset()
         self._held = None
         self._t_last = -_INF
         reset = getattr(self.estimator, "reset", None)
@@ -296,7 +310,7 @@ class AssessmentPipeline:
                        "sensor_fault": not sensor_ok, "rule": self.rule.name},
             )  # fmt: skip
 
-        ev = self.stability.evaluate_one(pitch, roll, axle_roll, arm, imp, m_use, sigma_use)
+        ev = self.stability.evaluate_one(pitch, roll, axle_roll, arm, imp, m_use, sigma_use, t)
         status = self.monitor.update(ev.min_margin, ev.load_ratio, True, t=t)
         if ev.polygon is not self._polygon:  # cached per attitude by the stability helper
             self._polygon = ev.polygon
@@ -323,6 +337,7 @@ class AssessmentPipeline:
                 "critical_edge": ev.critical_edge,
                 "load_ratio": ev.load_ratio,
                 "tipping_mass": ev.tipping_mass,
+                "tipping_mass_rigid": ev.tipping_mass_rigid,
                 "rule": self.rule.name,
             },
         )

@@ -12,7 +12,9 @@ in ``docs/conventions.md`` (world x forward, y left, z up; contacts ordered fl, 
 * :func:`allowable_weight`: allowable payload under a tipping, rated-capacity or rear-axle
   rule, from the conservative end of the payload estimate.
 * :class:`VehicleStability` (batch) and :class:`FastVehicleStability` (streaming, plain
-  floats): the whole machine from its sensors and a payload estimate.
+  floats): the whole machine from its sensors and a payload estimate; the tipping payload with
+  the machine's tyre and suspension compliance by default (:mod:`.compliance`:
+  :class:`ComplianceModel`, the decimation rule :class:`ComplianceRefresh`).
 * :class:`StatusMonitor` / :func:`status_sequence`: ok / warning / danger / unknown with
   hysteresis.
 """
@@ -29,6 +31,7 @@ from loadtwin.stability.allowable import (
     allowable_weight,
 )
 from loadtwin.stability.assess import Assessment, assess
+from loadtwin.stability.compliance import ComplianceModel, ComplianceRefresh
 from loadtwin.stability.force_angle import ForceAngle, force_angle
 from loadtwin.stability.margins import static_margins
 from loadtwin.stability.polygon import CONTACT_NAMES, AxleStop, SupportPolygon, support_polygon
@@ -42,15 +45,15 @@ from loadtwin.stability.vehicle import (
 
 __all__ = [
     "CONTACT_NAMES",
-    "FastAssessment",
-    "FastVehicleStability",
-    "VehicleAssessment",
-    "VehicleStability",
     "RATED_CAPACITY_PRESETS",
     "REAR_AXLE_SHARE_PRESETS",
     "AllowableWeight",
     "Assessment",
     "AxleStop",
+    "ComplianceModel",
+    "ComplianceRefresh",
+    "FastAssessment",
+    "FastVehicleStability",
     "ForceAngle",
     "RatedCapacityRule",
     "RearAxleShareRule",
@@ -61,6 +64,8 @@ __all__ = [
     "StatusThresholds",
     "SupportPolygon",
     "TippingRule",
+    "VehicleAssessment",
+    "VehicleStability",
     "allowable_weight",
     "assess",
     "force_angle",

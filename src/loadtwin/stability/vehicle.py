@@ -11,12 +11,26 @@ sample (streaming) or a whole log (batch). Per sample:
    pitch and axle roll stay the same (they change at the IMU rate, not the pressure rate);
 4. the whole-vehicle COG (:func:`loadtwin.dynamics.vehicle_com`) with the payload at the
    implement's payload point, its margins (:func:`assess`) and the allowable weight
-   (:func:`allowable_weight`) from the conservative end ``m̂ + k·σ`` of the estimate.
+   (:func:`allowable_weight`) from the conservative end ``m̂ + k·σ`` of the estimate;
+5. with ``compliance=True`` (the default) the tipping payload accounts for the attitude change
+   that adding the payload causes (tyres and front suspension of the machine file, the ground
+   taken parallel to the chassis now: :mod:`loadtwin.stability.compliance`):
+   ``M_tip = k·M_tip,rigid`` with ``k <= 1`` the compliance correction (it never raises the
+   rigid figure: :meth:`~loadtwin.stability.compliance.CompliantTipping.ratio`); the
+   allowable weight and load ratio of the tipping and rated-capacity rules follow from that
+   ``M_tip`` (``allowable = f·M_tip − (m̂ + k_σ·σ)``; the rear-axle-share rule is not a
+   tipping limit and keeps its capacity). :meth:`VehicleStability.evaluate` solves ``k``
+   for every sample; :meth:`VehicleStability.evaluate_log` and
+   :meth:`FastVehicleStability.evaluate_one` refresh it by the decimation rule
+   :class:`~loadtwin.stability.compliance.ComplianceRefresh` (the same samples in both, so
+   the same numbers). The margins are those of the current state. ``compliance=False`` gives
+   the rigid numbers of the current attitude.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -26,8 +40,16 @@ from loadtwin.dynamics.com import attitude_matrix, vehicle_com
 from loadtwin.kinematics.angles import arm_phi_from_reading, theta4_from_reading
 from loadtwin.kinematics.forward import loader_points
 from loadtwin.machine import Machine
-from loadtwin.stability.allowable import AllowableWeight, Rule, TippingRule, allowable_weight
+from loadtwin.stability.allowable import (
+    AllowableWeight,
+    RatedCapacityRule,
+    RearAxleShareRule,
+    Rule,
+    TippingRule,
+    allowable_weight,
+)
 from loadtwin.stability.assess import assess
+from loadtwin.stability.compliance import ComplianceModel, ComplianceRefresh, CompliantTipping
 from loadtwin.stability.polygon import AxleStop, SupportPolygon, support_polygon
 
 F64 = NDArray[np.float64]
@@ -43,8 +65,10 @@ class VehicleAssessment:
         cog: Whole-vehicle COG with the payload [m], world frame, (3,) or (M, 3).
         margins: Signed distance of the projected COG to each edge [m], (K,) or (M, K).
         min_margin: Smallest margin [m]. critical_edge: The edge it belongs to.
-        allowable: The allowable-weight result (remaining [kg], tipping mass [kg], load ratio).
+        allowable: The allowable-weight result (remaining [kg], tipping mass [kg], load ratio;
+            with the compliance if on).
         axle_on_stop: None, 'left' or 'right'.
+        tipping_mass_rigid: The tipping mass without the compliance [kg].
     """
 
     polygon: SupportPolygon
@@ -54,6 +78,7 @@ class VehicleAssessment:
     critical_edge: Any
     allowable: AllowableWeight
     axle_on_stop: AxleStop
+    tipping_mass_rigid: Any = None
 
 
 class VehicleStability:
@@ -64,6 +89,14 @@ class VehicleStability:
         rule: Allowable-weight rule (default :class:`TippingRule`).
         k_sigma: Coverage factor of the conservative payload ``m̂ + k·σ``.
         payload_point: Payload COG in the implement frame (x, z) [m]; default the machine's.
+        compliance: Tipping payload with the machine's compliance (module docstring, step 5);
+            False: rigid, at the current attitude.
+        refresh: Decimation rule of the compliance correction (default
+            :class:`~loadtwin.stability.compliance.ComplianceRefresh`).
+
+    Attributes:
+        compliance_model: The :class:`~loadtwin.stability.compliance.ComplianceModel` (None
+            with ``compliance=False``).
     """
 
     def __init__(
@@ -72,6 +105,9 @@ class VehicleStability:
         rule: Rule | None = None,
         k_sigma: float = 2.0,
         payload_point: ArrayLike | None = None,
+        *,
+        compliance: bool = True,
+        refresh: ComplianceRefresh | None = None,
     ) -> None:
         self.machine = machine
         self.rule: Rule = TippingRule() if rule is None else rule
@@ -93,6 +129,11 @@ class VehicleStability:
         self._cache_poly: SupportPolygon | None = None
         self._cache_R: F64 | None = None
         self._cache_stop: AxleStop = None
+        self.compliance = bool(compliance)
+        self.refresh = ComplianceRefresh() if refresh is None else refresh
+        self.compliance_model = (
+            ComplianceModel(machine, self.payload_point) if self.compliance else None
+        )
 
     # --- geometry -------------------------------------------------------------------------
     def contacts_world(self, roll: float, pitch: float, axle_roll: float) -> tuple[F64, F64]:
@@ -137,7 +178,7 @@ class VehicleStability:
         return self._cache_poly
 
     # --- one sample or a batch ------------------------------------------------------------
-    def evaluate(
+    def _rigid(
         self,
         pitch: float,
         roll: float,
@@ -147,13 +188,7 @@ class VehicleStability:
         payload_mass: ArrayLike,
         payload_sigma: ArrayLike = 0.0,
     ) -> VehicleAssessment:
-        """Stability at one attitude, for one or several loader states and payloads.
-
-        Args:
-            pitch, roll, axle_roll: ISO 8855 [rad] (one attitude).
-            arm_angle, implement_angle: Sensor readings [rad], scalar or (M,).
-            payload_mass: Estimated payload [kg], scalar or (M,). payload_sigma: Its 1σ [kg].
-        """
+        """:meth:`evaluate` without the compliance."""
         poly = self.polygon(roll, pitch, axle_roll)
         R = self._cache_R
         assert R is not None
@@ -184,7 +219,61 @@ class VehicleStability:
             critical_edge=a.critical_edge,
             allowable=allow,
             axle_on_stop=self._cache_stop,
+            tipping_mass_rigid=allow.tipping_mass,
         )
+
+    def _corrected(self, va: VehicleAssessment, k: Any) -> VehicleAssessment:
+        """``va`` with the tipping mass scaled by the compliance correction ``k``."""
+        aw = va.allowable
+        tip: Any = np.asarray(k) * aw.tipping_mass
+        cap: Any
+        allow: Any
+        ratio: Any
+        if isinstance(self.rule, RearAxleShareRule):  # not a tipping limit: capacity unchanged
+            cap, allow, ratio = aw.capacity, aw.allowable, aw.load_ratio
+        else:
+            f = self.rule.factor if isinstance(self.rule, RatedCapacityRule) else 1.0
+            cap = f * tip
+            allow = cap - aw.payload_conservative
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = np.where(cap == 0.0, np.inf, aw.payload_conservative / cap)
+        if np.ndim(tip) == 0:
+            tip, cap, allow, ratio = (float(v) for v in (tip, cap, allow, ratio))
+        aw = replace(aw, tipping_mass=tip, capacity=cap, allowable=allow, load_ratio=ratio)
+        return replace(va, allowable=aw)
+
+    def evaluate(
+        self,
+        pitch: float,
+        roll: float,
+        axle_roll: float,
+        arm_angle: ArrayLike,
+        implement_angle: ArrayLike,
+        payload_mass: ArrayLike,
+        payload_sigma: ArrayLike = 0.0,
+    ) -> VehicleAssessment:
+        """Stability at one attitude, for one or several loader states and payloads.
+
+        With the compliance on, its correction is solved for every sample (no cache: ≈ 0.5 ms
+        each; the log and streaming paths refresh it by the decimation rule instead).
+
+        Args:
+            pitch, roll, axle_roll: ISO 8855 [rad] (one attitude).
+            arm_angle, implement_angle: Sensor readings [rad], scalar or (M,).
+            payload_mass: Estimated payload [kg], scalar or (M,). payload_sigma: Its 1σ [kg].
+        """
+        va = self._rigid(
+            pitch, roll, axle_roll, arm_angle, implement_angle, payload_mass, payload_sigma
+        )
+        model = self.compliance_model
+        if model is None:
+            return va
+        a, i, m = np.broadcast_arrays(
+            *(np.asarray(v, float) for v in (arm_angle, implement_angle, payload_mass))
+        )
+        flat = zip(a.ravel().tolist(), i.ravel().tolist(), m.ravel().tolist(), strict=True)
+        k = [CompliantTipping.ratio(model.solve(pitch, roll, axle_roll, *x)) for x in flat]
+        return self._corrected(va, np.reshape(k, a.shape))
 
     def evaluate_log(
         self, df: Any, payload_mass: ArrayLike, payload_sigma: ArrayLike = 0.0
@@ -193,9 +282,11 @@ class VehicleStability:
 
         Samples sharing an attitude (roll, pitch, axle roll held between IMU updates) are
         evaluated together. Returns arrays: ``min_margin`` [m], ``critical_edge`` (str),
-        ``allowable_kg`` [kg], ``tipping_mass`` [kg], ``load_ratio`` [-], ``cog_x/y/z`` [m]
-        (world), and ``margin_<edge>`` [m] for the edges of each sample's polygon (NaN where
-        the polygon has no such edge).
+        ``allowable_kg`` [kg], ``tipping_mass`` [kg], ``tipping_mass_rigid`` [kg] (without
+        the compliance), ``load_ratio`` [-], ``cog_x/y/z`` [m] (world), and ``margin_<edge>``
+        [m] for the edges of each sample's polygon (NaN where the polygon has no such edge).
+        With the compliance, the samples go through the decimated correction in order (the
+        ``t`` column, if any, gives the refresh times): as the streaming path.
         """
         n = len(df)
         pm = np.broadcast_to(np.asarray(payload_mass, float), (n,))
@@ -227,7 +318,7 @@ class VehicleStability:
         for s, e in zip(starts, ends, strict=True):
             rows = idx[s:e]
             r, p, ax = att[rows[0]]
-            va = self.evaluate(
+            va = self._rigid(
                 p,
                 r,
                 ax,
@@ -248,7 +339,36 @@ class VehicleStability:
                 if col not in out:
                     out[col] = np.full(n, np.nan)
                 out[col][rows] = va.margins[:, k]
+        out["tipping_mass_rigid"] = out["tipping_mass"].copy()
+        if self.compliance_model is not None:
+            self._compliance_log(df, out, idx, att, arm, imp, pm, ps)
         return out
+
+    def _compliance_log(
+        self, df: Any, out: dict[str, Any], idx: Any, att: F64, arm: F64, imp: F64, pm: Any,
+        ps: Any,
+    ) -> None:  # fmt: skip
+        """Apply the decimated compliance correction to the rows ``idx`` of ``out`` (in time
+        order, by the same rule and cache as :meth:`FastVehicleStability.evaluate_one`)."""
+        model = self.compliance_model
+        assert model is not None
+        cache = CompliantTipping(model, self.refresh)
+        t = df["t"].to_numpy(float).tolist() if "t" in df else None
+        rows = att[idx].tolist()
+        arm_l, imp_l, pm_l = arm[idx].tolist(), imp[idx].tolist(), np.asarray(pm)[idx].tolist()
+        k = np.ones(len(out["tipping_mass"]))
+        for j, i in enumerate(idx.tolist()):
+            r, p, ax = rows[j]
+            k[i] = cache.factor(None if t is None else t[i], p, r, ax, arm_l[j], imp_l[j], pm_l[j])
+        tip = k * out["tipping_mass_rigid"]
+        out["tipping_mass"] = tip
+        if not isinstance(self.rule, RearAxleShareRule):
+            f = self.rule.factor if isinstance(self.rule, RatedCapacityRule) else 1.0
+            cap = f * tip
+            m_cons = pm + self.k_sigma * np.where(np.isfinite(ps), ps, 0.0)
+            out["allowable_kg"] = cap - m_cons
+            with np.errstate(divide="ignore", invalid="ignore"):
+                out["load_ratio"] = np.where(cap == 0.0, np.inf, m_cons / cap)
 
 
 @dataclass(frozen=True)
@@ -259,7 +379,7 @@ class FastAssessment:
         margins: Per-edge margins [m]. edge_names: Their names. min_margin [m],
         critical_edge: smallest margin and its edge. allowable_kg [kg], tipping_mass [kg],
         load_ratio [-] (conservative payload / capacity). cog: World COG (x, y, z) [m].
-        polygon: The (cached) support polygon.
+        polygon: The (cached) support polygon. tipping_mass_rigid [kg]: without the compliance.
     """
 
     margins: tuple[float, ...]
@@ -271,6 +391,7 @@ class FastAssessment:
     load_ratio: float
     cog: tuple[float, float, float]
     polygon: SupportPolygon
+    tipping_mass_rigid: float = math.nan
 
 
 class FastVehicleStability(VehicleStability):
@@ -283,6 +404,11 @@ class FastVehicleStability(VehicleStability):
     ``a_i·(S + m·p) / (M0 + m) − o_i = 0``: ``m_i = M0·g0_i / −gp_i`` with g0_i the unloaded
     margin and gp_i the payload point's margin (the same formula as :func:`allowable_weight`).
     Supports the tipping and rated-capacity rules; other rules fall back to the general path.
+
+    With the compliance on, the correction comes from :attr:`compliance_cache` (refreshed by
+    the decimation rule, so pass the sample time ``t``): the same numbers as
+    :meth:`VehicleStability.evaluate_log` on the same samples. A refresh costs ≈ 0.2 ms, at
+    most once per ``refresh.min_interval``.
     """
 
     def __init__(
@@ -291,10 +417,15 @@ class FastVehicleStability(VehicleStability):
         rule: Rule | None = None,
         k_sigma: float = 2.0,
         payload_point: ArrayLike | None = None,
+        *,
+        compliance: bool = True,
+        refresh: ComplianceRefresh | None = None,
     ) -> None:
-        super().__init__(machine, rule, k_sigma, payload_point)
-        from loadtwin.stability.allowable import RatedCapacityRule
-
+        super().__init__(
+            machine, rule, k_sigma, payload_point, compliance=compliance, refresh=refresh
+        )
+        model = self.compliance_model
+        self.compliance_cache = None if model is None else CompliantTipping(model, self.refresh)
         self._factor: float | None = None
         if isinstance(self.rule, TippingRule):
             self._factor = 1.0
@@ -382,14 +513,20 @@ class FastVehicleStability(VehicleStability):
         implement_angle: float,
         payload_mass: float,
         payload_sigma: float = 0.0,
+        t: float | None = None,
     ) -> FastAssessment:
-        """One sample; arguments as :meth:`VehicleStability.evaluate` (scalars)."""
-        import math
-
+        """One sample; arguments as :meth:`VehicleStability.evaluate` (scalars), ``t`` the
+        sample time [s] for the compliance refresh (None: refresh on the reading steps only)."""
+        cache = self.compliance_cache
         if self._factor is None:
-            va = self.evaluate(
+            va = self._rigid(
                 pitch, roll, axle_roll, arm_angle, implement_angle, payload_mass, payload_sigma
             )
+            if cache is not None:
+                k = cache.factor(
+                    t, pitch, roll, axle_roll, arm_angle, implement_angle, payload_mass
+                )
+                va = self._corrected(va, k)
             return FastAssessment(
                 tuple(float(v) for v in va.margins),
                 va.polygon.edge_names,
@@ -400,6 +537,7 @@ class FastVehicleStability(VehicleStability):
                 float(va.allowable.load_ratio),
                 (float(va.cog[0]), float(va.cog[1]), float(va.cog[2])),
                 va.polygon,
+                float(va.tipping_mass_rigid),
             )
         poly = self._attitude(roll, pitch, axle_roll)
         phi = self._sa[0] * (arm_angle - self._sa[1])
@@ -455,6 +593,11 @@ class FastVehicleStability(VehicleStability):
             cross = (math.inf if gp >= 0.0 else M0 * g0 / -gp) if g0 > 0.0 else 0.0
             if cross < m_tip:
                 m_tip, tip_i = cross, i
+        m_rigid = m_tip
+        if cache is not None:
+            m_tip = m_rigid * cache.factor(
+                t, pitch, roll, axle_roll, arm_angle, implement_angle, m, (S0, (px, 0.0, pz))
+            )
         m_cons = m + self.k_sigma * payload_sigma
         capacity = self._factor * m_tip
         ratio = math.inf if capacity == 0.0 else m_cons / capacity
@@ -475,4 +618,5 @@ class FastVehicleStability(VehicleStability):
             ratio,
             cog,
             poly,
+            m_rigid,
         )
