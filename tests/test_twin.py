@@ -1,6 +1,6 @@
 """The twin (MuJoCo multibody + hydraulics + sensors): the issue's "must show" items.
 
-Runs are short (a few simulated seconds, ~25x real time) so the whole file stays well under two
+Runs are short (a few simulated seconds, ~50x real time) so the whole file stays well under two
 minutes on a shared 2-core machine; the one long test (every built-in scenario in full, for the
 loop error) is marked ``slow`` but still runs by default.
 """
@@ -256,6 +256,103 @@ def test_samples_continue_and_realtime_paces() -> None:
     assert time.perf_counter() - t0 >= 0.28  # paced at wall clock (10 ms granularity)
 
 
+def test_rows_do_not_depend_on_the_block_length() -> None:
+    """The log is made in blocks (100 steps streaming, 1000 in run(), 1 with a callback): the
+    rows are the same whatever the blocks, through a fill and through a lift-off that ends the
+    run inside a block (and the batched companion mj_inverse equals the single one)."""
+    for scenario, ov, dur in (("work-cycle", {}, 2.5), ("tip-test", {"growth": 2000.0}, None)):
+        ref = Twin("reference", scenario, seed=5, overrides=ov).run(dur).df.to_numpy()
+        got: list[list[float]] = []
+
+        def keep(r: dict[str, float], got: list[list[float]] = got) -> None:
+            got.append([r[c] for c in COLUMNS])
+
+        Twin("reference", scenario, seed=5, overrides=ov).run(dur, on_sample=keep)
+        assert np.array_equal(np.array(got), ref), scenario
+        for block in (100, 7, 1):
+            tw = Twin("reference", scenario, seed=5, overrides=ov)
+            tw.stream_block = block
+            assert np.array_equal(np.array(list(tw.samples(dur))), ref), (scenario, block)
+    assert ref[-1, COLUMNS.index("true_fz_rl")] < 1.0  # the tip test stopped at its lift-off
+
+
+def test_rod_force_is_the_connect_constraint_force() -> None:
+    """true_f_* (from the rod slide's qfrc_constraint) is the connect's efc_force on the rod
+    pin along the barrel axis, as MuJoCo computed it in the last step."""
+    tw = Twin("reference", "work-cycle", seed=2)
+    last = tw.run(3.0).df.iloc[-1]
+    d = tw.data
+    ef = d.efc_force[:6]
+    axis_a = d.xmat[tw.b_bar_a].reshape(3, 3)[:, 0]
+    axis_i = d.xmat[tw.b_bar_i].reshape(3, 3)[:, 0]
+    assert last["true_f_arm"] == pytest.approx(-(ef[:3] @ axis_a), rel=1e-9)
+    assert last["true_f_imp"] == pytest.approx(-(ef[3:6] @ axis_i), rel=1e-9)
+    assert last["true_chassis_x"] == d.xpos[tw.b_ch][0]  # logged chassis origin, world frame
+
+
+# --- tyres: contact, wheels, position --------------------------------------------------------
+@pytest.mark.parametrize(
+    "overrides", [{}, {"slope_pitch": math.radians(10.0), "arm_height": -0.4}], ids=str
+)
+def test_wheel_loads_are_smooth_in_the_tip_test(overrides: dict[str, float]) -> None:
+    """No isolated zero-load samples while a wheel carries its load, no jumps: the earlier rigid
+    contact chattered once the chassis pitched (single-sample zeros at 500 Hz, ±30 kN)."""
+    res = Twin("reference", "tip-test", seed=0, overrides=overrides).run()
+    df = res.df
+    grow = next(p for p in res.metadata["phases"] if p["name"] == "grow")
+    i0 = round(grow["t_start"] / 1e-3)
+    i1 = round(res.metadata["rear_liftoff_time"] / 1e-3) - 50
+    for w in WHEELS:
+        f = df[f"true_fz_{w}"].to_numpy()[i0:i1]
+        isolated = (f[1:-1] < 1.0) & (f[:-2] > 1000.0) & (f[2:] > 1000.0)
+        assert not isolated.any(), w
+        assert np.max(np.abs(np.diff(f))) < 50.0, w  # [N] per ms; the load grows ~1.5 N/ms
+
+
+def test_tip_test_arm_lock_is_a_scenario_parameter() -> None:
+    for name in ("tip-test", "tip-test-ballast"):
+        sc = load_scenario(name)
+        assert sc.params["lock"] and sc.phases[1].lock_arm
+        assert not sc.with_overrides(lock=False).phases[1].lock_arm
+    for lock in (True, False):
+        tw = Twin("reference", "tip-test", seed=0, overrides={"lock": lock})
+        tw.run(6.2)  # into the growth phase
+        assert tw.data.eq_active[tw.eq_lock] == lock
+
+
+def test_free_front_wheels_roll() -> None:
+    """``front_wheels = "free"``: a spin joint per front wheel; facing downhill the front tyres
+    then carry no braking force (the braked rear tyres hold the machine)."""
+    tangential = {}
+    for fw in ("braked", "free"):
+        tw = Twin("reference", "hold", seed=1, overrides={"slope_pitch": 0.1, "front_wheels": fw})
+        assert ("spin_fl" in tw.tm.qadr) == (fw == "free")
+        df = tw.run(1.0).df
+        sd = tw.data.sensordata
+        adr = {w: tw.tm.sensors[f"contact_{w}"][0] for w in WHEELS}
+        tangential[fw] = {w: float(np.hypot(sd[a + 1], sd[a + 2])) for w, a in adr.items()}
+        assert abs(df["true_chassis_x"].iloc[-1] - df["true_chassis_x"].iloc[0]) < 1e-3
+    assert min(tangential["braked"].values()) > 1000.0  # [N] the slope load, shared
+    assert max(tangential["free"]["fl"], tangential["free"]["fr"]) < 10.0
+    assert tangential["free"]["rl"] > 1.8 * tangential["braked"]["rl"]
+    with pytest.raises(ScenarioFileError):
+        Twin("reference", "hold", overrides={"front_wheels": "locked"})
+
+
+def test_perturbation_of_a_field_does_not_depend_on_the_others(nominal: Machine) -> None:
+    """One random stream per field: a scenario ballast does not move the as-built loader."""
+    d = nominal.to_dict()
+    d["ballast"] = [*d.get("ballast", []), {"name": "x", "mass": 900.0, "cog": [-1.0, 0.0, 0.6]}]
+    _, plain = perturb_with_deltas(nominal, 4)
+    _, more = perturb_with_deltas(Machine.from_dict(d), 4)
+    assert set(plain) < set(more)
+    assert all(plain[k] == more[k] for k in plain)
+    a = Twin("reference", "hold", seed=4)
+    b = Twin("reference", "hold", seed=4, overrides={"rear_ballast": 1000.0})
+    assert a.machine.spec.loader == b.machine.spec.loader
+    assert a.machine.spec.chassis == b.machine.spec.chassis
+
+
 # --- sensors ---------------------------------------------------------------------------------
 def test_sensor_timing_noise_and_angle_convention(nominal: Machine) -> None:
     tw = Twin("reference", "calibration", seed=1)
@@ -303,6 +400,36 @@ def test_line_loss_raises_inflow_reading_lowers_outflow_zero_at_rest(nominal: Ma
     pc, pr = h.port_pressures()
     assert pc > h.p_cap and pr < h.p_rod
     assert 1e5 < pc - h.p_cap < 10e5  # several bar at (nearly) full flow
+
+
+def test_inlined_hydraulics_step_is_the_flow_model(nominal: Machine) -> None:
+    """step_force (the run loop's, inlined) = the step written with _flows, then force(v)."""
+    rng = np.random.default_rng(0)
+    for cyl in (nominal.arm_cylinder, nominal.implement_cylinder):
+        a = CylinderHydraulics(cyl, nominal.spec.hydraulics)
+        ref = CylinderHydraulics(cyl, nominal.spec.hydraulics)
+        a.set_holding(40_000.0)
+        ref.set_holding(40_000.0)
+        for i in range(3000):
+            lever = float(np.clip(np.sin(i / 300.0) * 1.3, -1, 1)) if i % 700 > 50 else 0.0
+            length = cyl.l_min + (cyl.l_max - cyl.l_min) * (0.5 + 0.45 * np.sin(i / 500.0))
+            v = float(rng.normal(0.0, 0.05))
+            f, pc, pr = a.step_force(1e-3, lever, length, v)
+            # the reference: the model as written in _flows
+            ref.u += (lever - ref.u) * (1.0 - math.exp(-1e-3 / 0.05))
+            au = abs(ref.u)
+            x, xr = max(length - ref.l_min, 0.0), max(ref.l_max - length, 0.0)
+            bc, br = ref.B / (ref.v0 + ref.a_cap * x), ref.B / (ref.v0 + ref.a_rod * xr)
+            p0c, p0r = ref.p_cap, ref.p_rod
+            qc, dqc = ref._flows(p0c, p0r, ref.u >= 0.0, ref.k_out_cap, au)
+            qr, dqr = ref._flows(p0r, p0c, ref.u < 0.0, ref.k_out_rod, au)
+            ref.p_cap = p0c + 1e-3 * bc * (qc - ref.a_cap * v) / (1.0 - 1e-3 * bc * dqc)
+            ref.p_rod = p0r + 1e-3 * br * (qr + ref.a_rod * v) / (1.0 - 1e-3 * br * dqr)
+            ref.q_cap = qc + dqc * (ref.p_cap - p0c)
+            ref.q_rod = qr + dqr * (ref.p_rod - p0r)
+            assert (a.p_cap, a.p_rod) == pytest.approx((ref.p_cap, ref.p_rod), rel=1e-12, abs=1e-6)
+            assert f == pytest.approx(ref.force(v), rel=1e-12, abs=1e-6)
+            assert (pc, pr) == pytest.approx(ref.port_pressures(), rel=1e-12, abs=1e-6)
 
 
 def test_load_holding_keeps_pressure_with_lever_neutral() -> None:

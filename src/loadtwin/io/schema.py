@@ -86,6 +86,9 @@ TRUTH_CHANNELS: tuple[Channel, ...] = (
     Channel("true_fz_fr", "N", 0, 1e7, "vertical load, front-right wheel"),
     Channel("true_fz_rl", "N", 0, 1e7, "vertical load, rear-left wheel"),
     Channel("true_fz_rr", "N", 0, 1e7, "vertical load, rear-right wheel"),
+    Channel("true_chassis_x", "m", -1e3, 1e3, "chassis frame origin, world x"),
+    Channel("true_chassis_y", "m", -1e3, 1e3, "chassis frame origin, world y"),
+    Channel("true_chassis_z", "m", -1e3, 1e3, "chassis frame origin, world z"),
 )
 """Ground-truth channels written by the twin (all from MuJoCo's own state)."""
 

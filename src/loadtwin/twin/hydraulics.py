@@ -73,6 +73,9 @@ def _comp(dp: float) -> tuple[float, float]:
     return min(r * k, 1.0), dr * k
 
 
+_K_COMP = 1.0 / _root(COMP_MARGIN)[0]
+
+
 def _pilot(au: float) -> float:
     """Opening of the load-holding valve (0..1) at spool opening |u| (smoothstep)."""
     x = (au - PILOT_CRACK) / PILOT_SPAN
@@ -139,6 +142,9 @@ class CylinderHydraulics:
         self.q_rod = 0.0
         self.f_hyd = 0.0
         self.f_net = 0.0
+        self._lag_dt = math.nan
+        self._lag = 0.0
+        self._k = self._pack()
 
     # ----------------------------------------------------------------------------------
     def set_holding(self, force: float, p_low: float = 20.0 * BAR) -> None:
@@ -186,31 +192,110 @@ class CylinderHydraulics:
 
     def step(self, dt: float, lever: float, l: float, v: float) -> None:
         """Advance spool and pressures by dt [s] at length l [m] and speed v [m/s]."""
+        self.step_force(dt, lever, l, v)
+
+    def _pack(self) -> tuple[float, ...]:
+        """The constants of :meth:`step_force`, in one tuple (read once per call)."""
+        return (
+            self.a_cap, self.a_rod, self.B, self.v0, self.l_min, self.l_max, self.p_t,
+            self.p_s, self.p_relief, self.q_max, self.k_out_cap, self.k_out_rod, self.k_relief,
+            self.k_makeup, self.c, self.f_s0, self.f_sp, self.k_loss,
+        )  # fmt: skip
+
+    def step_force(self, dt: float, lever: float, l: float, v: float) -> tuple[float, float, float]:
+        """:meth:`step`, then the rod force for the next step (at the speed v the next step
+        starts with) and the new sensor-port pressures: ``(force, p_port_cap, p_port_rod)``.
+
+        The arithmetic of ``step(); force(v); port_pressures()``, in one call with
+        :meth:`_flows` of both chambers inlined: this runs twice per step of the twin.
+        The machine constants are taken as they were at construction; ``f_hyd``, ``f_net``
+        are only updated by :meth:`force`.
+        """
+        (
+            a_cap, a_rod, B, v0, l_min, l_max, p_t, p_s, p_rel, q_max, k_out_cap, k_out_rod,
+            k_rel, k_mk, c, f_s0, f_sp, k_loss,
+        ) = self._k  # fmt: skip
         lever = -1.0 if lever < -1.0 else (1.0 if lever > 1.0 else lever)
-        self.u += (lever - self.u) * (1.0 - math.exp(-dt / SPOOL_TAU))
-        u = self.u
-        au = abs(u)
-        x = l - self.l_min
+        if dt != self._lag_dt:
+            self._lag_dt = dt
+            self._lag = 1.0 - math.exp(-dt / SPOOL_TAU)
+        u = self.u + (lever - self.u) * self._lag
+        self.u = u
+        au = -u if u < 0.0 else u
+        x = l - l_min
         if x < 0.0:
             x = 0.0
-        xr = self.l_max - l
+        xr = l_max - l
         if xr < 0.0:
             xr = 0.0
-        vc = self.v0 + self.a_cap * x
-        vr = self.v0 + self.a_rod * xr
+        bc = B / (v0 + a_cap * x)
+        br = B / (v0 + a_rod * xr)
         pc, pr = self.p_cap, self.p_rod
-        ext = u >= 0.0
-        qc, dqc = self._flows(pc, pr, ext, self.k_out_cap, au)
-        qr, dqr = self._flows(pr, pc, not ext, self.k_out_rod, au)
-        bc = self.B / vc
-        br = self.B / vr
-        fc = bc * (qc - self.a_cap * v)
-        fr = br * (qr + self.a_rod * v)
-        self.p_cap = pc + dt * fc / (1.0 - dt * bc * dqc)
-        self.p_rod = pr + dt * fr / (1.0 - dt * br * dqr)
+        # the inflow chamber: compensated meter-in, Q = |u|·Q_max·φ(p_s − p)
+        # the outflow chamber: meter-out orifice in series with the load-holding valve
+        aq = au * q_max
+        xp = (au - PILOT_CRACK) / PILOT_SPAN
+        h = 0.0 if xp <= 0.0 else (1.0 if xp >= 1.0 else xp * xp * (3.0 - 2.0 * xp))
+        if u >= 0.0:
+            p_in, p_out, c_out = pc, pr, au * k_out_rod * h
+        else:
+            p_in, p_out, c_out = pr, pc, au * k_out_cap * h
+        dp = p_s - p_in
+        if dp <= 0.0:
+            q_in = 0.0
+            dq_in = 0.0
+        elif dp >= COMP_MARGIN:
+            q_in = aq * 1.0
+            dq_in = -aq * 0.0
+        else:
+            sq = math.sqrt(dp + P_LAM)
+            phi = dp / sq * _K_COMP
+            if phi > 1.0:
+                phi = 1.0
+            q_in = aq * phi
+            dq_in = -aq * ((dp + 2.0 * P_LAM) / (2.0 * sq * sq * sq) * _K_COMP)
+        dp = p_out - p_t
+        if dp <= 0.0:
+            q_out = 0.0
+            dq_out = 0.0
+        else:
+            sq = math.sqrt(dp + P_LAM)
+            q_out = -c_out * (dp / sq)
+            dq_out = -c_out * ((dp + 2.0 * P_LAM) / (2.0 * sq * sq * sq))
+        if u >= 0.0:
+            qc, dqc, qr, dqr = q_in, dq_in, q_out, dq_out
+        else:
+            qc, dqc, qr, dqr = q_out, dq_out, q_in, dq_in
+        # relief and make-up checks
+        if pc > p_rel:
+            qc -= k_rel * (pc - p_rel)
+            dqc -= k_rel
+        if pc < p_t:
+            qc += k_mk * (p_t - pc)
+            dqc -= k_mk
+        if pr > p_rel:
+            qr -= k_rel * (pr - p_rel)
+            dqr -= k_rel
+        if pr < p_t:
+            qr += k_mk * (p_t - pr)
+            dqr -= k_mk
+        # linearly implicit Euler per chamber
+        fc = bc * (qc - a_cap * v)
+        fr = br * (qr + a_rod * v)
+        pc2 = pc + dt * fc / (1.0 - dt * bc * dqc)
+        pr2 = pr + dt * fr / (1.0 - dt * br * dqr)
+        self.p_cap = pc2
+        self.p_rod = pr2
         # line flows at the new pressures (first order)
-        self.q_cap = qc + dqc * (self.p_cap - pc)
-        self.q_rod = qr + dqr * (self.p_rod - pr)
+        qc2 = qc + dqc * (pc2 - pc)
+        qr2 = qr + dqr * (pr2 - pr)
+        self.q_cap = qc2
+        self.q_rod = qr2
+        # the rod force the next step starts with, the sensor-port pressures
+        f = a_cap * pc2 - a_rod * pr2 - c * v
+        if f_s0 or f_sp:
+            f -= (f_s0 + f_sp * 0.5 * (pc2 + pr2)) * math.tanh(v / V_STRIBECK)
+        return f, pc2 + k_loss * qc2 * abs(qc2), pr2 + k_loss * qr2 * abs(qr2)
 
     def port_pressures(self) -> tuple[float, float]:
         """Pressures at the sensor ports (cap, rod) [Pa]."""

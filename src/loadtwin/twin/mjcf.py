@@ -9,9 +9,12 @@ pose of the machine about the world origin, gravity stays ``(0, 0, -g)``):
 * ``rl``/``rr`` wheel bodies on vertical slide joints (chassis z) with stiffness/damping = the
   tyre's radial values; a sphere of the static loaded radius touches the ground plane
   (unilateral contact: a wheel lifts off). The wheels have no spin joint: the machine stands
-  braked. ``springref`` (MuJoCo's spring rest position) is set so that the drawing pose is the
-  static equilibrium *for the initial state of the run* (loader pose, payload, slope): see
-  :func:`static_support`.
+  braked (with ``InitialState.front_wheels = "free"`` the front wheels get a free hinge about
+  their axle). ``springref`` (MuJoCo's spring rest position) is set so that the drawing pose is
+  the static equilibrium *for the initial state of the run* (loader pose, payload, slope): see
+  :func:`static_support`. The tyre-ground contact is soft (:data:`CONTACT_SOLREF`,
+  :data:`CONTACT_SOLIMP`): the radial spring-damper carries the load, the contact only keeps the
+  tyre on the ground, smoothly.
 * ``axle_carrier`` (slide z, the suspension spring/damper, range ± travel) → ``axle`` (hinge
   about x through the pivot, range ± roll_stop) → ``fl``/``fr`` wheel bodies as the rear ones.
   The carrier holds 1 % of the axle mass (MuJoCo needs mass on every moving body).
@@ -62,9 +65,23 @@ of the parent, so the machine's total mass and COG are the machine file's."""
 CARRIER_FRACTION = 0.01
 EQ_SOLREF = "0.002 1"
 EQ_SOLIMP = "0.9999 0.9999 0.001 0.5 2"
-CONTACT_SOLREF = "0.002 1"
-CONTACT_SOLIMP = "0.999 0.999 0.001 0.5 2"
+CONTACT_SOLREF = "0.03 1"
+CONTACT_SOLIMP = "0.5 0.99 0.002 0.5 2"
+CONTACT_IMPRATIO = 60.0
+"""Tyre-ground contact (explicit contact pairs): time constant 30 ms, critically damped;
+impedance 0.5 at first touch rising to 0.99 at 2 mm penetration; friction 60 times stiffer
+than the normal direction (MuJoCo's ``impratio``, elliptic cones). The tyre's radial stiffness
+is the wheel's slide joint; the contact adds 1-2 mm of penetration (the tyres deflect 2-8 cm),
+which the static balance includes (:func:`_seat_tyres`). Why: the earlier stiff contact
+(``0.002 1``, ``0.999 0.999``) chattered: a lightly loaded tyre that slips (the braked rear tyres
+when the chassis pitches, on slopes) is pushed off the ground by MuJoCo's convex friction model
+for one step, then lands with twice its load (single-sample zero loads at 500 Hz, ±30 kN). A
+soft contact alone crept: the braked machine slid down a 10° slope at ~4 mm/s, because MuJoCo's
+friction is as soft as the normal direction; ``impratio`` 60 brings that to < 0.1 mm/s
+(3 mm over a 35 s work cycle on the slope)."""
 FRICTION = 1.0
+FRONT_WHEELS = ("braked", "free")
+"""``InitialState.front_wheels``: braked (no spin joint, the default) or free-rolling."""
 IDEAL_CYL_MASS = 1.0
 """[kg] barrel and rod mass in ideal mode (gravity cancelled by gravcomp; a finite mass keeps
 the closed loop well conditioned)."""
@@ -132,6 +149,8 @@ class InitialState:
         payload_inertia: Principal moments (Ixx, Iyy, Izz) [kg·m²] about its COG, per kg.
         slope_pitch: Ground slope [rad], ISO sign (positive: the machine faces downhill).
         slope_roll: Ground slope [rad], ISO sign (positive: left side up).
+        front_wheels: ``"braked"`` (no spin joint) or ``"free"`` (a free hinge about each front
+            wheel's axle: the front wheels roll).
     """
 
     arm_phi: float
@@ -141,6 +160,7 @@ class InitialState:
     payload_inertia: tuple[float, float, float]
     slope_pitch: float = 0.0
     slope_roll: float = 0.0
+    front_wheels: str = "braked"
 
 
 def heap_inertia(width: float) -> tuple[float, float, float]:
@@ -164,6 +184,8 @@ class TwinModel:
     ids: dict[str, int] = field(default_factory=dict)
     qadr: dict[str, int] = field(default_factory=dict)
     dadr: dict[str, int] = field(default_factory=dict)
+    sensors: dict[str, tuple[int, int]] = field(default_factory=dict)
+    """Sensor name → (address in ``sensordata``, dimension)."""
     static: dict[str, Any] = field(default_factory=dict)
 
     def new_data(self) -> mujoco.MjData:
@@ -324,6 +346,11 @@ def build_model(
     ch_I = np.diag(ch.inertia)
     fa_I = np.diag(fa.inertia)
     free = eff.tyre_compliance
+    if initial.front_wheels not in FRONT_WHEELS:
+        raise ValueError(
+            f"front_wheels must be one of {FRONT_WHEELS}, not {initial.front_wheels!r}"
+        )
+    spin_front = free and initial.front_wheels == "free"
     wheel_parts: dict[str, tuple[float, F64, F64]] = {}
     for n in WHEELS:
         wh = getattr(s.wheels, n)
@@ -359,7 +386,9 @@ def build_model(
             if free
             else ""
         )
-        coll = 'contype="0" conaffinity="1"' if free else 'contype="0" conaffinity="0"'
+        if spin_front and n[0] == "f":
+            joint += f'<joint name="spin_{n}" type="hinge" axis="0 1 0"/>'  # free rolling
+        coll = 'contype="0" conaffinity="0"'  # the tyre-ground contacts are explicit pairs
         return f"""
       <body name="wheel_{n}" pos="{_fmt(pos)}">
         {joint}
@@ -398,6 +427,13 @@ def build_model(
             f'stiffness="1" damping="1"/>'
         )
     loader = _loader_xml(machine, eff, initial, cylinders=True)
+    pairs = "".join(
+        f'''
+    <pair name="tyre_{n}" geom1="ground" geom2="tyre_{n}" condim="3"
+          friction="{FRICTION} {FRICTION} 0.005 0.0001 0.0001" solref="{CONTACT_SOLREF}"
+          solimp="{CONTACT_SOLIMP}"/>'''
+        for n in (WHEELS if free else ())
+    )
     arm_cyl_eq = (
         f'<connect name="arm_loop" site1="arm_cyl_pin_rod" site2="arm_cyl_pin_arm" '
         f'solref="{EQ_SOLREF}" solimp="{EQ_SOLIMP}"/>'
@@ -409,7 +445,9 @@ def build_model(
     xml = f"""<mujoco model="loadtwin-{machine.name}">
   <compiler angle="radian" inertiafromgeom="false" autolimits="true" balanceinertia="true"/>
   <option timestep="{_fmt(dt)}" gravity="0 0 {_fmt(-g)}" integrator="Euler" cone="elliptic"
+          impratio="{_fmt(CONTACT_IMPRATIO)}"
           solver="Newton" iterations="30" ls_iterations="20" tolerance="1e-10">
+    <flag island="disable"/>
   </option>
   <size memory="4M"/>
   <worldbody>
@@ -442,10 +480,10 @@ def build_model(
       {loader}
     </body>
   </worldbody>
+  <contact>{pairs}
+  </contact>
   <equality>{arm_cyl_eq}</equality>
-  <sensor>
-    <accelerometer name="imu_acc" site="imu_chassis"/>
-    <gyro name="imu_gyro" site="imu_chassis"/>
+  <sensor>{_sensors_xml()}
   </sensor>
   <default/>
 </mujoco>"""
@@ -506,14 +544,51 @@ def build_model(
         if free
         else ["pitch"]
     )
+    if spin_front:
+        joints += ["spin_fl", "spin_fr"]
     for j in joints:
         jid = name(J, j)
         tm.qadr[j] = int(m.jnt_qposadr[jid])
         tm.dadr[j] = int(m.jnt_dofadr[jid])
+    for i in range(m.nsensor):
+        sn = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_SENSOR, i)
+        tm.sensors[sn] = (int(m.sensor_adr[i]), int(m.sensor_dim[i]))
     _balance(tm, g)
     tm.companion_xml = companion_xml(machine, eff, initial, dt, g)
     tm.companion = mujoco.MjModel.from_xml_string(tm.companion_xml)
     return tm
+
+
+SENSORS = (
+    ("accelerometer", "imu_acc", 'site="imu_chassis"'),
+    ("gyro", "imu_gyro", 'site="imu_chassis"'),
+    ("framexaxis", "chassis_xaxis", 'objtype="xbody" objname="chassis"'),
+    ("frameyaxis", "chassis_yaxis", 'objtype="xbody" objname="chassis"'),
+    ("framezaxis", "chassis_zaxis", 'objtype="xbody" objname="chassis"'),
+    ("frameyaxis", "axle_yaxis", 'objtype="xbody" objname="axle"'),
+    ("framezaxis", "axle_zaxis", 'objtype="xbody" objname="axle"'),
+    ("framepos", "chassis_pos", 'objtype="xbody" objname="chassis"'),
+    ("jointpos", "q_arm", 'joint="arm"'),
+    ("jointpos", "q_implement", 'joint="implement"'),
+    ("subtreecom", "com", 'body="world"'),
+    ("framepos", "arm_pin_rod", 'objtype="site" objname="arm_cyl_pin_rod"'),
+    ("framepos", "arm_pin_arm", 'objtype="site" objname="arm_cyl_pin_arm"'),
+    ("framepos", "imp_pin_rod", 'objtype="site" objname="imp_cyl_pin_rod"'),
+    ("framepos", "imp_pin_imp", 'objtype="site" objname="imp_cyl_pin_imp"'),
+    ("jointlimitfrc", "arm_rod_limit", 'joint="arm_cyl_rod"'),
+    ("jointlimitfrc", "imp_rod_limit", 'joint="imp_cyl_rod"'),
+    *(("contact", f"contact_{n}", f'geom1="ground" geom2="tyre_{n}" data="force" num="1"')
+      for n in WHEELS),
+)  # fmt: skip
+"""What the run loop records each step in one copy of ``sensordata`` (all at the step's state
+``q_k, v_k, a_k``): the IMU; the chassis and axle frame axes (``xmat``: attitude); the chassis
+origin; the loader joint angles; the whole-model COM (``subtree_com`` of the world body); the
+four pin sites of the two cylinder loops (loop error = ``efc_pos`` of the connects); the rod
+slide limit forces; the four tyre-ground contact forces (contact frame: normal first)."""
+
+
+def _sensors_xml() -> str:
+    return "".join(f'\n    <{t} name="{n}" {a}/>' for t, n, a in SENSORS)
 
 
 def _no_collide(xml: str) -> str:
@@ -555,6 +630,12 @@ def _balance(tm: TwinModel, g: float) -> None:
         f_s = -(N["fl"] + N["fr"] + axle_mass * g_c[2])
         m.qpos_spring[tm.qadr["suspension"]] = f_s / tm.machine.spec.front_axle.suspension_stiffness
         tm.static["suspension_force"] = -f_s
+        pen = _seat_tyres(tm, N)
+        for n in WHEELS:
+            # the wheel body sits lower (along its slide axis, the parent's z) by its contact's
+            # static penetration, its spring still carrying the load: the run starts at rest
+            m.body_pos[tm.ids[f"wheel_{n}"], 2] -= pen[n]
+        tm.static["contact_penetration"] = pen
     else:
         s = tm.machine.spec
         P = np.array([s.model.pitch_joint[0], 0.0, s.model.pitch_joint[1]])
@@ -571,6 +652,50 @@ def _balance(tm: TwinModel, g: float) -> None:
         m.qpos_spring[tm.qadr["pitch"]] = -tau / k_th
         tm.static["pitch_stiffness"] = k_th
     mujoco.mj_setConst(m, d)
+
+
+def _seat_tyres(tm: TwinModel, loads: dict[str, float]) -> dict[str, float]:
+    """The static penetration [m] of each tyre's soft contact under its load [N].
+
+    At rest a soft contact's normal force is MuJoCo's ``efc_aref / efc_R`` of its normal row
+    (the reference acceleration over the constraint's regularizer, at zero velocity): found by
+    bisection on the tyre joints (each moves its own contact along the ground normal)."""
+    m = tm.model
+    d = mujoco.MjData(m)
+    geom = {tm.ids["geom_" + n]: n for n in WHEELS}
+    lo = dict.fromkeys(WHEELS, 0.0)
+    hi = dict.fromkeys(WHEELS, 0.05)
+    pen = dict.fromkeys(WHEELS, 0.0)
+    for _ in range(60):
+        for n in WHEELS:
+            pen[n] = 0.5 * (lo[n] + hi[n])
+            d.qpos[tm.qadr[f"tyre_{n}"]] = m.qpos0[tm.qadr[f"tyre_{n}"]] - pen[n]  # slide: q − q0
+        mujoco.mj_forward(m, d)
+        force = dict.fromkeys(WHEELS, 0.0)
+        for i in range(d.ncon):
+            w = geom.get(int(d.contact.geom2[i])) or geom.get(int(d.contact.geom1[i]))
+            adr = int(d.contact.efc_address[i])
+            if w is not None and adr >= 0:
+                force[w] += float(d.efc_aref[adr] / d.efc_R[adr])
+        for n in WHEELS:
+            if force[n] < loads[n]:
+                lo[n] = pen[n]
+            else:
+                hi[n] = pen[n]
+    return {n: (pen[n] if loads[n] > 0.0 else 0.0) for n in WHEELS}
+
+
+def batched_companion(companion_xml: str, copies: int) -> str:
+    """The companion ``copies`` times in one model (independent trees, names suffixed ``_i``;
+    without the visual geoms and sites): one ``mj_inverse`` gives the ideal torques of
+    ``copies`` samples at once. Every copy's ``qpos``/``qvel``/``qacc`` is contiguous, in the
+    companion's own layout, copy after copy."""
+    i0 = companion_xml.index("<worldbody>") + len("<worldbody>")
+    i1 = companion_xml.index("</worldbody>")
+    tree = re.sub(r"<(geom|site)\b[^>]*/>", "", companion_xml[i0:i1])  # no use for mj_inverse
+    name = re.compile(r'name="([^"]+)"')
+    parts = [name.sub(lambda mm: f'name="{mm.group(1)}_{c}"', tree) for c in range(copies)]  # noqa: B023
+    return companion_xml[:i0] + "".join(parts) + companion_xml[i1:]
 
 
 def companion_xml(machine: Machine, eff: Effects, ini: InitialState, dt: float, g: float) -> str:

@@ -5,7 +5,10 @@ within its ``[tolerances]`` (Gaussian, 1 sigma as given, clipped at 3 sigma) and
 validated `Machine` (through :meth:`Machine.from_dict`). The twin simulates the perturbed machine;
 the estimators only ever get the nominal file. The deltas go into the log metadata.
 
-What moves (all independent draws from ``numpy.random.default_rng([seed, 0x7E57])``):
+What moves (independent Gaussian draws; **each field has its own random stream**, a NumPy
+generator from ``SeedSequence([seed, 0x7E57])`` spawned by a stable hash of the field's dotted
+path, e.g. ``"chassis.mass"``: the same seed gives the same perturbation of a field whatever
+other fields exist, so adding a ballast to a scenario does not change the as-built loader):
 
 * masses (fraction): chassis, front axle, ballast, arm, implement, cylinder barrels and rods;
 * COGs (m): chassis, front axle and ballast COGs in 3D; the arm and implement COGs in their body
@@ -21,6 +24,7 @@ Not moved: wheels, sensors (their errors are the sensor model's), the estimators
 from __future__ import annotations
 
 import copy
+import hashlib
 import math
 from typing import Any
 
@@ -33,12 +37,23 @@ CLIP_SIGMA = 3.0
 """Draws are clipped at this many standard deviations."""
 
 
-class _Drawer:
-    def __init__(self, seed: int) -> None:
-        self.rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x7E57])
+def field_rng(seed: int, path: str) -> np.random.Generator:
+    """The random stream of one field (dotted ``path``) for ``seed``: a child of
+    ``SeedSequence([seed, 0x7E57])`` whose spawn key is a stable hash (SHA-256) of the path."""
+    h = hashlib.sha256(path.encode("utf-8")).digest()
+    key = tuple(int.from_bytes(h[i : i + 4], "little") for i in range(0, 16, 4))
+    ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x7E57], spawn_key=key)
+    return np.random.default_rng(ss)
 
-    def n(self, size: int | None = None) -> Any:
-        v = np.clip(self.rng.standard_normal(size), -CLIP_SIGMA, CLIP_SIGMA)
+
+class _Drawer:
+    """Standard-normal draws clipped at CLIP_SIGMA, one stream per field path."""
+
+    def __init__(self, seed: int) -> None:
+        self.seed = int(seed)
+
+    def n(self, path: str, size: int | None = None) -> Any:
+        v = np.clip(field_rng(self.seed, path).standard_normal(size), -CLIP_SIGMA, CLIP_SIGMA)
         return v.tolist() if size is not None else float(v)
 
 
@@ -75,24 +90,25 @@ def perturb_with_deltas(
     def scale(path: str, obj: dict[str, Any], key: str, frac: float) -> None:
         old = obj[key]
         if isinstance(old, list):
-            new = [v * (1.0 + frac * dr.n()) for v in old]
+            z = dr.n(path, len(old))
+            new = [v * (1.0 + frac * e) for v, e in zip(old, z, strict=True)]
             deltas[path] = [n - o for n, o in zip(new, old, strict=True)]
         else:
             if old == 0.0:
                 return
-            new = old * (1.0 + frac * dr.n())
+            new = old * (1.0 + frac * dr.n(path))
             deltas[path] = new - old
         obj[key] = new
 
     def shift(path: str, obj: dict[str, Any], key: str, sigma: float) -> None:
         old = list(obj[key])
-        step = [sigma * v for v in dr.n(len(old))]
+        step = [sigma * v for v in dr.n(path, len(old))]
         obj[key] = [o + s for o, s in zip(old, step, strict=True)]
         deltas[path] = step
 
     def polar_shift(path: str, body: dict[str, Any], sigma: float) -> None:
         x, z = body["r"] * math.cos(body["alpha"]), body["r"] * math.sin(body["alpha"])
-        dx, dz = (sigma * v for v in dr.n(2))
+        dx, dz = (sigma * v for v in dr.n(path + ".cog_xz", 2))
         r, a = math.hypot(x + dx, z + dz), math.atan2(z + dz, x + dx)
         deltas[path + ".r"] = r - body["r"]
         deltas[path + ".alpha"] = a - body["alpha"]
@@ -127,7 +143,7 @@ def perturb_with_deltas(
     scale("loader.implement.inertia", ld["implement"], "inertia", tol.inertia)
     # pivots
     shift("loader.arm_pivot", ld, "arm_pivot", tol.pivot)
-    da3 = tol.pivot * dr.n()
+    da3 = tol.pivot * dr.n("loader.arm.length")
     ld["arm"]["length"] += da3
     deltas["loader.arm.length"] = da3
     for c in ("arm_cylinder", "implement_cylinder"):

@@ -21,9 +21,11 @@ holds the arm joint rigidly (a MuJoCo joint equality) during the phase. ``until 
 Top level: ``name``, ``description``, ``payload`` [kg], ``start_loaded``, ``payload_point``
 (x, z) [m] in the implement frame (default: the machine's), ``initial_arm``,
 ``initial_implement`` [rad], ``slope_pitch``, ``slope_roll`` [rad] (ISO signs), ``rear_ballast``
-[kg] (added at ``rear_ballast_cog``, default (−1.0, 0, 0.6) m), ``[controller]`` gains, and
-``[[phases]]``. A ``[params]`` table names numbers that phase fields use as ``"$name"``
-(``--set name=value`` changes them).
+[kg] (added at ``rear_ballast_cog``, default (−1.0, 0, 0.6) m), ``front_wheels`` (``"braked"``,
+the default: no spin joint; ``"free"``: the front wheels roll freely about their axles),
+``[controller]`` gains, and ``[[phases]]``. A ``[params]`` table names numbers (or booleans)
+that phase fields use as ``"$name"`` (``--set name=value`` changes them; the tip test's
+``lock`` switches its arm lock).
 """
 
 from __future__ import annotations
@@ -118,8 +120,9 @@ class Scenario(_Model):
     slope_roll: Slope = 0.0
     rear_ballast: NonNeg = 0.0
     rear_ballast_cog: tuple[Real, Real, Real] = (-1.0, 0.0, 0.6)
+    front_wheels: Literal["braked", "free"] = "braked"
     controller: Controller = Controller()
-    params: dict[str, Real] = {}
+    params: dict[str, Real | bool] = {}
     phases: Annotated[tuple[Phase, ...], Field(min_length=1)]
     _raw: dict[str, Any] = PrivateAttr(default_factory=dict)
 

@@ -14,27 +14,36 @@ All figures come from the machine file's ``[sensors]`` (documented there and in
   at the IMU's position (MuJoCo ``accelerometer``/``gyro`` sensors), 100 Hz, 5 ms;
 * front-axle IMU: ``axle_roll`` (world roll of the axle), 100 Hz, 5 ms.
 
-A sample taken at step ``s`` is visible from step ``s + round(latency/dt)`` on and held until
-the next one (zero-order hold onto the 1 kHz log grid); before the first one is visible the
-sensor shows a measurement of the initial state. Noise is drawn from a NumPy generator in
-fixed-size chunks, so the same seed gives the same log whatever the run's length or callbacks.
+Sample ``j`` of a group is taken at step ``s_j = round(j·rate⁻¹/dt)`` (``j ≥ 1``) and is
+visible from step ``s_j + round(latency/dt)`` on, held until the next one (zero-order hold onto
+the 1 kHz log grid); before the first one is visible the sensor shows a measurement of the
+initial state (sample 0, at step 0, visible at once).
+
+The models work on **blocks** of steps: :meth:`SensorSuite.process` takes the true values of
+consecutive steps ``k0 … k0+n−1`` as arrays and returns the readings of those steps; the
+samples taken but not yet visible at the end of a block are carried into the next. Sample
+``j`` gets row ``j`` of its group's noise stream (a NumPy generator seeded from the run's seed,
+drawn in fixed blocks of :data:`CHUNK` rows), so the readings do not depend on how a run is cut
+into blocks: the same seed gives the same log.
 """
 
 from __future__ import annotations
 
-import math
-from collections import deque
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
 from loadtwin.machine import Machine
 
 CHUNK = 4096
+"""Rows of noise drawn at a time (per group)."""
+
+F64 = NDArray[np.float64]
 
 
 class SensorGroup:
-    """Channels sampled together (same rate and latency).
+    """Channels sampled together (same rate and latency), processed in blocks of steps.
 
     Args:
         names: Channel names.
@@ -44,7 +53,9 @@ class SensorGroup:
         offsets: Constant offset per channel (SI).
         resolution: Quantization step (SI), 0 for none.
         dt: Step [s].
-        rng: Noise generator (only used when some noise > 0).
+        rng: Noise generator (only used when some noise > 0); or ``[(generator, channels),
+            ...]``: sensors of equal rate and latency with their own noise streams, processed
+            together (their noise rows are the generators' rows side by side).
     """
 
     def __init__(
@@ -56,69 +67,115 @@ class SensorGroup:
         offsets: Sequence[float],
         resolution: float,
         dt: float,
-        rng: np.random.Generator,
+        rng: np.random.Generator | Sequence[tuple[np.random.Generator, int]],
     ) -> None:
         self.names = tuple(names)
         n = len(self.names)
+        self.n = n
         self.every = rate is None or rate * dt >= 1.0 - 1e-9
         self.step_per_sample = 1.0 if self.every else 1.0 / (rate * dt)  # type: ignore[operator]
         self.lag = round(latency / dt)
-        self.noise = [float(v) for v in noise]
-        self.offsets = [float(v) for v in offsets]
+        self.noise = np.array([float(v) for v in noise], dtype=float)
+        self.offsets = np.array([float(v) for v in offsets], dtype=float)
         self.res = float(resolution)
-        self.noisy = any(v > 0 for v in self.noise)
-        self.rng = rng
-        self.pending: deque[tuple[int, Sequence[float]]] = deque()
-        self.next_j = 0
-        self.next_step = 0
-        self.held: list[float] = [0.0] * n
-        self._buf: list[list[float]] = []
-        self._i = 0
-        self.n = n
+        self.noisy = bool(np.any(self.noise > 0))
+        self.rngs = [(rng, n)] if isinstance(rng, np.random.Generator) else list(rng)
+        assert sum(c for _, c in self.rngs) == n
+        self._z = np.zeros((0, n))  # noise rows [_z0, _z0 + len)
+        self._z0 = 0
+        self.reset()
 
-    def _z(self) -> list[float]:
-        if self._i >= len(self._buf):
-            self._buf = self.rng.standard_normal((CHUNK, self.n)).tolist()
-            self._i = 0
-        z = self._buf[self._i]
-        self._i += 1
-        return z
+    def reset(self) -> None:
+        """Forget every sample (a new run starts at step 0)."""
+        self.next_j = 0  # index of the next sample to take
+        self.next_s = 0  # ... and its step
+        self.held = np.zeros((1, self.n))  # the visible reading
+        self.pend_v: list[int] = []  # visible steps of taken, not yet visible samples
+        self.pend_m = np.zeros((0, self.n))  # ... and their measured values
+        self.hist = np.zeros((0, self.n))  # every-step groups: the last `lag` measurements
 
-    def _measure(self, true: Sequence[float]) -> list[float]:
-        offs, res, fl = self.offsets, self.res, math.floor
+    def _noise(self, j0: int, m: int) -> F64:
+        """Noise rows ``j0 … j0+m−1`` of this group's stream (drawn in blocks of CHUNK)."""
+        i = j0 - self._z0
+        if i + m > len(self._z):
+            blocks = [self._z[i:]]
+            need = i + m - len(self._z)
+            while need > 0:
+                if len(self.rngs) == 1:
+                    blocks.append(self.rngs[0][0].standard_normal((CHUNK, self.n)))
+                else:
+                    blocks.append(
+                        np.concatenate([g.standard_normal((CHUNK, c)) for g, c in self.rngs], 1)
+                    )
+                need -= CHUNK
+            self._z = np.concatenate(blocks)
+            self._z0 = j0
+            i = 0
+        return self._z[i : i + m]
+
+    def measure(self, true: F64, j0: int) -> F64:
+        """Measured values of samples ``j0 …`` with true values ``true`` (m, n)."""
+        res = self.res
         if self.noisy:
-            z = self._z()
-            if res > 0.0:
-                return [
-                    fl((t + o + s * e) / res + 0.5) * res
-                    for t, o, s, e in zip(true, offs, self.noise, z, strict=False)
-                ]
-            return [t + o + s * e for t, o, s, e in zip(true, offs, self.noise, z, strict=False)]
+            v = true + self.offsets + self.noise * self._noise(j0, len(true))
+        else:
+            v = true + self.offsets
         if res > 0.0:
-            return [fl((t + o) / res + 0.5) * res for t, o in zip(true, offs, strict=False)]
-        return [t + o for t, o in zip(true, offs, strict=False)]
+            return np.floor(v / res + 0.5) * res
+        return v
 
-    def start(self, true: Sequence[float]) -> None:
-        """Hold a first measurement of the initial truth; schedule the first sample."""
-        self.held = self._measure(true)
-        self.pending.clear()
-        self.next_j = 1
-        self.next_step = round(self.next_j * self.step_per_sample)
+    def process(self, k0: int, true: F64) -> F64:
+        """Readings at steps ``k0 … k0+n−1`` given the true values there (n, channels).
 
-    def update(self, k: int, true: Sequence[float]) -> list[float]:
-        """Offer the truth at step k (k ≥ 1); return the held readings at step k.
-
-        A sample is taken at the steps ``round(j·rate⁻¹/dt)`` and becomes visible ``lag``
-        steps later (a queue of taken, not yet visible samples).
+        Blocks must follow each other (``k0`` = the previous block's end; 0 first).
         """
-        if k >= self.next_step:
-            self.pending.append((k + self.lag, tuple(true)))
-            self.next_j += 1
-            self.next_step = round(self.next_j * self.step_per_sample)
-        pend = self.pending
-        if pend and pend[0][0] <= k:
-            self.held = self._measure(pend.popleft()[1])
-        return self.held
+        nrow = len(true)
+        if self.every:  # sample j = step j, visible from step max(j + lag, 0 if j = 0)
+            m = self.measure(true, k0)
+            lag = self.lag
+            if lag == 0:
+                return m
+            hist = np.repeat(m[:1], lag, axis=0) if k0 == 0 else self.hist
+            full = np.concatenate((hist, m))  # full[i] = sample k0 − lag + i
+            self.hist = full[nrow:]
+            return full[:nrow]
+        k1 = k0 + nrow
+        # samples taken in this block (few: the rates are well below 1/dt)
+        j, s, sps, lag = self.next_j, self.next_s, self.step_per_sample, self.lag
+        taken: list[int] = []
+        vis = self.pend_v
+        while s < k1:
+            taken.append(s - k0)
+            vis.append(0 if j == 0 else s + lag)  # the initial measurement shows at once
+            j += 1
+            s = round(j * sps)
+        if taken:
+            m = self.measure(true[taken], self.next_j)
+            pend = np.concatenate((self.pend_m, m)) if len(self.pend_m) else m
+            self.next_j, self.next_s = j, s
+        else:
+            pend = self.pend_m
+        # piecewise constant: the held value, then each sample from its visible step on
+        counts = []
+        start = k0
+        nvis = 0
+        for v in vis:
+            if v >= k1:
+                break
+            if v > start:
+                counts.append(v - start)
+            else:
+                counts.append(0)
+            start = max(v, start)
+            nvis += 1
+        counts.append(k1 - start)
+        table = np.concatenate((self.held, pend[:nvis])) if nvis else self.held
+        out = np.repeat(table, counts, axis=0)
+        if nvis:
+            self.held = pend[nvis - 1 : nvis]
+        self.pend_v = vis[nvis:]
+        self.pend_m = pend[nvis:]
+        return out
 
 
 class SensorSuite:
@@ -143,7 +200,7 @@ class SensorSuite:
     ) -> None:
         s = machine.spec.sensors
         ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x5E45])
-        r_off, r_p, r_cam, r_imu, r_axle = (np.random.default_rng(c) for c in ss.spawn(5))
+        r_off, r_p, r_cam, r_imu, r_axle, r_cam2 = (np.random.default_rng(c) for c in ss.spawn(6))
         ps = s.pressure
         off = r_off.uniform(-ps.offset_max, ps.offset_max, 4).tolist() if noise else [0.0] * 4
         self.pressure_offsets = off
@@ -162,12 +219,14 @@ class SensorSuite:
             r_p,
         )
         a, i = s.arm_angle, s.implement_angle
+        self.cam_i: SensorGroup | None
         if timing and (a.rate != i.rate or a.latency != i.latency):
+            # two cameras: each its own noise stream
             self.cam_a = SensorGroup(
                 ("arm_angle",), a.rate, a.latency, [k * a.noise], [0.0], 0.0, dt, r_cam
             )
-            self.cam_i: SensorGroup | None = SensorGroup(
-                ("implement_angle",), i.rate, i.latency, [k * i.noise], [0.0], 0.0, dt, r_cam
+            self.cam_i = SensorGroup(
+                ("implement_angle",), i.rate, i.latency, [k * i.noise], [0.0], 0.0, dt, r_cam2
             )
         else:
             self.cam_a = SensorGroup(
@@ -180,100 +239,62 @@ class SensorSuite:
                 r_cam,
             )
             self.cam_i = None
-        c = s.imu_chassis
-        self.imu = SensorGroup(
-            self.IMU,
-            *rl(c.rate, c.latency),
-            [k * c.angle_noise] * 2 + [k * c.acc_noise] * 3 + [k * c.gyro_noise] * 3,
-            [0.0] * 8,
-            0.0,
-            dt,
-            r_imu,
-        )
-        x = s.imu_axle
-        self.axle = SensorGroup(
-            self.AXLE, *rl(x.rate, x.latency), [k * x.angle_noise], [0.0], 0.0, dt, r_axle
-        )
+        c, x = s.imu_chassis, s.imu_axle
+        imu_noise = [k * c.angle_noise] * 2 + [k * c.acc_noise] * 3 + [k * c.gyro_noise] * 3
+        self.axle: SensorGroup | None
+        if rl(c.rate, c.latency) == rl(x.rate, x.latency):
+            # both IMUs at one rate and latency: one group, each IMU its own noise stream
+            self.imu = SensorGroup(
+                (*self.IMU, *self.AXLE),
+                *rl(c.rate, c.latency),
+                [*imu_noise, k * x.angle_noise],
+                [0.0] * 9,
+                0.0,
+                dt,
+                [(r_imu, 8), (r_axle, 1)],
+            )
+            self.axle = None
+        else:
+            self.imu = SensorGroup(
+                self.IMU, *rl(c.rate, c.latency), imu_noise, [0.0] * 8, 0.0, dt, r_imu
+            )
+            self.axle = SensorGroup(
+                self.AXLE, *rl(x.rate, x.latency), [k * x.angle_noise], [0.0], 0.0, dt, r_axle
+            )
         self.arm_sign, self.arm_zero = a.sign, a.zero_offset
         self.imp_sign, self.imp_zero = i.sign, i.zero_offset
+        self._ang_sign = np.array([a.sign, i.sign], dtype=float)
+        self._ang_zero = np.array([a.zero_offset, i.zero_offset], dtype=float)
         self.names = (*self.PRESSURES, *self.ANGLES, *self.IMU, *self.AXLE)
 
-    def _angles(self, phi: float, th4: float) -> tuple[float, float]:
-        return (self.arm_sign * phi + self.arm_zero, self.imp_sign * th4 + self.imp_zero)
+    def process(self, k0: int, pressures: F64, angles: F64, imu: F64) -> F64:
+        """Readings at steps ``k0 … k0+n−1``, in :data:`loadtwin.io.schema.SENSOR_NAMES` order.
 
-    def start(
-        self,
-        pressures: Sequence[float],
-        phi: float,
-        th4: float,
-        imu: Sequence[float],
-        axle_roll: float,
-    ) -> None:
-        """Initialize every group with the truth at t = 0."""
-        self.p.start(pressures)
-        ang = self._angles(phi, th4)
+        Args:
+            k0: First step of the block (blocks follow each other from 0).
+            pressures: (n, 4) sensor-port pressures [Pa] (arm cap, rod, implement cap, rod).
+            angles: (n, 2) arm chord angle φ and implement angle θ4 [rad].
+            imu: (n, 9) pitch, roll, acc_x/y/z, gyro_x/y/z (chassis IMU truth), then the world
+                roll of the front axle [rad].
+
+        Returns:
+            (n, 15) readings.
+        """
+        n = len(angles)
+        out = np.empty((n, 15))
+        ang = angles * self._ang_sign + self._ang_zero
         if self.cam_i is None:
-            self.cam_a.start(ang)
+            out[:, 9:11] = self.cam_a.process(k0, ang)
         else:
-            self.cam_a.start(ang[:1])
-            self.cam_i.start(ang[1:])
-        self.imu.start(imu)
-        self.axle.start((axle_roll,))
-
-    def update(
-        self,
-        k: int,
-        pressures: Sequence[float],
-        phi: float,
-        th4: float,
-        imu: Sequence[float],
-        axle_roll: float,
-    ) -> list[float]:
-        """Readings at step k (k ≥ 1), in :data:`loadtwin.io.schema.SENSOR_NAMES` order."""
-        p = self.p.update(k, pressures)
-        ang = self._angles(phi, th4)
-        if self.cam_i is None:
-            a = self.cam_a.update(k, ang)
+            out[:, 9:10] = self.cam_a.process(k0, ang[:, :1])
+            out[:, 10:11] = self.cam_i.process(k0, ang[:, 1:])
+        if self.axle is None:
+            im = self.imu.process(k0, imu)
+            out[:, 2] = im[:, 8]
         else:
-            a = self.cam_a.update(k, ang[:1]) + self.cam_i.update(k, ang[1:])
-        im = self.imu.update(k, imu)
-        ax = self.axle.update(k, (axle_roll,))
-        return [
-            im[0],
-            im[1],
-            ax[0],
-            im[2],
-            im[3],
-            im[4],
-            im[5],
-            im[6],
-            im[7],
-            a[0],
-            a[1],
-            p[0],
-            p[1],
-            p[2],
-            p[3],
-        ]
-
-    def held(self) -> list[float]:
-        """The current held readings (after :meth:`start`), in ``SENSOR_NAMES`` order."""
-        p, im, ax = self.p.held, self.imu.held, self.axle.held
-        a = self.cam_a.held + (self.cam_i.held if self.cam_i is not None else [])
-        return [
-            im[0],
-            im[1],
-            ax[0],
-            im[2],
-            im[3],
-            im[4],
-            im[5],
-            im[6],
-            im[7],
-            a[0],
-            a[1],
-            p[0],
-            p[1],
-            p[2],
-            p[3],
-        ]
+            im = self.imu.process(k0, imu[:, :8])
+            out[:, 2:3] = self.axle.process(k0, imu[:, 8:9])
+        out[:, 0:2] = im[:, 0:2]
+        out[:, 3:9] = im[:, 2:8]
+        out[:, 11:15] = self.p.process(k0, pressures)
+        return out
