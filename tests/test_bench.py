@@ -168,3 +168,18 @@ def test_compare_flags_an_accuracy_loss() -> None:
     assert c["batch"]["x"]["ratio"] == pytest.approx(1.5)
     assert "**Accuracy got worse**" in comparison_markdown(c)
     assert compare_docs(new, new)["accuracy_worse"] == []
+
+
+@pytest.mark.slow
+def test_markdown_explains_every_missed_goal(smoke: tuple[dict[str, Any], Path, str]) -> None:
+    """Whichever goals a run misses, the README section explains each from the run's own
+    breakdown (a missed `dynamic` batch goal once raised KeyError here)."""
+    import copy
+
+    doc = copy.deepcopy(smoke[0])
+    for g in doc["goals"].values():
+        g["met"] = False
+        g.setdefault("miss", "missed")
+    text = markdown(doc)
+    for needle in ("**Twin", "**Batch `dynamic`", "**Peak memory", "**Streaming"):
+        assert needle in text

@@ -67,7 +67,11 @@ def test_json_table_and_plot(files, capsys):
     assert math.isclose(sum(s["status_fraction"].values()), 1.0)
     assert s["critical_edge"] in ("front-left", "front-right", "rear")
     tr = s["truth"]
-    assert tr["cog_error_mm"]["known_payload"]["norm"]["rms"] < 60.0
+    # The nominal file vs the machine as built: the perturbation tolerances alone move the
+    # whole-vehicle COG by 27 mm median, 63 mm at the 99th percentile and 70 mm at most over
+    # 200 seeds (Monte Carlo with loadtwin.twin.perturb), plus ~12 mm of chassis sinking on the
+    # tyres that the model does not see: 80 mm bounds it without being loose.
+    assert tr["cog_error_mm"]["known_payload"]["norm"]["rms"] < 80.0
     assert set(tr["wheel_lift"]) >= {"predicted", "actual", "dt_s"}
     assert (d / "wc.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

@@ -571,3 +571,18 @@ def test_cli_simulate(tmp_path: Path) -> None:
 def test_measure_rtf_is_positive() -> None:
     rtf = measure_rtf(0.5)
     assert math.isfinite(rtf) and rtf > 1.0
+
+
+def test_build_seed_fixes_the_machine_as_built_not_the_noise():
+    """Logs of one tractor: the same build seed gives the same machine as built whatever the
+    noise seed; another build seed gives another machine."""
+    from loadtwin.twin import Twin
+
+    a = Twin("reference", "hold", seed=1, build_seed=7).run(0.05).metadata
+    b = Twin("reference", "hold", seed=2, build_seed=7).run(0.05).metadata
+    c = Twin("reference", "hold", seed=1, build_seed=8).run(0.05).metadata
+    assert a["machine_as_built_hash"] == b["machine_as_built_hash"]
+    assert a["machine_as_built_hash"] != c["machine_as_built_hash"]
+    assert a["pressure_offsets_pa"] != b["pressure_offsets_pa"]  # the noise seed still acts
+    d = Twin("reference", "hold", seed=7).run(0.05).metadata  # default: build seed = seed
+    assert d["machine_as_built_hash"] == a["machine_as_built_hash"] and d["build_seed"] == 7

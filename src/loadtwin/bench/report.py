@@ -295,8 +295,8 @@ def limit_lines(doc: dict[str, Any]) -> list[str]:
             f"- **Batch `dynamic` {_rate(d['samples_per_s'])} < 2 M samples/s** "
             f"({g['batch_dynamic']['miss']}): whole-log NumPy passes over {d['samples']:,} "
             f"samples; first run {_rate(d['first_run_samples_per_s'])}/s with "
-            f"{d['sys_s'][0]:.1f} s in the kernel (first touch of fresh pages), CPU-time rate "
-            f"{_rate(d['samples_per_s_cpu'])}/s."
+            f"{d['sys_s'][0]:.1f} s in the kernel (first touch of fresh pages), wall-clock rate "
+            f"{_rate(d['samples_per_s_wall'])}/s."
         )
     if (g.get("peak_rss") or {}).get("met") is False and ba:
         name, r = max(ba.items(), key=lambda kv: kv[1]["peak_rss_mb"])

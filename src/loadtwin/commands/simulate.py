@@ -36,7 +36,15 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         type=int,
         default=0,
         metavar="N",
-        help="seed of the machine-as-built perturbation and the sensor noise",
+        help="seed of the sensor noise and (unless --build-seed) of the machine as built",
+    )
+    p.add_argument(
+        "--build-seed",
+        type=int,
+        default=None,
+        metavar="N",
+        help="seed of the machine as built (perturbation from the drawing); default --seed: "
+        "simulate every log of one tractor with the same build seed",
     )
     p.add_argument(
         "--duration",
@@ -80,6 +88,7 @@ def run(args: argparse.Namespace) -> int:
         args.machine,
         payload=args.payload,
         seed=args.seed,
+        build_seed=args.build_seed,
         duration=args.duration,
         ideal=args.ideal,
         perturb=not args.no_perturb,

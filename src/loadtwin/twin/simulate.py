@@ -140,7 +140,10 @@ class Twin:
         machine: ``"reference"``, a machine file path or a `Machine` (the nominal drawing).
         scenario: A built-in name, a scenario file path or a `Scenario`.
         payload: Overrides the scenario's ``payload`` [kg].
-        seed: Seed of the perturbation and the sensor noise (same seed ⇒ identical log).
+        seed: Seed of the sensor noise and, unless ``build_seed`` is given, of the perturbation
+            (same seeds ⇒ identical log).
+        build_seed: Seed of the machine as built (the perturbation from the drawing); default
+            ``seed``. Logs of one tractor share it, whatever their noise seed.
         ideal: The 3R model's assumptions (``Effects.ideal()``).
         perturb: Simulate the machine as built (within ``[tolerances]``); off: the drawing.
         effects: Fine-grained switches (overrides ``ideal``; ``perturb=False`` still applies).
@@ -162,6 +165,7 @@ class Twin:
         *,
         payload: float | None = None,
         seed: int = 0,
+        build_seed: int | None = None,
         ideal: bool = False,
         perturb: bool = True,
         effects: Effects | None = None,
@@ -183,10 +187,11 @@ class Twin:
             eff = eff.with_(perturbation=False)
         self.effects = eff
         self.seed = int(seed)
+        self.build_seed = self.seed if build_seed is None else int(build_seed)
         self.dt = float(dt)
         self.machine_nominal = _with_ballast(self.nominal, sc)
         if eff.perturbation:
-            self.machine, self.deltas = perturb_with_deltas(self.machine_nominal, self.seed)
+            self.machine, self.deltas = perturb_with_deltas(self.machine_nominal, self.build_seed)
         else:
             self.machine, self.deltas = self.machine_nominal, {}
         imp = self.machine.spec.loader.implement
@@ -809,7 +814,7 @@ class Twin:
             "machine_as_built_hash": self.machine.hash,
             "perturbation": (
                 {
-                    "seed": self.seed,
+                    "seed": self.build_seed,
                     "tolerances": self.machine_nominal.spec.tolerances.model_dump(),
                     "deltas": self.deltas,
                 }
@@ -819,6 +824,7 @@ class Twin:
             "scenario": self.scenario.name,
             "scenario_content": self.scenario.to_dict(),
             "seed": self.seed,
+            "build_seed": self.build_seed,
             "ideal": self.effects.is_ideal,
             "effects": self.effects.to_dict(),
             "dt": self.dt,
@@ -1016,6 +1022,7 @@ def simulate(
     *,
     payload: float | None = None,
     seed: int = 0,
+    build_seed: int | None = None,
     duration: float | None = None,
     ideal: bool = False,
     perturb: bool = True,
@@ -1039,6 +1046,7 @@ def simulate(
         scenario,
         payload=payload,
         seed=seed,
+        build_seed=build_seed,
         ideal=ideal,
         perturb=perturb,
         effects=effects,
