@@ -7,7 +7,7 @@
    ``loadtwin replay`` CLI in a subprocess); the
    payload the page shows (DOM readout, ``data-testid="loadtwin-payload"``) must match the
    truth within twice the estimator's own sigma (shown on the page as ``± σ``).
-4. A heavy load (2200 kg: ``loadtwin demo``'s last segment) is filled, carried low and raised
+4. A heavy load (2400 kg: ``loadtwin demo``'s last segment) is filled, carried low and raised
    toward the tipping limit, replayed as a new recording: the status, not DANGER at first,
    turns DANGER (red badge; the COG marker is drawn with the same status).
 5. A screenshot is saved (to tmp; to docs/img/e2e.png with ``LOADTWIN_SAVE_SCREENSHOT``).
@@ -56,7 +56,7 @@ def twin_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     cal_path = make_estimator("dynamic", machine).calibrate(cal.df, 0.0).save(d / "cal.json")
     known = simulate("tuerlinckx2025", machine, seed=0, duration=50.0)
     assert known.df["true_payload_mass"].min() == TRUE_PAYLOAD
-    heavy = simulate(heavy_scenario(2200.0), machine, seed=0, duration=24.0)
+    heavy = simulate(heavy_scenario(), machine, seed=0, duration=24.0)
     return {"machine": machine, "cal": cal_path, "known": known.write(d / "known.parquet"),
             "heavy": heavy.write(d / "heavy.parquet"), "n_known": len(known.df)}  # fmt: skip
 

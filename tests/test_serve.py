@@ -219,8 +219,8 @@ def test_demo_calibration_is_cached(tmp_path: Path) -> None:
 
 
 def test_demo_heavy_segment_is_a_valid_scenario() -> None:
-    sc = heavy_scenario(2200.0)
-    assert sc.payload == 2200.0 and not sc.start_loaded
+    sc = heavy_scenario(2400.0)
+    assert sc.payload == 2400.0 and not sc.start_loaded
     assert sc.initial_arm == -0.6 and sc.duration == pytest.approx(46.0)
 
 

@@ -7,7 +7,7 @@ feeds the browser display. The script, repeated until Ctrl-C or ``--duration``:
 
 1. a work cycle (fill, lift, hold, lower, dump) with 300 kg;
 2. the same with 800 kg;
-3. a heavy load (2200 kg) filled, carried low, then raised toward the tipping limit (status
+3. a heavy load (2400 kg) filled, carried low, then raised toward the tipping limit (status
    DANGER), held, lowered and dumped.
 
 The estimator's calibration is made on the fly at the first start from a twin calibration run
@@ -63,10 +63,12 @@ PROG = "loadtwin demo"
 _N = len(SENSOR_NAMES)
 
 
-def heavy_scenario(payload: float = 2200.0) -> Any:
-    """A heavy load: filled at the work cycle's start pose (arm −0.6 rad, bucket level),
-    carried low, raised to the arm chord level (0 rad: the load furthest forward, the tipping
-    limit closest), held there, lowered, dumped, back to the start pose (50 s)."""
+def heavy_scenario(payload: float = 2400.0) -> Any:
+    """A heavy load: filled over 2.5 s at the work cycle's start pose (arm −0.6 rad, bucket
+    level; a load dropped in at once would bounce the rear wheels off the ground), carried
+    low, raised to the arm chord level (0 rad: the load furthest forward, the tipping limit
+    closest: about 90 % of the tipping load on the reference machine), held there, lowered,
+    dumped, back to the start pose (50 s)."""
     from loadtwin.twin.scenario import parse_scenario_dict
 
     return parse_scenario_dict({
@@ -78,8 +80,8 @@ def heavy_scenario(payload: float = 2200.0) -> Any:
         "initial_implement": 0.0,
         "phases": [
             {"name": "approach", "duration": 2.0, "implement": 0.0},
-            {"name": "fill", "duration": 3.0, "fill": True, "implement": 0.3,
-             "implement_speed": 0.4},
+            {"name": "fill", "duration": 3.0, "payload_rate": float(payload) / 2.5,
+             "payload_max": float(payload), "implement": 0.3, "implement_speed": 0.4},
             {"name": "carry", "duration": 8.0, "arm": -0.6, "implement": 0.3},
             {"name": "raise", "duration": 8.0, "arm": 0.0, "arm_speed": 0.1, "implement": 0.3},
             {"name": "hold-out", "duration": 8.0, "arm": 0.0, "implement": 0.3},
@@ -107,7 +109,7 @@ class Segment:
 SEGMENTS: tuple[Segment, ...] = (
     Segment("work cycle, 300 kg", "work-cycle", 300.0),
     Segment("work cycle, 800 kg", "work-cycle", 800.0),
-    Segment("heavy load (2200 kg) raised toward the tipping limit", "heavy", None),
+    Segment("heavy load (2400 kg) raised toward the tipping limit", "heavy", None),
 )
 
 
