@@ -47,7 +47,7 @@ from loadtwin.kinematics.angles import arm_phi_from_reading, theta4_from_reading
 from loadtwin.kinematics.forward import loader_points
 from loadtwin.stability._common import edge_name_of
 from loadtwin.stability.force_angle import force_angle
-from loadtwin.stability.vehicle import VehicleStability
+from loadtwin.stability.vehicle import VehicleStability, attitude_groups
 
 F64 = NDArray[np.float64]
 
@@ -267,15 +267,7 @@ class DynamicStability:
             & np.isfinite(force_w).all(axis=1)
             & np.isfinite(moment_w).all(axis=1)
         )
-        idx = np.flatnonzero(ok)
-        if idx.size == 0:
-            return out
-        change = np.ones(idx.size, dtype=bool)
-        change[1:] = np.any(att[idx[1:]] != att[idx[:-1]], axis=1)
-        starts = np.flatnonzero(change)
-        ends = np.append(starts[1:], idx.size)
-        for s, e in zip(starts, ends, strict=True):
-            rows = idx[s:e]
+        for rows in attitude_groups(att, ok):
             r, p, ax = att[rows[0]]
             poly = self.vs.polygon(r, p, ax)
             fa = force_angle(poly, cog_w[rows], force_w[rows], moment_w[rows])

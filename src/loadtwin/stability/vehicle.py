@@ -81,6 +81,27 @@ class VehicleAssessment:
     tipping_mass_rigid: Any = None
 
 
+def attitude_groups(att: NDArray[Any], ok: NDArray[np.bool_]) -> list[NDArray[np.intp]]:
+    """Runs of consecutive usable samples that share one attitude.
+
+    Args:
+        att: (N, 3) roll, pitch, axle roll [rad] (held between IMU updates, so they repeat).
+        ok: (N,) which samples to use.
+
+    Returns:
+        Index arrays, in time order; each run's samples have bit-identical attitudes, so one
+        support polygon serves the whole run.
+    """
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return []
+    change = np.ones(idx.size, dtype=bool)
+    change[1:] = np.any(att[idx[1:]] != att[idx[:-1]], axis=1)
+    starts = np.flatnonzero(change)
+    ends = np.append(starts[1:], idx.size)
+    return [idx[a:b] for a, b in zip(starts, ends, strict=True)]
+
+
 class VehicleStability:
     """Stability assessment of one machine (the nominal file, as an estimator sees it).
 
@@ -311,12 +332,7 @@ class VehicleStability:
         idx = np.flatnonzero(ok)
         if idx.size == 0:
             return out
-        change = np.ones(idx.size, dtype=bool)
-        change[1:] = np.any(att[idx[1:]] != att[idx[:-1]], axis=1)
-        starts = np.flatnonzero(change)
-        ends = np.append(starts[1:], idx.size)
-        for s, e in zip(starts, ends, strict=True):
-            rows = idx[s:e]
+        for rows in attitude_groups(att, ok):
             r, p, ax = att[rows[0]]
             va = self._rigid(
                 p,
