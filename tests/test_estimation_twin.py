@@ -36,3 +36,29 @@ def test_damping_compensation_threefold_on_twin(twin_logs):
               test)
     assert best["E_mvrms_percent"] < paper["E_mvrms_percent"]
     assert best["valid_fraction"] > 0.9
+
+
+def test_work_cycle_section_structure(tmp_path):
+    """The report's work-cycle section on one payload: judged while loaded, full scale 1500 kg,
+    never calibrated on a work cycle (the goal itself is measured by the report, not asserted)."""
+    pytest.importorskip("loadtwin.twin.simulate")
+    from loadtwin.estimation import report
+
+    cases = report.work_cycle_cases()
+    assert {c.test[1] for c in cases} == {0.0, 500.0, 1000.0, 1500.0}
+    assert all(e[0] != "work-cycle" for c in cases for e in c.calibration)
+    case = next(c for c in cases if c.label == "paper, 1500 kg")
+    src = report.twin_source(0, tmp_path)
+    lg = src("work-cycle", 1500.0)
+    tr = lg.df["true_payload_mass"].to_numpy()
+    assert tr[0] == 0.0 and tr.max() == 1500.0 and tr[-1] == 0.0  # fills and dumps itself
+    res = report.run_case(case, src, full_scale=report.WORK_CYCLE_FULL_SCALE)
+    assert res["true_payload"] == pytest.approx(1500.0)
+    assert 10.0 < res["window_part_s"] < res["loaded_s"]
+    for key in ("mvrms", "mvmean"):
+        fs = res[f"fs_error_{key}_percent"]
+        assert fs == pytest.approx(100 * res[f"abs_error_{key}_kg"] / 1500.0)
+        assert 0.0 <= fs <= res[f"max_fs_error_{key}_percent"]
+        assert res[f"goal_{key}"] in ("yes", "no")
+    text = report.format_report({"work-cycles": [case]}, "twin")
+    assert "## 5. Work cycles" in text and "paper, 1500 kg" in text

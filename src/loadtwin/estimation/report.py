@@ -10,6 +10,11 @@ prints, as Markdown:
 3. **Payloads** (the paper's Table 2): 0, 100, 200, 475 kg.
 4. **Methods** (Yung et al. 2016's comparison): interpolation, static, dynamic on lifts of
    0, 292, 392, 1016 kg, full-scale error.
+5. **Work cycles** (section ``work-cycles``): ``dynamic`` (paper's method; all options) on
+   ``work-cycle`` runs of 0, 500, 1000, 1500 kg, never calibrated on them, judged against the
+   per-sample truth while the payload is in the bucket (:func:`loaded_figures`), full scale
+   1500 kg, against the goal "full-scale error within 1 % of 1500 kg" (0 kg judged in kg:
+   mean |error| ≤ 15 kg).
 
 Logs come from the twin (``loadtwin.twin.simulate``; all runs of one machine share ``seed``,
 which fixes the machine as built) or, with ``--source synthetic``, from
@@ -34,12 +39,16 @@ from loadtwin.io.logs import Log, read_log
 LogSource = Callable[[str, float], Log]
 """(scenario, payload [kg]) → log."""
 
+FILLS_ITSELF = frozenset({"work-cycle", "work-cycle-slope-pitch", "work-cycle-slope-roll"})
+"""Scenarios that :func:`twin_source` runs as written (fill at the start, dump at the end)."""
+
 
 def twin_source(seed: int = 0, cache: str | Path | None = None,
                 machine: str = "reference") -> LogSource:
     """Logs from the twin, cached as Parquet in ``cache`` (if given). A run with a payload
     starts loaded (the scenario's ``start_loaded``), so that its known payload is in the
-    implement from the first sample."""
+    implement from the first sample; except the scenarios in ``FILLS_ITSELF`` (work cycles),
+    which fill and dump as written (the truth then varies per sample)."""
     from loadtwin.twin.simulate import simulate
 
     memo: dict[tuple[str, float], Log] = {}
@@ -48,7 +57,7 @@ def twin_source(seed: int = 0, cache: str | Path | None = None,
         key = (scenario, payload)
         if key in memo:
             return memo[key]
-        ov = {"start_loaded": True} if payload > 0 else None
+        ov = {"start_loaded": True} if payload > 0 and scenario not in FILLS_ITSELF else None
         p = None if cache is None else Path(cache) / f"{scenario}_{payload:g}kg_seed{seed}.parquet"
         if p is not None and p.exists():
             lg = read_log(p)
@@ -101,6 +110,9 @@ class Case:
     calibration: Sequence[tuple[Any, ...]]
     test: tuple[str, float]
     note: str = ""
+    judge: str = "all"
+    """``"all"``: every sample of the test log; ``"loaded"``: only while the payload is in the
+    bucket (:func:`loaded_figures`)."""
     result: dict[str, Any] = field(default_factory=dict)
 
 
@@ -201,6 +213,99 @@ def method_cases() -> list[Case]:
     return out
 
 
+WORK_CYCLE_FULL_SCALE = 1500.0
+"""M_fs of the work-cycle section [kg]: the goal's "1 % of 1500 kg"."""
+
+GOAL_FS_PERCENT = 1.0
+"""The goal: full-scale error within 1 % (at 0 kg: mean |error| ≤ 1 % of M_fs, in kg)."""
+
+
+def work_cycle_cases() -> list[Case]:
+    """``dynamic`` on ``work-cycle`` runs, the paper's method (calibrated on ``calibration``
+    0 + 475 kg) and all options (``calibration`` 0 kg alone, as in the other sections); the
+    work-cycle logs are never used for calibration."""
+    cal_paper = [("calibration", 0.0), ("calibration", 475.0)]
+    cal_all = [("calibration", 0.0)]
+    out = []
+    for label, s, cal in (("paper", PAPER, cal_paper), ("all options", ALL_OPTIONS, cal_all)):
+        for m in (0.0, 500.0, 1000.0, 1500.0):
+            out.append(Case(f"{label}, {m:g} kg", "dynamic", dict(s), cal, ("work-cycle", m),
+                            judge="loaded"))
+    return out
+
+
+def _phase_times(lg: Log) -> dict[str, tuple[float, float]]:
+    return {p["name"]: (float(p["t_start"]), float(p["t_end"]))
+            for p in lg.metadata.get("phases") or []}
+
+
+def loaded_figures(out: Any, test: Log, window_s: float, full_scale: float) -> dict[str, Any]:
+    """Figures of a work cycle, judged only while the payload is in the bucket.
+
+    ``evaluate`` compares sample by sample with a per-sample truth, and would count the moving
+    window's lag across the fill and the dump (and the empty approach and return) as error; so:
+
+    * the loaded part L runs from the end of the ``fill`` phase to the start of the ``dump``
+      phase (from the phase metadata; without phases: the samples of positive truth, or the
+      whole log);
+    * the point estimate M̂ is judged over L (``evaluate`` on L's samples);
+    * a window statistic (M̂_MvRMS, M̂_MvMean, M̂_MvMedian; causal, ``window_s`` long) is
+      judged over the samples of L whose whole window lies after the payload entered (the
+      start of ``fill`` + ``window_s``), i.e. windows holding only loaded samples.
+
+    The estimate itself is run on the whole log (causal, as online). Returns ``evaluate``'s
+    figures over L (M̂) and, from the window part, ``payload_{mvrms,mvmean}_mean``,
+    ``abs_error_{..}_kg``, ``fs_error_{..}_percent`` (100·mean|M̂_Mv − M|/M_fs),
+    ``max_fs_error_{..}_percent`` and ``goal_{..}`` / ``max_goal_{..}`` ("yes"/"no": the mean,
+    resp. every sample, within ``GOAL_FS_PERCENT``; at 0 kg the mean in kg), plus the judged
+    spans ``loaded_s`` / ``window_part_s`` [s].
+    """
+    import numpy as np
+
+    t = out["t"].to_numpy(dtype=float)
+    tr = test.df["true_payload_mass"].to_numpy(dtype=float)
+    ph = _phase_times(test)
+    if "fill" in ph and "dump" in ph:
+        a, b = ph["fill"][1], ph["dump"][0]
+        w0 = max(a, ph["fill"][0] + window_s)
+        loaded = (t >= a) & (t <= b)
+        win = (t >= w0) & (t <= b)
+    else:
+        pos = tr > 0
+        loaded = pos if pos.any() else np.ones(t.size, dtype=bool)
+        win = loaded & (t >= t[loaded][0] + window_s)
+    res = evaluate(out.loc[loaded].reset_index(drop=True), tr[loaded], full_scale=full_scale)
+    res["loaded_s"] = float(t[loaded][-1] - t[loaded][0]) if loaded.any() else 0.0
+    res["window_part_s"] = float(t[win][-1] - t[win][0]) if win.any() else 0.0
+    truth = float(np.mean(tr[loaded])) if loaded.any() else float("nan")
+    for key in ("mvrms", "mvmean", "mvmedian"):
+        col = f"payload_mass_{key}"
+        for k in (f"payload_{key}_mean", f"abs_error_{key}_kg", f"E_{key}_percent"):
+            res[k] = None
+        if col not in out.columns:
+            continue
+        v = out[col].to_numpy(dtype=float)
+        ok = win & np.isfinite(v)
+        if not ok.any():
+            continue
+        e = np.abs(v[ok] - tr[ok])
+        res[f"payload_{key}_mean"] = float(np.mean(v[ok]))
+        res[f"abs_error_{key}_kg"] = float(np.mean(e))
+        res[f"E_{key}_percent"] = (float(np.mean(100.0 * e / tr[ok])) if (tr[ok] > 0).all()
+                                   else None)
+        fs = 100.0 * e / full_scale
+        res[f"fs_error_{key}_percent"] = float(np.mean(fs))
+        res[f"max_fs_error_{key}_percent"] = float(np.max(fs))
+        if truth > 0:  # full-scale error in percent
+            met = res[f"fs_error_{key}_percent"] <= GOAL_FS_PERCENT
+        else:  # 0 kg judged in kg
+            met = res[f"abs_error_{key}_kg"] <= GOAL_FS_PERCENT / 100.0 * full_scale
+        res[f"goal_{key}"] = "yes" if met else "no"
+        res[f"max_goal_{key}"] = "yes" if res[f"max_fs_error_{key}_percent"] <= (
+            GOAL_FS_PERCENT) else "no"
+    return res
+
+
 def run_case(case: Case, source: LogSource, machine: str = "reference",
              full_scale: float | None = None) -> dict[str, Any]:
     """Calibrate, estimate, evaluate one case (fills ``case.result``)."""
@@ -213,8 +318,13 @@ def run_case(case: Case, source: LogSource, machine: str = "reference",
     est.calibrate(logs, [float(e[1]) for e in case.calibration])
     test = source(*case.test)
     out = est.estimate(test)
-    res = evaluate(out, test.df["true_payload_mass"].to_numpy(float), full_scale=full_scale)
-    lifts = _lift_phases(test)
+    if case.judge == "loaded":
+        res = loaded_figures(out, test, float(est.window_s),
+                             full_scale if full_scale is not None else WORK_CYCLE_FULL_SCALE)
+    else:
+        res = evaluate(out, test.df["true_payload_mass"].to_numpy(float),
+                       full_scale=full_scale)
+    lifts = _lift_phases(test) if case.judge == "all" else []
     if lifts:  # one value per lift phase: the lift's emitted value, or the dynamic mean
         vals = []
         t = out["t"].to_numpy()
@@ -246,13 +356,27 @@ COLUMNS = [("label", "configuration", ""), ("payload_mean", "M̄ [kg]", ".1f"),
            ("abs_error_kg", "mean abs err [kg]", ".1f"), ("valid_fraction", "valid", ".3f"),
            ("within_2sigma", "|err|≤2σ", ".2f")]
 
+WORK_CYCLE_COLUMNS = [
+    ("label", "estimator, payload", ""),
+    ("payload_mvrms_mean", "M̄_MvRMS [kg]", ".1f"), ("payload_mvmean_mean", "M̄_MvMean [kg]", ".1f"),
+    ("abs_error_mvrms_kg", "mean abs err MvRMS [kg]", ".1f"),
+    ("abs_error_mvmean_kg", "mean abs err MvMean [kg]", ".1f"),
+    ("fs_error_mvrms_percent", "FS err MvRMS [%]", ".2f"),
+    ("fs_error_mvmean_percent", "FS err MvMean [%]", ".2f"),
+    ("max_fs_error_mvrms_percent", "max FS err MvRMS [%]", ".2f"),
+    ("max_fs_error_mvmean_percent", "max FS err MvMean [%]", ".2f"),
+    ("full_scale_error_percent", "FS err of M̂ [%]", ".2f"),
+    ("goal_mvmean", "1 % goal, MvMean mean", ""), ("max_goal_mvmean", "1 % goal, MvMean max", ""),
+]
+
 
 def build_report(source: LogSource, sections: Sequence[str] = ("damping", "options",
-                                                               "payloads", "methods"),
+                                                               "payloads", "methods",
+                                                               "work-cycles"),
                  machine: str = "reference", progress: bool = False) -> dict[str, list[Case]]:
     """Run every case of the asked sections."""
     makers = {"damping": damping_cases, "options": option_cases, "payloads": payload_cases,
-              "methods": method_cases}
+              "methods": method_cases, "work-cycles": work_cycle_cases}
     out: dict[str, list[Case]] = {}
     for sec in sections:
         cases = makers[sec]()
@@ -260,7 +384,8 @@ def build_report(source: LogSource, sections: Sequence[str] = ("damping", "optio
             if progress:
                 print(f"  {sec}: {c.label} ...", file=sys.stderr, flush=True)
             try:
-                run_case(c, source, machine, full_scale=1016.0 if sec == "methods" else None)
+                fs = {"methods": 1016.0, "work-cycles": WORK_CYCLE_FULL_SCALE}.get(sec)
+                run_case(c, source, machine, full_scale=fs)
             except Exception as exc:  # a failing row is reported, not fatal
                 c.result = {"label": c.label + f" — FAILED: {type(exc).__name__}: {exc}"}
         out[sec] = cases
@@ -279,11 +404,21 @@ def format_report(rep: dict[str, list[Case]], source_name: str) -> str:
                    "1016 kg\n\nLift methods calibrated on the high-speed mid-angle lift (as Yung "
                    "et al.); dynamic on the calibration scenario. Yung et al.: proposed ≤ 5 %, "
                    "interpolation ≤ 10 % (real machine).",
+        "work-cycles": "## 5. Work cycles (work-cycle scenario), full scale 1500 kg\n\n"
+                       "dynamic, never calibrated on work cycles (paper: calibration 0 + 475 kg;"
+                       " all options: calibration 0 kg). Judged while the payload is in the "
+                       "bucket (end of fill → start of dump): M̂ over that part, the 10 s "
+                       "window statistics where the whole window is loaded (start of fill + "
+                       "10 s → start of dump). FS err = 100·mean|M̂ − M|/1500. Goal: FS err "
+                       "within 1 % (0 kg judged in kg: mean abs err ≤ 15 kg); 'max' asks it of "
+                       "every judged sample.",
     }
     for sec, cases in rep.items():
         parts += [titles.get(sec, sec), ""]
         rows = [c.result for c in cases]
         cols = list(COLUMNS)
+        if sec == "work-cycles":
+            cols = list(WORK_CYCLE_COLUMNS)
         if sec == "methods":
             cols = [("label", "configuration", ""),
                     ("lift_values", "per lift: low/max, high/max, low/mid, high/mid [kg]", ""),
@@ -318,7 +453,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--source", choices=("twin", "synthetic"), default="twin")
     p.add_argument("--seed", type=int, default=0, help="machine-as-built seed of every run")
     p.add_argument("--cache", default=None, metavar="DIR", help="cache twin logs here")
-    p.add_argument("--sections", default="damping,options,payloads,methods")
+    p.add_argument("--sections", default="damping,options,payloads,methods,work-cycles")
     p.add_argument("--machine", default="reference")
     args = p.parse_args(argv)
     if args.source == "twin":
