@@ -95,6 +95,7 @@ def test_braking_tips_forward(machine):
 LEVEL = TipCase(0.1, "level", 0.0)
 NOSE_DOWN = TipCase(-0.4, "nose-down 10°", 0.0)
 BALLAST_HIGH = TipCase(0.6, "level", 1000.0)
+ROLL = TipCase(0.1, "roll 10°", 0.0)  # front wheels free (the validation's choice on a roll slope)
 
 
 @pytest.fixture(scope="module")
@@ -110,6 +111,22 @@ def test_tip_geometry_and_compliance_within_2_percent(tip_results):
     for r in tip_results:
         assert r.twin_tip is not None and r.twin_wheel in r.lifted
         assert abs(r.error(r.compliant_as_built)) < 0.02, r
+
+
+def test_roll_tip_with_free_front_wheels():
+    """On the 10° roll slope, with free-rolling front wheels (rear axle braked: the chassis can
+    turn about the downhill-rear-contact–pivot axis), the twin follows the floating-axle
+    stability triangle: the uphill rear wheel lifts at the as-built compliance model's tipping
+    payload within 2 % (with braked front tyres it stood on three wheels for ~1000 kg more),
+    and the braked rear wheels hold the machine on the slope up to the tip."""
+    assert ROLL.wheels == "free" and ROLL.overrides["front_wheels"] == "free"
+    r, df = run_tip_case(ROLL)
+    assert r.twin_tip is not None and r.twin_wheel == "rl" and r.twin_wheel in r.lifted
+    assert abs(r.error(r.compliant_as_built)) < 0.02, r
+    i_tip = int(np.searchsorted(df["t"].to_numpy(float), r.twin_tip_t))
+    for ax in ("x", "y"):  # [m] no creep or roll-away before the tip
+        c = df[f"true_chassis_{ax}"].to_numpy(float)
+        assert abs(c[i_tip] - c[0]) < 0.02
 
 
 def test_tip_prediction_errors_explained(tip_results):

@@ -4,10 +4,11 @@ The tables of ``docs/stability.md``; ``python -m loadtwin.stability.validation -
 docs/stability.md`` regenerates them (about 4 min on one core).
 
 * :func:`validate_tip` runs the twin's ``tip-test`` (:func:`tip_cases`: 3 arm heights × 3
-  grounds × 2 ballasts) and compares the operator's tipping payload (``VehicleStability`` with
-  the nominal machine file, the compliance on, from the readings before the load ramp) with
-  the twin's (:class:`TipResult`), and takes the causes of the difference apart: the rigid
-  prediction (compliance off), the twin's as-built machine, the attitude at the tip
+  grounds × 2 ballasts; free-rolling front wheels on the roll slope, :data:`FRONT_WHEELS`) and
+  compares the operator's tipping payload (``VehicleStability`` with the nominal machine file,
+  the compliance on, from the readings before the load ramp) with the twin's
+  (:class:`TipResult`), and takes the causes of the difference apart: the rigid prediction
+  (compliance off), the twin's as-built machine, the attitude at the tip
   (:func:`edge_tipping_masses`; :class:`RoundTyreStability` is the compliance model's contact
   geometry as a :class:`VehicleStability`, a reference for the tests);
 * :func:`cog_check` compares the COG with the twin's over work cycles.
@@ -67,27 +68,57 @@ positive with the left side up (the machine then tips to the right)."""
 BALLASTS = (0.0, 1000.0)
 """[kg] rear ballast at the tip test's ``rear_ballast_cog`` (−1.0, 0, 0.6) m."""
 
+FRONT_WHEELS: dict[str, str] = {
+    "level": "braked",
+    "nose-down 10°": "braked",
+    "roll 10°": "free",
+}
+"""The twin's ``front_wheels`` per ground (the scenario field; the rear wheels are always
+braked). On the roll slope the front wheels roll freely: most tractors brake the rear axle only
+(with 4WD disengaged), and the floating-axle stability triangle needs that. Once the uphill
+rear wheel lifts, the chassis turns about the axis from the downhill rear contact through the
+front-axle pivot, which passes above the front contacts, so the front wheels have to roll;
+braked front tyres hold the chassis instead (the machine stood on three wheels for about
+another 1000 kg, the prediction off by up to ±14 %). The braked rear wheels hold the machine
+on the slope (chassis drift up to the tip: < 5 mm in x, < 10 mm in y). Forward
+tipping (level, nose-down) is about the front contacts and does not need the front wheels to
+roll; those cases keep the braked front wheels of the built-in test."""
+
 
 @dataclass(frozen=True)
 class TipCase:
-    """One tip-test run: the scenario's ``[params]``/top-level overrides."""
+    """One tip-test run: the scenario's ``[params]``/top-level overrides.
+
+    ``front_wheels``: the twin's ``"braked"`` or ``"free"`` front wheels; None (default): the
+    validation's choice for the ground (:data:`FRONT_WHEELS`).
+    """
 
     arm_height: float
     ground: str
     rear_ballast: float
+    front_wheels: str | None = None
+
+    @property
+    def wheels(self) -> str:
+        """The front wheels of the run (``front_wheels`` or the ground's default)."""
+        return FRONT_WHEELS[self.ground] if self.front_wheels is None else self.front_wheels
 
     @property
     def name(self) -> str:
-        return f"arm {self.arm_height:+.2f} rad, {self.ground}, ballast {self.rear_ballast:g} kg"
+        fw = ", front wheels free" if self.wheels == "free" else ""
+        return (
+            f"arm {self.arm_height:+.2f} rad, {self.ground}, ballast {self.rear_ballast:g} kg{fw}"
+        )
 
     @property
-    def overrides(self) -> dict[str, float]:
+    def overrides(self) -> dict[str, Any]:
         sp, sr = GROUNDS[self.ground]
         return {
             "arm_height": self.arm_height,
             "slope_pitch": sp,
             "slope_roll": sr,
             "rear_ballast": self.rear_ballast,
+            "front_wheels": self.wheels,
         }
 
 
@@ -386,7 +417,8 @@ def validate_tip(
 ) -> list[TipResult]:
     """Run the tip-test validation (default: all :func:`tip_cases`).
 
-    Every case runs as the built-in ``tip-test`` (arm locked while the load grows). With
+    Every case runs as the built-in ``tip-test`` (arm locked while the load grows; front
+    wheels free on the roll slope, :data:`FRONT_WHEELS`). With
     ``estimate``, it runs again with the arm held by its closed valves (``lock=False``), so
     that the pressures carry the load, for an estimator of ``method`` calibrated on the twin's
     ``calibration`` scenario (same seed and ballast: the same machine as built); that run is
@@ -463,8 +495,9 @@ def tip_table(results: list[TipResult]) -> str:
             if r.pitch_change is None
             else f"{1e3 * r.pitch_change:.0f} / {1e3 * r.pitch_change_predicted:.0f}"
         )
+        ground = c.ground + (", front wheels free" if c.wheels == "free" else "")
         rows.append(
-            f"| {c.arm_height:+.2f} | {c.ground} | {c.rear_ballast:g} "
+            f"| {c.arm_height:+.2f} | {ground} | {c.rear_ballast:g} "
             f"| {_kg(r.twin_tip)} ({r.twin_wheel or '–'}) "
             f"| {_kg(r.predicted)} ({r.predicted_edge}) | **{_pct(r.error())}** "
             f"| {_pct(r.error(r.rigid))} | {_pct(r.error(r.compliant_as_built))} "
