@@ -93,5 +93,5 @@ def test_baseline_refuses_what_it_does_not_implement(setup) -> None:
     with pytest.raises(ValueError):
         BaselinePipeline(machine, make_estimator("static"))
     est2 = make_estimator("dynamic", payload_point="estimate")
-    with pytest.raises(NotImplementedError):
+    with pytest.raises(ValueError, match="payload_point='estimate'"):
         BaselinePipeline(machine, est2)

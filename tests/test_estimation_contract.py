@@ -205,3 +205,13 @@ def test_machine_identity_in_calibration(logs, tmp_path):
     est = _make("static").calibrate(*_cal("static", logs))
     doc = json.loads(est.save(tmp_path / "s.json").read_text())
     assert doc["machine"] == {"name": m.name, "hash": m.hash}
+
+
+def test_base_classes_are_abstract() -> None:
+    """A method that forgets a step of the template is refused at construction, not later."""
+    from loadtwin.estimation.base import PayloadEstimator
+    from loadtwin.estimation.lifts import LiftEstimator
+
+    for base in (PayloadEstimator, LiftEstimator):
+        with pytest.raises(TypeError, match="abstract"):
+            base("reference")

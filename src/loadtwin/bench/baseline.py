@@ -115,7 +115,7 @@ class BaselinePipeline:
         if est.method != "dynamic":
             raise ValueError(f"the baseline implements the dynamic method, not {est.method!r}")
         if est.payload_point == "estimate":
-            raise NotImplementedError("payload_point='estimate' is not in the baseline")
+            raise ValueError("the baseline does not implement payload_point='estimate'")
         self.machine = machine
         m = machine
         dt = float(est.dt_)

@@ -18,6 +18,7 @@ Estimators see only the sensor channels: ``true_*`` columns are dropped before a
 
 from __future__ import annotations
 
+import abc
 import inspect
 import math
 import warnings
@@ -83,7 +84,7 @@ def _payload_list(known: float | Sequence[float] | None, n: int) -> list[float |
     return list(vals)
 
 
-class PayloadEstimator:
+class PayloadEstimator(abc.ABC):
     """Base class of the payload estimators (see the module docstring).
 
     Args:
@@ -278,7 +279,7 @@ class PayloadEstimator:
             return math.nan
         return value
 
-    def _after_load(self) -> None:
+    def _after_load(self) -> None:  # noqa: B027 - an optional hook: nothing to rebuild by default
         """Hook: rebuild caches after loading."""
 
     # --- helpers for subclasses ---------------------------------------------------------------
@@ -384,16 +385,20 @@ class PayloadEstimator:
         """The method's diagnostic columns (after the base columns)."""
         return type(self).diag_names
 
+    @abc.abstractmethod
     def _fit(self, cols: list[dict[str, F64]], payloads: list[float | None]) -> None:
-        raise NotImplementedError
+        ...
 
+    @abc.abstractmethod
     def _batch(self, cols: dict[str, F64]) -> dict[str, NDArray[Any]]:
         """Arrays ``payload_mass``, ``payload_sigma``, ``valid`` and :attr:`diag_names`."""
-        raise NotImplementedError
+        ...
 
+    @abc.abstractmethod
     def _stream_init(self) -> Any:
-        raise NotImplementedError
+        ...
 
+    @abc.abstractmethod
     def _stream_step(self, state: Any, raw: list[float]) -> tuple[Any, ...]:
         """``(payload_mass, payload_sigma, valid, *diagnostics)`` for one sample."""
-        raise NotImplementedError
+        ...

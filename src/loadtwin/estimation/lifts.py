@@ -17,6 +17,7 @@ order, like the stream's running sums).
 
 from __future__ import annotations
 
+import abc
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -221,14 +222,16 @@ class LiftEstimator(PayloadEstimator):
                 f"through at least {self.min_lift_span} rad of the same range")  # type: ignore[attr-defined]
         return lo, hi
 
+    @abc.abstractmethod
     def _per_sample(self, o: object, t2: object, t3: object, t4: object, w3: object,
                     fa: object, ok: object) -> tuple[object, object, dict[str, object], object]:
         """``(use, arm angle φ, {sum name: term}, instantaneous payload)``."""
-        raise NotImplementedError
+        ...
 
+    @abc.abstractmethod
     def _lift_value(self, sums: dict[str, object], count: object) -> tuple[object, object]:
         """``(payload, sigma)`` of a lift from its sums (generic arithmetic)."""
-        raise NotImplementedError
+        ...
 
     def _batch(self, cols: dict[str, F64]) -> dict[str, NDArray[np.generic]]:
         o = self._frontend().batch(cols)
