@@ -115,3 +115,27 @@ def test_friction_features_are_the_friction_model():
 def test_nominal_parameters_are_table1(setup):
     m = setup[0]
     np.testing.assert_allclose(setup[4].pi, LoaderParameters.from_machine(m).pi())
+
+
+def test_frontend_conversion_equals_kinematics_and_hydraulics() -> None:
+    """The front-end's one conversion (scalar and array) is the project's model_angles and
+    piston_force (eq. 1-5), to rounding."""
+    import numpy as np
+
+    from loadtwin.estimation.frontend import Delays, Frontend, FrontendConfig
+    from loadtwin.hydraulics import piston_force
+    from loadtwin.kinematics import model_angles
+    from loadtwin.machine import load_machine
+
+    m = load_machine("reference")
+    fe = Frontend(m, FrontendConfig(dt=1e-3, cutoff_hz=1.5, zeta=1.0, delays=Delays(0, 0, 0, 0),
+                                    settle=0, eta=(1.0, 1.0, 1.0, 1.0)))
+    rng = np.random.default_rng(5)
+    pitch, arm, imp = rng.normal(0, 0.05, 50), rng.uniform(-0.7, 0.7, 50), rng.uniform(-1, 0.9, 50)
+    p = rng.uniform(0, 2e7, (4, 50))
+    out = fe.convert(pitch, arm, imp, *p)
+    np.testing.assert_allclose(np.stack(out[:3], -1), model_angles(m, pitch, arm, imp), atol=1e-15)
+    np.testing.assert_allclose(out[3], piston_force(p[0], p[1], m.arm_cylinder), rtol=1e-12)
+    np.testing.assert_allclose(out[4], piston_force(p[2], p[3], m.implement_cylinder), rtol=1e-12)
+    one = fe.convert(float(pitch[0]), float(arm[0]), float(imp[0]), *(float(v) for v in p[:, 0]))
+    np.testing.assert_allclose(one, [o[0] for o in out], rtol=1e-15)

@@ -127,6 +127,24 @@ class Frontend:
         self.pre: list[Biquad] = pre
         self.bq: tuple[Biquad, Biquad, Biquad] = bq
 
+    def convert(self, pitch: Any, arm: Any, imp: Any, pac: Any, par: Any, pic: Any,
+                pir: Any) -> tuple[Any, ...]:
+        """Readings → model quantities, for floats (stream) and arrays (batch) alike.
+
+        ``(θ2, θ3, θ4)`` [rad] as :func:`loadtwin.kinematics.model_angles`, the rod forces
+        ``F = η·p_cap·A_cap − η·p_rod·A_rod`` [N] as :func:`loadtwin.hydraulics.piston_force`
+        (eq. 1-5), and the mean chamber pressures [Pa] of the arm and implement cylinders.
+        """
+        return (
+            self.beta - pitch,
+            self.sa * (arm - self.za) - self.beta,
+            self.si * (imp - self.zi),
+            self.ka[0] * pac - self.ka[1] * par,
+            self.ki[0] * pic - self.ki[1] * pir,
+            0.5 * (pac + par),
+            0.5 * (pic + pir),
+        )
+
     # --- batch -------------------------------------------------------------------------------
     def batch(self, cols: dict[str, F64]) -> FrontendOut:
         """Process whole arrays (keys :data:`INPUTS`)."""
@@ -157,13 +175,7 @@ class Frontend:
                     ) -> dict[str, NDArray[Any]]:
         pitch, arm, imp, pac, par, pic, pir = x
         d = self.cfg.delays
-        th2 = self.beta - pitch
-        th3 = self.sa * (arm - self.za) - self.beta
-        th4 = self.si * (imp - self.zi)
-        fa = self.ka[0] * pac - self.ka[1] * par
-        fi = self.ki[0] * pic - self.ki[1] * pir
-        pa = 0.5 * (pac + par)
-        pim = 0.5 * (pic + pir)
+        th2, th3, th4, fa, fi, pa, pim = self.convert(pitch, arm, imp, pac, par, pic, pir)
         dl_p, dl_a, dl_i, dl_f = (DelayLine(d.pitch), DelayLine(d.arm), DelayLine(d.implement),
                                   DelayLine(d.pressure))
         th2, th3, th4 = dl_p.batch(th2), dl_a.batch(th3), dl_i.batch(th4)
@@ -241,13 +253,7 @@ class FrontendStream:
                 if fin[k]:
                     self.hold[k] = x[k]
         pitch, arm, imp, pac, par, pic, pir = self.hold
-        th2 = fe.beta - pitch
-        th3 = fe.sa * (arm - fe.za) - fe.beta
-        th4 = fe.si * (imp - fe.zi)
-        fa = fe.ka[0] * pac - fe.ka[1] * par
-        fi = fe.ki[0] * pic - fe.ki[1] * pir
-        pa = 0.5 * (pac + par)
-        pim = 0.5 * (pic + pir)
+        th2, th3, th4, fa, fi, pa, pim = fe.convert(pitch, arm, imp, pac, par, pic, pir)
         n = self.n
         vals = ((th2, flags[0]), (th3, flags[1]), (th4, flags[2]), ((fa, fi, pa, pim), flags[3]))
         delayed: list[Any] = []
@@ -294,13 +300,7 @@ class FrontendStream:
         self.started = True
         self.hold = list(x)
         pitch, arm, imp, pac, par, pic, pir = x
-        th2 = fe.beta - pitch
-        th3 = fe.sa * (arm - fe.za) - fe.beta
-        th4 = fe.si * (imp - fe.zi)
-        fa = fe.ka[0] * pac - fe.ka[1] * par
-        fi = fe.ki[0] * pic - fe.ki[1] * pir
-        pa = 0.5 * (pac + par)
-        pim = 0.5 * (pic + pir)
+        th2, th3, th4, fa, fi, pa, pim = fe.convert(pitch, arm, imp, pac, par, pic, pir)
         firsts: list[object] = [(th2, False), (th3, False), (th4, False),
                                 ((fa, fi, pa, pim), False)]
         self.rings = [DelayLine(d).state(f) for d, f in zip(self.dl, firsts, strict=True)]
