@@ -450,22 +450,13 @@ class FastVehicleStability(VehicleStability):
         s = machine.spec
         ld = s.loader
         mom = np.array(s.chassis.cog, float) * s.chassis.mass
-        m_fixed = s.chassis.mass
         for b in s.ballast:
             mom = mom + b.mass * np.array(b.cog, float)
-            m_fixed += b.mass
         self._S_fixed = tuple(float(v) for v in mom)
         self._m_fa = s.front_axle.mass
         self._fa_off = tuple(float(v) for v in np.array(s.front_axle.cog) - self._pivot_c)
         ac, ic = ld.arm_cylinder, ld.implement_cylinder
-        self._M0 = float(
-            m_fixed
-            + s.front_axle.mass
-            + ld.arm.mass
-            + ld.implement.mass
-            + ac.count * (ac.mass_barrel + ac.mass_rod)
-            + ic.count * (ic.mass_barrel + ic.mass_rod)
-        )
+        self._M0 = float(machine.total_mass)  # [kg] everything but the payload
         sa, si = s.sensors.arm_angle, s.sensors.implement_angle
         self._sa = (float(sa.sign), sa.zero_offset)
         self._si = (float(si.sign), si.zero_offset)
