@@ -71,7 +71,7 @@ def test_end_to_end_200_packets_with_malformed_interleaved(
         20: b"",
         50: b"hello",
         100: encode_sensor(100, math.nan, VALS[0]),
-        150: b"XXXX" + pkt(0)[4:],
+        150: b"NOPE" + pkt(0)[4:],
         175: pkt(0)[:-1],
         199: pkt(0)[:4] + struct.pack("<H", 7) + pkt(0)[6:],
     }
