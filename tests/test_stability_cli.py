@@ -185,3 +185,27 @@ def test_errors_name_the_problem(files, capsys):
     assert "missing.parquet" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["stability", log])  # --calibration is required
+
+
+def test_weighing_option(files, capsys):
+    """``--weighing RECORD``: the stability uses the machine file fitted to the record (the
+    estimator keeps the calibration's machine); a bad record names its file and field."""
+    from loadtwin.twin.weighbridge import weighbridge
+    from loadtwin.stability.weighing import write_weighing
+
+    d = files
+    write_weighing(weighbridge(seed=3), d / "w.toml")
+    base = ["stability", "--calibration", str(d / "cal.json"), str(d / "wc.parquet"), "--json"]
+    assert main(base) == 0
+    plain = _strict(capsys.readouterr().out)
+    assert main([*base, "--weighing", str(d / "w.toml")]) == 0
+    w = _strict(capsys.readouterr().out)
+    assert plain["weighing"] is None and w["weighing"] == str(d / "w.toml")
+    assert plain["stability_machine_hash"] == plain["machine_hash"]
+    assert w["stability_machine_hash"] != w["machine_hash"]
+    assert w["payload"] == plain["payload"]  # the same estimator
+    assert w["min_tipping_mass_kg"] != pytest.approx(plain["min_tipping_mass_kg"], rel=1e-4)
+    (d / "bad.toml").write_text("[[weighings]]\narm_angle = 0.1\nimplement_angle = 0.0\n")
+    assert main([*base, "--weighing", str(d / "bad.toml")]) != 0
+    err = capsys.readouterr().err
+    assert "bad.toml:1" in err and "wheel_loads" in err

@@ -123,6 +123,7 @@ def test_roll_tip_with_free_front_wheels():
     r, df = run_tip_case(ROLL)
     assert r.twin_tip is not None and r.twin_wheel == "rl" and r.twin_wheel in r.lifted
     assert abs(r.error(r.compliant_as_built)) < 0.02, r
+    assert abs(r.error()) < 0.02, r  # the operator's, machine as weighed
     i_tip = int(np.searchsorted(df["t"].to_numpy(float), r.twin_tip_t))
     for ax in ("x", "y"):  # [m] no creep or roll-away before the tip
         c = df[f"true_chassis_{ax}"].to_numpy(float)
@@ -130,29 +131,31 @@ def test_roll_tip_with_free_front_wheels():
 
 
 def test_tip_prediction_errors_explained(tip_results):
-    """The rigid prediction from the ramp start (nominal file, compliance off) overestimates
-    the tipping payload: the chassis pitches nose-down on its tyres and suspension as the load
-    grows. The compliance model predicts that pitch and lowers the prediction; what it leaves
-    with the nominal file is the perturbation (a few % of mass, cm of COG)."""
+    """The rigid prediction from the ramp start (compliance off) overestimates the tipping
+    payload: the chassis pitches nose-down on its tyres and suspension as the load grows. The
+    compliance model predicts that pitch and lowers the prediction; what it leaves is within
+    the as-built machine's own 2 %."""
     for r in tip_results:
-        assert r.error(r.rigid) > 0.02  # non-conservative by 3-25 % (seed 0's machine as built)
         assert r.pitch_change > 0.03  # [rad] nose-down while the load grows
         assert r.pitch_change_predicted == pytest.approx(r.pitch_change, rel=0.15)
         assert r.error() < r.error(r.rigid)
-        assert abs(r.error() - r.error(r.compliant_as_built)) < 0.08
+        assert abs(r.error() - r.error(r.compliant_as_built)) < 0.02
+    level, _, high = tip_results
+    assert level.error(level.rigid) > 0.05 and high.error(high.rigid) > 0.15  # +11 %, +25 %
 
 
-def test_operator_prediction_with_compliance(tip_results):
-    """What the operator is shown (``VehicleStability`` with the nominal file, compliance on by
-    default, from the ramp-start readings) is the validated compliance model, and it misses
-    the twin's tip by what the twin's as-built perturbation explains: the validation measures
-    +4.7 … +7.5 % on level and nose-down ground with the nominal file, −0.8 … +0.4 % with the
-    as-built machine (seed 0), so the nominal tolerance is the 2 % of the model plus the
-    perturbation's 6 % (the rigid prediction: +6 … +28 %)."""
+def test_operator_prediction_with_the_weighed_machine(tip_results):
+    """What the operator is shown (``VehicleStability`` with the machine file as weighed on the
+    twin's wheel scales, compliance on by default, from the ramp-start readings) is the
+    validated compliance model and predicts the twin's tip within 2 %; the drawing alone (the
+    nominal file) is +2.5 … +2.8 % too high on this machine as built (seed 0, 4 % lighter and
+    7 cm further back in its chassis COG than drawn: found by the weighing)."""
     for r in tip_results:
         assert r.predicted == pytest.approx(r.compliant, rel=1e-9)
-        assert -0.02 < r.error() < 0.08, r
-        assert r.error() < r.error(r.rigid)
+        assert abs(r.error()) < 0.02, r
+        assert r.error(r.drawing) > 0.02
+        assert abs(r.error()) < abs(r.error(r.drawing))
+        assert r.weighing["chassis_mass_kg"]["fitted"] < r.weighing["chassis_mass_kg"]["file"]
 
 
 def test_tip_with_estimated_payload():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 
 def add_machine_option(p: argparse.ArgumentParser) -> None:
@@ -13,3 +14,25 @@ def add_machine_option(p: argparse.ArgumentParser) -> None:
         metavar="reference|FILE",
         help="machine file (TOML) or 'reference' for the built-in machine",
     )
+
+
+def add_weighing_option(p: argparse.ArgumentParser) -> None:
+    """The ``--weighing RECORD`` option of the commands that assess stability."""
+    p.add_argument(
+        "--weighing",
+        default=None,
+        metavar="RECORD.toml",
+        help="weighing record (wheel-scale readings, `loadtwin machine weigh`): the stability "
+        "uses the machine file with its chassis mass and COG fitted to it (the estimator "
+        "keeps the machine file as given)",
+    )
+
+
+def weighed(machine: Any, record: str | None) -> Any:
+    """The machine for the stability assessment: ``machine`` fitted to the weighing
+    ``record`` (a path), or ``machine`` itself without one."""
+    if record is None:
+        return machine
+    from loadtwin.stability.weighing import fit_weighing, read_weighing
+
+    return fit_weighing(machine, read_weighing(record), source=record).machine

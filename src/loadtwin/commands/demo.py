@@ -14,7 +14,11 @@ The estimator's calibration is made on the fly at the first start from a twin ca
 (the ``calibration`` scenario, empty bucket) and cached in ``$XDG_CACHE_HOME/loadtwin/`` (else
 ``~/.cache/loadtwin/``), keyed by the machine's hash, the seed, the package version and a hash
 of the estimation code, so that
-``pip install -e . && loadtwin demo`` works on a fresh machine.
+``pip install -e . && loadtwin demo`` works on a fresh machine. Before the service starts, the
+twin's machine as built is weighed on the twin's wheel scales (level, ±10° nose; a fraction of
+a second) and the stability assessment uses the machine file fitted to those readings
+(:mod:`loadtwin.stability.weighing`; ``--no-weighing``: the drawing), as a user would weigh
+their machine once; the estimator keeps the nominal file.
 """
 
 from __future__ import annotations
@@ -289,7 +293,23 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
     p.add_argument("--no-browser-wait", action="store_true",
                    help="start the twin at once, not when a browser opens the page")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="twin seed (machine as built, noise)")
+    p.add_argument("--no-weighing", action="store_true",
+                   help="assess stability with the drawing (the machine file) instead of the "
+                   "machine as weighed on the twin's wheel scales")  # fmt: skip
     p.set_defaults(run=run)
+
+
+def demo_weighing(machine: Machine, seed: int, log: Callable[[str], None]) -> Machine:
+    """The machine file fitted to the twin's weighbridge readings (machine as built ``seed``)."""
+    from loadtwin.stability.weighing import fit_weighing
+    from loadtwin.twin.weighbridge import weighbridge
+
+    fit = fit_weighing(machine, weighbridge(machine, seed=seed), source="twin weighbridge")
+    log(
+        f"{PROG}: weighed the twin on its wheel scales: chassis {machine.spec.chassis.mass:.0f}"
+        f" -> {fit.mass:.0f} kg, COG x {machine.spec.chassis.cog[0]:.3f} -> {fit.cog[0]:.3f} m"
+    )
+    return fit.machine
 
 
 def _say(msg: str) -> None:
@@ -306,11 +326,14 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--duration must be > 0 s, got {args.duration}")
         cal = demo_calibration(machine, seed=args.seed, log=_say)
         estimator: Estimator = load_estimator(cal, machine)
+        stab = machine if args.no_weighing else demo_weighing(machine, args.seed, _say)
     except (ValueError, OSError, LoadtwinError) as e:
         print(f"{PROG}: {e}", file=sys.stderr)
         return 2
     try:
-        serving: Serving = start_service(machine, estimator, udp=udp, http=http)
+        serving: Serving = start_service(
+            machine, estimator, udp=udp, http=http, stability_machine=stab
+        )
     except OSError as e:
         print(f"{PROG}: cannot bind: {e}", file=sys.stderr)
         return 1

@@ -1,9 +1,15 @@
-"""``loadtwin machine show|check``: print or validate a machine file."""
+"""``loadtwin machine show|check|weigh|weighbridge``: print, validate or weigh a machine file.
+
+``weigh RECORD`` fits a weighing record (wheel-scale readings, level and tilted) into the
+machine file's chassis mass and COG (:mod:`loadtwin.stability.weighing`) and writes the
+machine as weighed; ``weighbridge`` weighs the twin's machine as built and writes a record."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import sys
 
 from loadtwin.kinematics import cylinder_geometry
 from loadtwin.machine import load_machine
@@ -68,6 +74,49 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
     show.add_argument("source", nargs="?", default="reference", metavar="reference|FILE")
     check = msub.add_parser("check", help="validate a machine file; non-zero exit if invalid")
     check.add_argument("source", metavar="FILE")
+    weigh = msub.add_parser(
+        "weigh",
+        help="fit a weighing record (wheel-scale readings) into the chassis mass and COG",
+        description="Fit the chassis mass and COG of a machine file to wheel- or axle-scale "
+        "readings taken level and tilted (ISO 789-6's method; docs/stability.md) and write "
+        "the machine as weighed, for --machine of stability, serve and estimate.",
+    )
+    weigh.add_argument("record", metavar="RECORD", help="weighing record (TOML)")
+    weigh.add_argument(
+        "--machine",
+        default="reference",
+        metavar="reference|FILE",
+        help="the machine file weighed (with its ballast as on the scales)",
+    )
+    weigh.add_argument("--out", metavar="FILE", help="write the machine as weighed (TOML)")
+    weigh.add_argument("--json", action="store_true", help="print the fit as JSON")
+    weigh.add_argument(
+        "--fit-pivot",
+        action="store_true",
+        help="fit the front-axle pivot's lateral position too (off: it cannot be told from "
+        "the front axle's own lateral COG; docs/stability.md)",
+    )
+    wb = msub.add_parser(
+        "weighbridge",
+        help="weigh the twin's machine as built on wheel scales; write a weighing record",
+    )
+    wb.add_argument("--machine", default="reference", metavar="reference|FILE")
+    wb.add_argument("--seed", type=int, default=0, metavar="N", help="sensor and scale seed")
+    wb.add_argument(
+        "--build-seed",
+        type=int,
+        default=None,
+        metavar="N",
+        help="machine as built (default --seed)",
+    )
+    wb.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="scenario field for every weighing, e.g. rear_ballast=1000 (TOML value)",
+    )
+    wb.add_argument("--out", required=True, metavar="RECORD", help="weighing record (TOML)")
     p.set_defaults(run=run)
 
 
@@ -119,7 +168,69 @@ def describe(m: Machine) -> str:
     return "\n".join(lines)
 
 
+def _weigh(args: argparse.Namespace) -> int:
+    from loadtwin.stability.weighing import fit_weighing, read_weighing, write_machine
+
+    m = load_machine(args.machine)
+    rec = read_weighing(args.record)
+    fit = fit_weighing(m, rec, source=args.record, pivot=args.fit_pivot)
+    summ = fit.summary()
+    if args.json:
+        print(json.dumps(summ, indent=2))
+    else:
+        c0 = m.spec.chassis
+        print(f"weighing {args.record}: {len(rec.weighings)} weighings of {m.name!r}")
+        print(
+            f"  chassis mass  {c0.mass:9.1f} -> {fit.mass:9.1f} kg  (± {fit.sigma_mass:.1f}; "
+            f"machine {m.total_mass:.1f} -> {fit.machine.total_mass:.1f} kg)"
+        )
+        for k, ax in enumerate("xyz"):
+            if fit.fitted[k]:
+                print(
+                    f"  chassis COG {ax} {c0.cog[k]:9.4f} -> {fit.cog[k]:9.4f} m  "
+                    f"(± {1e3 * fit.sigma_cog[k]:.1f} mm)"
+                )
+            else:
+                why = "per-wheel readings" if k == 1 else "a weighing tilted by ≥ 3°"
+                print(f"  chassis COG {ax} {c0.cog[k]:9.4f} m  not fitted (needs {why})")
+        if fit.fitted_pivot:
+            print(
+                f"  axle pivot y  {m.spec.front_axle.pivot[1]:9.4f} -> {fit.pivot_y:9.4f} m  "
+                f"(± {1e3 * fit.sigma_pivot_y:.1f} mm)"
+            )
+        rms = math.sqrt(sum(v * v for r in fit.residuals for v in r) / sum(map(len, fit.residuals)))
+        print(f"  residuals rms {rms:.1f} kg; chi2 {fit.chi2:.1f} for {fit.dof} dof")
+    if args.out:
+        header = (
+            f"{m.name} as weighed: {args.record} fitted by `loadtwin machine weigh`\n"
+            f"chassis mass {m.spec.chassis.mass:g} -> {fit.mass:.1f} kg, "
+            f"COG {list(m.spec.chassis.cog)} -> {[round(c, 4) for c in fit.cog]} m"
+        )
+        write_machine(fit.machine, args.out, header)
+        print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+def _weighbridge(args: argparse.Namespace) -> int:
+    from loadtwin.stability.weighing import write_weighing
+    from loadtwin.twin.scenario import parse_override
+    from loadtwin.twin.weighbridge import weighbridge
+
+    ov = dict(parse_override(s) for s in args.set)
+    rec = weighbridge(args.machine, seed=args.seed, build_seed=args.build_seed, overrides=ov)
+    write_weighing(rec, args.out)
+    for w in rec.weighings:
+        loads = ", ".join(f"{v:.0f}" for v in w.wheel_loads or ())
+        print(f"  {w.name:<16} pitch {w.pitch:+.4f} rad  [fl, fr, rl, rr] = [{loads}] kg")
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.action == "weigh":
+        return _weigh(args)
+    if args.action == "weighbridge":
+        return _weighbridge(args)
     m = load_machine(args.source)
     if args.action == "show":
         print(describe(m))

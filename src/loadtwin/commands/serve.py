@@ -24,7 +24,7 @@ from pathlib import Path
 from types import FrameType, TracebackType
 from typing import Any
 
-from loadtwin.commands import add_machine_option
+from loadtwin.commands import add_machine_option, add_weighing_option, weighed
 from loadtwin.errors import LoadtwinError
 from loadtwin.machine import Machine, load_machine
 from loadtwin.realtime.pipeline import RULE_NAMES, AssessmentPipeline, Estimator
@@ -111,6 +111,7 @@ def start_service(
     rule: str = "tipping",
     watchdog: SensorWatchdog | None = None,
     display_rate_hz: float = 30.0,
+    stability_machine: Machine | None = None,
 ) -> Serving:
     """Build and start the service; see the module docstring.
 
@@ -124,9 +125,12 @@ def start_service(
         rule: Allowable-weight rule (:data:`~loadtwin.realtime.pipeline.RULE_NAMES`).
         watchdog: Sensor watchdog (default settings).
         display_rate_hz: Most display pushes per second.
+        stability_machine: The machine of the stability assessment (e.g. the machine as
+            weighed, :mod:`loadtwin.stability.weighing`); default ``machine``.
     """
     uh, up = parse_hostport(udp, allow_port_zero=True) if isinstance(udp, str) else udp
-    pipeline = AssessmentPipeline(machine, estimator, rule=rule)
+    stab = machine if stability_machine is None else stability_machine
+    pipeline = AssessmentPipeline(stab, estimator, rule=rule)
     service = Service(pipeline, watchdog)
     recorder = McapRecorder(record) if record is not None else None
     display = bridge = None
@@ -162,6 +166,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
     add_machine_option(p)
     p.add_argument("--calibration", required=True, metavar="CAL.json",
                    help="calibration file (loadtwin calibrate) of this machine")  # fmt: skip
+    add_weighing_option(p)
     p.add_argument("--udp", default="127.0.0.1:5005", metavar="HOST:PORT",
                    help="where sensor packets arrive (default 127.0.0.1:5005)")  # fmt: skip
     p.add_argument("--http", default="127.0.0.1:8080", metavar="HOST:PORT",
@@ -223,13 +228,14 @@ def run(args: argparse.Namespace) -> int:
         http = None if args.no_display else parse_hostport(args.http, allow_port_zero=True)
         publish = parse_hostport(args.publish) if args.publish else None
         estimator = load_estimator(args.calibration, machine)
+        stab = weighed(machine, args.weighing)
     except (ValueError, OSError, LoadtwinError) as e:
         print(f"{prog}: {e}", file=sys.stderr)
         return 2
     try:
         serving = start_service(
             machine, estimator, udp=udp, http=http, publish=publish, record=args.record,
-            rule=args.rule,
+            rule=args.rule, stability_machine=stab,
         )  # fmt: skip
     except OSError as e:
         print(f"{prog}: cannot bind: {e}", file=sys.stderr)

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from loadtwin.commands import add_machine_option
+from loadtwin.commands import add_machine_option, add_weighing_option, weighed
 from loadtwin.errors import LoadtwinError
 from loadtwin.stability.allowable import (
     RATED_CAPACITY_PRESETS,
@@ -52,6 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         help="calibration file of a payload estimator (loadtwin calibrate)",
     )
     add_machine_option(p)
+    add_weighing_option(p)
     p.add_argument(
         "--rule", choices=RULES, default="tipping", help="allowable-weight rule (default: tipping)"
     )
@@ -157,7 +158,8 @@ def run(args: argparse.Namespace) -> int:
     log = read_log(args.log)
     est = load_calibration(args.calibration, machine)
     e = est.estimate(log)
-    vs = VehicleStability(machine, rule, k_sigma=args.k_sigma, compliance=not args.no_compliance)
+    stab = weighed(machine, args.weighing)
+    vs = VehicleStability(stab, rule, k_sigma=args.k_sigma, compliance=not args.no_compliance)
     df = log.df
     frame = stability_frame(
         vs,
@@ -174,6 +176,8 @@ def run(args: argparse.Namespace) -> int:
             "log": str(args.log),
             "machine": machine.name,
             "machine_hash": machine.hash,
+            "weighing": args.weighing,
+            "stability_machine_hash": stab.hash,
             "estimator": type(est).__name__,
             "calibration": str(args.calibration),
             "compliance": vs.compliance,

@@ -1,16 +1,18 @@
 """Validation of the stability model on the twin: the tip test and the COG check.
 
 The tables of ``docs/stability.md``; ``python -m loadtwin.stability.validation --write
-docs/stability.md`` regenerates them (about 4 min on one core).
+docs/stability.md`` regenerates them (about 1.5 min on one core).
 
 * :func:`validate_tip` runs the twin's ``tip-test`` (:func:`tip_cases`: 3 arm heights × 3
   grounds × 2 ballasts; free-rolling front wheels on the roll slope, :data:`FRONT_WHEELS`) and
-  compares the operator's tipping payload (``VehicleStability`` with the nominal machine file,
-  the compliance on, from the readings before the load ramp) with the twin's
-  (:class:`TipResult`), and takes the causes of the difference apart: the rigid prediction
+  compares the operator's tipping payload (``VehicleStability`` with the machine file as
+  weighed on the twin's wheel scales, :func:`weighed_machine`, the compliance on, from the
+  readings before the load ramp) with the twin's (:class:`TipResult`), and takes the causes of
+  the difference apart: the drawing alone (the nominal file, not weighed), the rigid prediction
   (compliance off), the twin's as-built machine, the attitude at the tip
   (:func:`edge_tipping_masses`; :class:`RoundTyreStability` is the compliance model's contact
   geometry as a :class:`VehicleStability`, a reference for the tests);
+* :func:`seed_table` repeats the known-payload comparison for other machines as built (seeds);
 * :func:`cog_check` compares the COG with the twin's over work cycles.
 """
 
@@ -30,6 +32,7 @@ from loadtwin.kinematics.forward import loader_points
 from loadtwin.stability.compliance import compliant_tipping_mass
 from loadtwin.stability.report import WHEELS, cog_error, first_lift, lifted_wheels
 from loadtwin.stability.vehicle import VehicleStability
+from loadtwin.stability.weighing import WeighingFit, fit_weighing
 
 # --- validation on the twin: the tip test ---------------------------------------------------
 # The tip test (twin scenario ``tip-test``): a load raised to an arm height, then grown at a
@@ -136,14 +139,16 @@ class TipResult:
             twin held the arm by a joint lock while the load grew.
         t_ramp: [s] start of the load ramp.
         twin_tip: Twin's payload at the tip (None: no lift-off). twin_tip_t [s], twin_wheel.
-        predicted: What the operator is shown: :class:`VehicleStability` (nominal machine,
-            compliance on), sensors and payload at the ramp start.
-        rigid: The same with ``compliance=False`` (the rigid model at the ramp-start
+        predicted: What the operator is shown: :class:`VehicleStability` (the machine file as
+            weighed, :func:`weighed_machine`; compliance on), sensors and payload at the ramp
+            start. drawing: The same with the nominal machine file, not weighed.
+        weighing: The weighing fit's summary (:meth:`WeighingFit.summary`).
+        rigid: ``predicted`` with ``compliance=False`` (the rigid model at the ramp-start
             attitude). predicted_edge, lifted: its edge and the wheels it lifts.
         compliant: :func:`compliant_tipping_mass` from the same readings (the model behind
             ``predicted``: equal to it). compliant_as_built: Likewise with the twin's as-built
             machine (what is left is neither compliance nor perturbation).
-        nominal_at_tip: Nominal machine, rigid, sensors at the tip instant (the measured
+        nominal_at_tip: The weighed machine, rigid, sensors at the tip instant (the measured
             attitude). as_built_at_tip: The twin's as-built machine, likewise.
         pitch_change: [rad] measured pitch at the tip − pitch at the ramp start;
             pitch_change_predicted: by the compliance model.
@@ -166,6 +171,8 @@ class TipResult:
     twin_tip_t: float | None
     twin_wheel: str | None
     predicted: float
+    drawing: float
+    weighing: dict[str, Any]
     rigid: float
     predicted_edge: str
     lifted: tuple[str, ...]
@@ -294,6 +301,22 @@ def calibrated_estimator(
     return make_estimator(method, machine).calibrate([res.df], [0.0])
 
 
+def weighed_machine(
+    machine: Any = "reference", *, seed: int = 0, rear_ballast: float = 0.0
+) -> WeighingFit:
+    """The machine file as weighed: the twin's machine as built (``seed``, with the scenario
+    ballast ``rear_ballast`` [kg]) on the twin's wheel scales
+    (:func:`loadtwin.twin.weighbridge.weighbridge`: level and ±10° nose, scale errors), fitted
+    into the nominal file (with that ballast) by :func:`fit_weighing`."""
+    from loadtwin.twin.simulate import Twin
+    from loadtwin.twin.weighbridge import weighbridge
+
+    ov = {"rear_ballast": float(rear_ballast)}
+    rec = weighbridge(machine, seed=seed, overrides=ov)
+    nominal = Twin(machine, "hold", seed=seed, overrides=ov).machine_nominal
+    return fit_weighing(nominal, rec, source=f"twin weighbridge (seed {seed})")
+
+
 def run_tip_case(
     case: TipCase,
     *,
@@ -301,6 +324,7 @@ def run_tip_case(
     seed: int = 0,
     lock: bool = True,
     estimator: Any = None,
+    weighing: WeighingFit | None = None,
 ) -> tuple[TipResult, pd.DataFrame]:
     """Simulate one tip test and compare the predictions with the twin (module section above).
 
@@ -308,29 +332,39 @@ def run_tip_case(
         case: The case. machine: The nominal machine (name, path or Machine).
         seed: Twin seed. lock: The built-in test's arm lock while the load grows.
         estimator: A calibrated payload estimator; its results go into ``estimated``.
+        weighing: The operator's machine as weighed; default :func:`weighed_machine` for the
+            case's seed and ballast.
 
     Returns:
         ``(result, log)``.
     """
     from loadtwin.twin.simulate import Twin
 
+    if weighing is None:
+        weighing = weighed_machine(machine, seed=seed, rear_ballast=case.rear_ballast)
     tw = Twin(machine, tip_scenario(lock), seed=seed, overrides=case.overrides)
     res = tw.run()
     df = res.df
     t = df["t"].to_numpy(float)
     grow = next(p for p in res.metadata["phases"] if p["name"] == "grow")
     i0 = int(np.searchsorted(t, grow["t_start"]))
-    rigid = VehicleStability(tw.machine_nominal, compliance=False)  # + the scenario's ballast
+    op = weighing.machine  # the operator's machine file: the nominal one, weighed
+    if op.spec.ballast != tw.machine_nominal.spec.ballast:
+        raise ValueError("the weighed machine's ballast differs from the tip test's")
+    rigid = VehicleStability(op, compliance=False)
     s0 = _mean_sensors(df, i0 - 1, SENSOR_WINDOW_S)
     m0 = float(df["true_payload_mass"].iloc[i0 - 1])
     masses = edge_tipping_masses(rigid, s0)
     m_rigid = min(masses.values())
     edge = min(masses, key=lambda k: masses[k])
-    vs = VehicleStability(tw.machine_nominal)  # the operator's: compliance on
+    vs = VehicleStability(op)  # the operator's: compliance on
     a = vs.evaluate(
         s0["pitch"], s0["roll"], s0["axle_roll"], s0["arm_angle"], s0["implement_angle"], m0
     )
     m_pred = float(a.allowable.tipping_mass)
+    drawing = VehicleStability(tw.machine_nominal).evaluate(
+        s0["pitch"], s0["roll"], s0["axle_roll"], s0["arm_angle"], s0["implement_angle"], m0
+    )
     poly = rigid.polygon(s0["roll"], s0["pitch"], s0["axle_roll"])
     lifted = sorted(
         {w for e, m in masses.items() if m <= (1 + TIE) * m_rigid for w in lifted_wheels(poly, e)},
@@ -338,7 +372,7 @@ def run_tip_case(
     )
     hit = first_lift(df, tuple(lifted), start=i0)
     pp = tw.payload_point
-    m_c, s_c = compliant_tipping_mass(tw.machine_nominal, s0, m0)
+    m_c, s_c = compliant_tipping_mass(op, s0, m0)
     m_cb, _ = compliant_tipping_mass(tw.machine, s0, m0, payload_point=pp)
     common: dict[str, Any] = {
         "case": case,
@@ -346,6 +380,8 @@ def run_tip_case(
         "arm_locked": lock,
         "t_ramp": float(t[i0]),
         "predicted": m_pred,
+        "drawing": float(drawing.allowable.tipping_mass),
+        "weighing": weighing.summary(),
         "rigid": m_rigid,
         "predicted_edge": edge,
         "lifted": tuple(lifted),
@@ -429,17 +465,26 @@ def validate_tip(
     """
     cases = tip_cases() if cases is None else cases
     estimators: dict[float, Any] = {}
+    weighings: dict[float, WeighingFit] = {}
     out = []
     for case in cases:
-        r, _ = run_tip_case(case, machine=machine, seed=seed, lock=True)
+        b = case.rear_ballast
+        if b not in weighings:
+            weighings[b] = weighed_machine(machine, seed=seed, rear_ballast=b)
+        wf = weighings[b]
+        r, _ = run_tip_case(case, machine=machine, seed=seed, lock=True, weighing=wf)
         if estimate:
-            b = case.rear_ballast
             if b not in estimators:
                 estimators[b] = calibrated_estimator(
                     machine, seed=seed, rear_ballast=b, method=method
                 )
             ru, _ = run_tip_case(
-                case, machine=machine, seed=seed, lock=False, estimator=estimators[b]
+                case,
+                machine=machine,
+                seed=seed,
+                lock=False,
+                estimator=estimators[b],
+                weighing=wf,
             )
             if ru.p_arm_max >= RELIEF_MARGIN * ru.relief:
                 est: dict[str, Any] | None = {
@@ -468,11 +513,12 @@ def tip_table(results: list[TipResult]) -> str:
     """Markdown table of :func:`validate_tip` results (masses [kg], errors vs the twin)."""
     head = (
         "| arm [rad] | ground | ballast [kg] | twin tip [kg] (wheel) | operator [kg] (edge) "
-        "| error | rigid (compliance off) | as-built | rigid, attitude at tip "
-        "| rigid as-built, attitude at tip | Δpitch meas./pred. [mrad] "
+        "| error | drawing, not weighed | rigid (compliance off) | as-built "
+        "| rigid, attitude at tip | rigid as-built, attitude at tip "
+        "| Δpitch meas./pred. [mrad] "
         "| estimate − true at tip [kg] (σ) | tip with estimate [kg] (error) "
         "| twin tip, arm not locked [kg] |\n"
-        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     )
     rows = []
     for r in results:
@@ -500,10 +546,49 @@ def tip_table(results: list[TipResult]) -> str:
             f"| {c.arm_height:+.2f} | {ground} | {c.rear_ballast:g} "
             f"| {_kg(r.twin_tip)} ({r.twin_wheel or '–'}) "
             f"| {_kg(r.predicted)} ({r.predicted_edge}) | **{_pct(r.error())}** "
-            f"| {_pct(r.error(r.rigid))} | {_pct(r.error(r.compliant_as_built))} "
+            f"| {_pct(r.error(r.drawing))} | {_pct(r.error(r.rigid))} "
+            f"| {_pct(r.error(r.compliant_as_built))} "
             f"| {_pct(r.error(r.nominal_at_tip))} | {_pct(r.error(r.as_built_at_tip))} "
             f"| {dp} | {est_err} | {est_tip} | {unlocked} |"
         )
+    return head + "\n".join(rows) + "\n"
+
+
+def seed_table(by_seed: dict[int, list[TipResult]]) -> str:
+    """Markdown table: the operator's error (machine as weighed), the drawing's (not weighed)
+    and the as-built machine's, per case and seed (known payload) [%], then per seed the
+    largest absolute errors and how many cases are within 2 %."""
+    seeds = sorted(by_seed)
+    head = "| arm [rad] | ground | ballast [kg] | " + " | ".join(
+        f"seed {k}: operator / drawing / as-built" for k in seeds
+    )
+    head += " |\n|---:|---|---:|" + "---:|" * len(seeds) + "\n"
+    rows = []
+    for i, r0 in enumerate(by_seed[seeds[0]]):
+        c = r0.case
+        cells = []
+        for k in seeds:
+            r = by_seed[k][i]
+            cells.append(
+                f"**{_pct(r.error())}** / {_pct(r.error(r.drawing))} "
+                f"/ {_pct(r.error(r.compliant_as_built))}"
+            )
+        ground = c.ground + (", front wheels free" if c.wheels == "free" else "")
+        rows.append(
+            f"| {c.arm_height:+.2f} | {ground} | {c.rear_ballast:g} | " + " | ".join(cells) + " |"
+        )
+    cells = []
+    for k in seeds:
+        res = by_seed[k]
+        e = [abs(x) for x in (r.error() for r in res) if x is not None]
+        d = [abs(x) for x in (r.error(r.drawing) for r in res) if x is not None]
+        b = [abs(x) for x in (r.error(r.compliant_as_built) for r in res) if x is not None]
+        cells.append(
+            f"max {100 * max(e):.1f} / {100 * max(d):.1f} / {100 * max(b):.1f} %; within 2 %: "
+            f"{sum(x < 0.02 for x in e)} / {sum(x < 0.02 for x in d)} / "
+            f"{sum(x < 0.02 for x in b)} of {len(res)}"
+        )
+    rows.append("| all | | | " + " | ".join(cells) + " |")
     return head + "\n".join(rows) + "\n"
 
 
@@ -515,7 +600,9 @@ def cog_check(
 ) -> list[dict[str, Any]]:
     """COG of :class:`VehicleStability` with the known payload against the twin's
     ``true_cog_*`` over work cycles [mm]: with the nominal machine file (what the estimators
-    get) and with the twin's as-built machine (what is left is not the perturbation)."""
+    get), with it as weighed on the twin's scales (:func:`weighed_machine`, what the operator's
+    stability uses) and with the twin's as-built machine (what is left is not the
+    perturbation)."""
     from loadtwin.twin.simulate import Twin
 
     out = []
@@ -524,7 +611,9 @@ def cog_check(
         df = tw.run().df
         known = df["true_payload_mass"].to_numpy(float)
         row: dict[str, Any] = {"scenario": name, "seed": seed}
-        for label, mach in (("nominal", tw.machine_nominal), ("as_built", tw.machine)):
+        weighed = weighed_machine(machine, seed=seed, rear_ballast=tw.scenario.rear_ballast).machine
+        machines = (("nominal", tw.machine_nominal), ("weighed", weighed), ("as_built", tw.machine))
+        for label, mach in machines:
             vs = VehicleStability(mach, payload_point=tw.payload_point, compliance=False)
             row[label] = cog_error(vs.evaluate_log(df, known), df)  # the COG: no compliance
         out.append(row)
@@ -539,7 +628,7 @@ def cog_table(rows: list[dict[str, Any]]) -> str:
     )
     lines = []
     for r in rows:
-        for label in ("nominal", "as_built"):
+        for label in ("nominal", "weighed", "as_built"):
             e = r[label]
             ax = " | ".join(f"{e[c]['mean']:+.1f} / {e[c]['rms']:.1f}" for c in "xyz")
             lines.append(
@@ -561,35 +650,52 @@ def replace_block(text: str, name: str, body: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m loadtwin.stability.validation [--write docs/stability.md]``: run the full
-    validation (18 tip tests, the COG check) and print or write the tables (about 4 min)."""
+    validation (18 tip tests with the estimator, 36 more for two other machines as built, the
+    COG check) and print or write the tables (about 1.5 min)."""
     import argparse
 
     p = argparse.ArgumentParser(
         prog="python -m loadtwin.stability.validation", description=main.__doc__
     )
     p.add_argument("--write", metavar="DOC", help="replace the tables in this Markdown file")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="the full table's machine (seed)")
+    p.add_argument(
+        "--more-seeds",
+        type=int,
+        nargs="*",
+        default=[1, 2],
+        metavar="N",
+        help="other machines as built for the known-payload table (default 1 2)",
+    )
     p.add_argument("--no-estimate", action="store_true", help="known payload only")
     a = p.parse_args(argv)
-    res = validate_tip(
-        seed=a.seed,
-        estimate=not a.no_estimate,
-        progress=lambda r: print(
-            f"{r.case.name}: twin {_kg(r.twin_tip)} kg, "
+
+    def show(r: TipResult) -> None:
+        print(
+            f"seed {r.seed}, {r.case.name}: twin {_kg(r.twin_tip)} kg, "
             f"operator {_kg(r.predicted)} kg ({_pct(r.error())}), "
-            f"rigid {_kg(r.rigid)} kg ({_pct(r.error(r.rigid))})",
+            f"drawing {_kg(r.drawing)} kg ({_pct(r.error(r.drawing))}), "
+            f"as-built ({_pct(r.error(r.compliant_as_built))})",
             flush=True,
-        ),
-    )
+        )
+
+    res = validate_tip(seed=a.seed, estimate=not a.no_estimate, progress=show)
+    by_seed = {a.seed: res}
+    for k in a.more_seeds:
+        if k != a.seed:
+            by_seed[k] = validate_tip(seed=k, estimate=False, progress=show)
     tips = tip_table(res)
+    seeds = seed_table(by_seed)
     cogs = cog_table(cog_check(seed=a.seed))
     if a.write:
         path = Path(a.write)
         text = replace_block(path.read_text("utf-8"), "tip-table", tips)
+        text = replace_block(text, "seed-table", seeds)
         text = replace_block(text, "cog-table", cogs)
         path.write_text(text, "utf-8")
     else:
         print(tips)
+        print(seeds)
         print(cogs)
     return 0
 

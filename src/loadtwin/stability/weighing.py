@@ -1,0 +1,406 @@
+"""The machine as weighed: wheel-scale readings fitted into the machine file's chassis.
+
+No machine is its drawing: masses, COGs and pivots differ within their tolerances (the twin
+draws them, :mod:`loadtwin.twin.perturb`), and the tipping payload over the front axle is
+roughly proportional to the machine's moment about that axle, so a 3 % mass or 2 cm COG error
+becomes a 2 – 4 % error in the tipping payload. Tractor makers' ballasting rules start from the
+axle loads measured on scales, and the COG of a tractor is measured by weighing it level and
+tilted (the method of ISO 789-6, tractor centre of gravity: the axle loads with the machine
+level give the mass and the horizontal COG, with one axle raised or on a tilting platform the
+COG height). This module does that for a machine file:
+
+* a **weighing record** (TOML, :class:`WeighingRecord`): one or more weighings, each the
+  machine's readings (pitch, roll, axle roll, arm and implement angle, payload) and the scale
+  readings, per wheel ``[fl, fr, rl, rr]`` or per axle ``[front, rear]`` [kg];
+* :func:`fit_weighing`: the chassis mass and COG (3D, chassis frame) (and on request the
+  lateral position of the front axle's oscillation pivot) that make the machine
+  file's static wheel loads (:func:`~loadtwin.stability.compliance.static_wheel_loads`, the
+  floating front axle's statics) equal the readings, by weighted least squares; everything the
+  file gets wrong about the chassis, front axle and ballast masses is lumped into the chassis
+  body, the loader stays as drawn (at the weighing pose its error is lumped too). The COG height
+  needs a weighing tilted by at least :data:`MIN_TILT`; the lateral COG needs per-wheel readings
+  (the floating axle splits its load by the pivot's lateral position whatever the COG, so the
+  rear wheels' split gives the COG). The scales' gain errors limit the split; weighing once
+  more with the scales swapped left and right cancels them (the twin's weighbridge does).
+
+  The pivot is the apex of the stability triangle: on level ground the two diagonal edges
+  through it pass 0.3 – 0.4 m from the COG, and 4 mm of pivot offset moves the tipping payload
+  by 1 %. The front wheels' split measures it, but together with the front axle's own lateral
+  COG, which the weighing cannot tell from it: on the twin, with error-free scales, the fitted
+  pivot was off by up to 2.4 mm (the as-built offsets are 3 mm, 1 sigma), and in the tip-test
+  validation (three machines as built) fitting it made the tipping payload worse (largest
+  error 2.6 % instead of 1.9 %). So ``pivot=False`` (default) keeps the file's pivot.
+  Unobservable coordinates keep the file's value and are reported as not fitted;
+* :meth:`WeighingFit.machine`: the machine file with the fitted chassis, to give the stability
+  model (``loadtwin machine weigh RECORD --out MACHINE.toml``, then ``--machine MACHINE.toml``).
+
+The scale readings are normal loads on the platform (what wheel-load scales read), the same as
+the model's loads along the chassis z axis. The twin's weighbridge is
+:func:`loadtwin.twin.weighbridge.weighbridge`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from loadtwin.errors import FileFormatError, LoadtwinError
+from loadtwin.machine import Machine
+from loadtwin.machine.tomlfile import read_toml, validate
+
+FORMAT = "loadtwin-weighing"
+VERSION = 1
+
+MIN_TILT = math.radians(3.0)
+"""[rad] a weighing tilted (|pitch| or |roll|) by at least this much makes the COG height
+observable; below it the height keeps the machine file's value."""
+
+MIN_SIGMA = 1.0
+"""[kg] floor of a reading's standard deviation (a scale never reads better than this)."""
+
+MAX_SHIFT = 0.5
+"""[m] a fitted COG further than this from the file's (or a mass ≤ 0) is refused: the readings
+and the file describe different machines (or a reading is in the wrong unit or order)."""
+
+MAX_PIVOT_SHIFT = 0.05
+"""[m] likewise for the front-axle pivot's lateral position."""
+
+
+class WeighingFileError(FileFormatError):
+    """A weighing record (TOML) is invalid."""
+
+    kind = "weighing"
+
+
+class WeighingFitError(LoadtwinError):
+    """A weighing record cannot be fitted to the machine file (names the record and why)."""
+
+
+F = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+"""A finite number (an integer is accepted; text is not)."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Weighing(_Model):
+    """One weighing: the machine at rest on the scales.
+
+    Attributes:
+        name: A label (e.g. ``"level"``, ``"front raised 12°"``).
+        pitch: Chassis pitch reading [rad] (ISO 8855: nose-down positive), IMU or inclinometer.
+        roll: Chassis roll reading [rad] (ISO 8855: left side up positive).
+        axle_roll: Front-axle roll reading [rad] (as the log's ``axle_roll``).
+        arm_angle: Arm angle reading [rad]; implement_angle: implement angle reading [rad].
+        payload: Mass in the implement [kg] (normally 0).
+        wheel_loads: Scale readings ``[fl, fr, rl, rr]`` [kg]; or
+        axle_loads: Scale readings ``[front, rear]`` [kg] (exactly one of the two).
+    """
+
+    name: str = ""
+    pitch: F = Field(default=0.0, ge=-0.8, le=0.8)
+    roll: F = Field(default=0.0, ge=-0.8, le=0.8)
+    axle_roll: F = Field(default=0.0, ge=-0.8, le=0.8)
+    arm_angle: F = Field(ge=-math.pi, le=math.pi)
+    implement_angle: F = Field(ge=-math.pi, le=math.pi)
+    payload: F = Field(default=0.0, ge=0.0, le=1e5)
+    wheel_loads: tuple[F, F, F, F] | None = None
+    axle_loads: tuple[F, F] | None = None
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> Weighing:
+        if (self.wheel_loads is None) == (self.axle_loads is None):
+            raise ValueError("wheel_loads: give exactly one of wheel_loads [fl, fr, rl, rr] "
+                             "and axle_loads [front, rear] [kg]")  # fmt: skip
+        loads = self.wheel_loads if self.wheel_loads is not None else self.axle_loads
+        name = "wheel_loads" if self.wheel_loads is not None else "axle_loads"
+        assert loads is not None
+        if not all(math.isfinite(v) and 0.0 <= v <= 1e6 for v in loads):
+            raise ValueError(f"{name}: readings must be finite and within 0 … 1e6 kg")
+        return self
+
+    @property
+    def readings(self) -> dict[str, float]:
+        """The sensor readings as the stability model takes them."""
+        return {
+            "pitch": self.pitch,
+            "roll": self.roll,
+            "axle_roll": self.axle_roll,
+            "arm_angle": self.arm_angle,
+            "implement_angle": self.implement_angle,
+        }
+
+    @property
+    def measured(self) -> np.ndarray:
+        """The scale readings [kg], (4,) or (2,)."""
+        loads = self.wheel_loads if self.wheel_loads is not None else self.axle_loads
+        return np.asarray(loads, float)
+
+
+class WeighingRecord(_Model):
+    """A weighing record: the scales' accuracy and the weighings of one machine.
+
+    Attributes:
+        format: ``"loadtwin-weighing"``. version: The record format's version.
+        machine: The machine weighed (informational: its name).
+        description: Free text (where, when, which scales).
+        scale_resolution: The scales' display step [kg].
+        scale_accuracy: One scale's gain error, 1 sigma [fraction of the reading].
+        weighings: At least one; a tilted one for the COG height.
+    """
+
+    format: Literal["loadtwin-weighing"] = "loadtwin-weighing"
+    version: int = Field(default=VERSION, ge=1, le=VERSION)
+    machine: str = ""
+    description: str = ""
+    scale_resolution: F = Field(default=10.0, ge=0.0, le=1000.0)
+    scale_accuracy: F = Field(default=0.005, ge=0.0, le=0.2)
+    weighings: tuple[Weighing, ...] = Field(min_length=1)
+
+    def sigma(self, w: Weighing) -> np.ndarray:
+        """Standard deviation of each reading of ``w`` [kg]: the gain error, the display step
+        (uniform rounding, step/√12) and :data:`MIN_SIGMA` combined."""
+        m = w.measured
+        return np.sqrt(
+            (self.scale_accuracy * m) ** 2 + self.scale_resolution**2 / 12.0 + MIN_SIGMA**2
+        )
+
+
+def parse_weighing(text: str, source: str = "<text>") -> WeighingRecord:
+    """Parse and validate a weighing record's TOML text.
+
+    Raises:
+        WeighingFileError: naming the file, the field and the line.
+    """
+    data = read_toml(text, source, WeighingFileError)
+    rec: WeighingRecord = validate(
+        WeighingRecord.model_validate, data, text, source, WeighingFileError
+    )
+    return rec
+
+
+def read_weighing(path: str | Path) -> WeighingRecord:
+    """Read a weighing record (TOML).
+
+    Raises:
+        WeighingFileError: the file is missing or invalid (names the field and the line).
+    """
+    p = Path(path)
+    try:
+        text = p.read_text("utf-8")
+    except OSError as exc:
+        raise WeighingFileError(f"cannot read: {exc.strerror or exc}", path=p) from None
+    return parse_weighing(text, source=str(p))
+
+
+def write_weighing(record: WeighingRecord, path: str | Path) -> None:
+    """Write a weighing record as TOML (readable by :func:`read_weighing`)."""
+    import tomli_w
+
+    data = record.model_dump(mode="json", exclude_none=True)
+    head = (
+        "# loadtwin weighing record: wheel-scale readings [kg] of one machine at rest,\n"
+        "# with its readings (pitch, roll, axle_roll, arm_angle, implement_angle [rad]).\n"
+        "# Fit: loadtwin machine weigh THIS_FILE --machine MACHINE --out WEIGHED.toml\n"
+    )
+    Path(path).write_text(head + tomli_w.dumps(data), "utf-8")
+
+
+# --- the fit -------------------------------------------------------------------------------
+
+
+def _with_chassis(
+    machine: Machine, mass: float, cog: tuple[float, float, float], pivot_y: float
+) -> Machine:
+    d = machine.to_dict()
+    d["chassis"]["mass"] = float(mass)
+    d["chassis"]["cog"] = [float(c) for c in cog]
+    d["front_axle"]["pivot"][1] = float(pivot_y)
+    return Machine.from_dict(d, source=machine.source)
+
+
+def predicted_loads(machine: Machine, w: Weighing) -> np.ndarray:
+    """The machine file's static scale readings for weighing ``w`` [kg]: (4,) per wheel or (2,)
+    per axle, like ``w.measured`` (rigid statics of the floating-axle support, loads along the
+    chassis z axis)."""
+    from loadtwin.stability.compliance import static_wheel_loads
+    from loadtwin.stability.vehicle import VehicleStability
+
+    vs = VehicleStability(machine, compliance=False)
+    n = static_wheel_loads(vs, w.readings, w.payload) / machine.g
+    if w.wheel_loads is not None:
+        return np.asarray(n, float)
+    return np.array([n[0] + n[1], n[2] + n[3]])
+
+
+@dataclass(frozen=True)
+class WeighingFit:
+    """Result of :func:`fit_weighing`.
+
+    Attributes:
+        nominal: The machine file as given.
+        mass: Fitted chassis mass [kg] (the lumped chassis, front axle and ballast errors).
+        cog: Fitted chassis COG (x, y, z) [m], chassis frame.
+        pivot_y: Fitted lateral position of the front axle's oscillation pivot [m] (the apex
+            of the stability triangle; the front wheels' left/right split measures it).
+        sigma_mass: 1-sigma of ``mass`` from the scales' accuracy [kg].
+        sigma_cog: 1-sigma of each COG coordinate [m] (0 where not fitted).
+        sigma_pivot_y: 1-sigma of ``pivot_y`` [m] (0 where not fitted).
+        fitted: Which of (x, y, z) were fitted (the others keep the file's value).
+        fitted_pivot: Whether ``pivot_y`` was fitted (else the file's).
+        residuals: Reading minus fitted model per weighing [kg].
+        chi2: Sum of squared residuals in units of the readings' sigma; ``dof`` its degrees of
+            freedom (readings − fitted parameters).
+    """
+
+    nominal: Machine
+    mass: float
+    cog: tuple[float, float, float]
+    pivot_y: float
+    sigma_mass: float
+    sigma_cog: tuple[float, float, float]
+    sigma_pivot_y: float
+    fitted: tuple[bool, bool, bool]
+    fitted_pivot: bool
+    residuals: tuple[tuple[float, ...], ...]
+    chi2: float
+    dof: int
+
+    @property
+    def machine(self) -> Machine:
+        """The machine file with the fitted chassis mass and COG."""
+        return _with_chassis(self.nominal, self.mass, self.cog, self.pivot_y)
+
+    @property
+    def mass_change(self) -> float:
+        """Fitted minus the file's mass [kg] (chassis and whole machine alike)."""
+        return self.mass - self.nominal.spec.chassis.mass
+
+    def summary(self) -> dict[str, Any]:
+        """Plain-data summary (JSON-ready)."""
+        c0 = self.nominal.spec.chassis
+        return {
+            "chassis_mass_kg": {"file": c0.mass, "fitted": self.mass, "sigma": self.sigma_mass},
+            "chassis_cog_m": {
+                "file": list(c0.cog),
+                "fitted": list(self.cog),
+                "sigma": list(self.sigma_cog),
+                "fitted_axes": [a for a, f in zip("xyz", self.fitted, strict=True) if f],
+            },
+            "front_axle_pivot_y_m": {
+                "file": self.nominal.spec.front_axle.pivot[1],
+                "value": self.pivot_y,
+                "sigma": self.sigma_pivot_y,
+                "fitted": self.fitted_pivot,
+            },
+            "residuals_kg": [list(r) for r in self.residuals],
+            "chi2": self.chi2,
+            "dof": self.dof,
+        }
+
+
+def fit_weighing(
+    machine: Machine, record: WeighingRecord, source: str = "<record>", *, pivot: bool = False
+) -> WeighingFit:
+    """Fit the chassis mass and COG of ``machine`` to a weighing record (module docstring).
+
+    Weighted least squares over every reading (weights 1/σ², :meth:`WeighingRecord.sigma`);
+    the loads are linear in the chassis mass and mass moment, so one Gauss–Newton step from the
+    file's values solves it but for the pivot's small nonlinearity (iterated to 1e-9). The
+    covariance of the fitted values is the scales' only (``(JᵀWJ)⁻¹``, readings taken as
+    independent: a scale's gain error, the same in every weighing, is not, so the height's
+    sigma is an upper bound); ``chi2``/``dof`` well above 1 says the file's geometry (wheel
+    centres, pivot, loader) does not explain the readings.
+
+    Args:
+        machine: The machine file (with the ballast it was weighed with).
+        record: The weighing record. source: Its name, for errors.
+        pivot: Fit the front-axle pivot's lateral position too (with per-wheel readings; off
+            by default, module docstring).
+
+    Raises:
+        WeighingFitError: too few readings, or a fit that moves the COG by more than
+            :data:`MAX_SHIFT` or makes the chassis mass non-positive.
+    """
+    ch = machine.spec.chassis
+    tilted = any(max(abs(w.pitch), abs(w.roll)) >= MIN_TILT for w in record.weighings)
+    per_wheel = any(w.wheel_loads is not None for w in record.weighings)
+    fitted = (True, per_wheel, tilted)
+    pivot = pivot and per_wheel
+    free = [0] + [1 + k for k in range(3) if fitted[k]] + ([4] if per_wheel and pivot else [])
+    n_obs = sum(w.measured.size for w in record.weighings)
+    if n_obs < len(free):
+        raise WeighingFitError(
+            f"{source}: {n_obs} readings cannot fit {len(free)} parameters (mass, COG "
+            f"{''.join(a for a, f in zip('xyz', fitted, strict=True) if f)})"
+        )
+    sig = np.concatenate([record.sigma(w) for w in record.weighings])
+    meas = np.concatenate([w.measured for w in record.weighings])
+
+    def model(p: np.ndarray) -> np.ndarray:
+        m = _with_chassis(machine, p[0], (p[1], p[2], p[3]), p[4])
+        return np.concatenate([predicted_loads(m, w) for w in record.weighings])
+
+    piv0 = machine.spec.front_axle.pivot[1]
+    p = np.array([ch.mass, *ch.cog, piv0], float)
+    steps = np.array([10.0, 1e-3, 1e-3, 1e-3, 1e-3])
+    cov = np.zeros((len(free), len(free)))
+    for _ in range(4):  # linear but for the pivot: converged in 2 - 3 steps
+        r0 = model(p)
+        J = np.empty((meas.size, len(free)))
+        for j, k in enumerate(free):  # exact for a linear model (central differences)
+            d = np.zeros(5)
+            d[k] = steps[k]
+            J[:, j] = (model(p + d) - model(p - d)) / (2 * steps[k])
+        Jw, rw = J / sig[:, None], (meas - r0) / sig
+        dp, *_ = np.linalg.lstsq(Jw, rw, rcond=None)
+        cov = np.linalg.pinv(Jw.T @ Jw)
+        p[free] += dp
+        if np.all(np.abs(dp) < 1e-9 * steps[free] / 1e-3):
+            break
+    shift = float(np.linalg.norm(p[1:4] - np.asarray(ch.cog)))
+    if not (p[0] > 0.0) or shift > MAX_SHIFT or abs(p[4] - piv0) > MAX_PIVOT_SHIFT:
+        raise WeighingFitError(
+            f"{source}: the readings need a chassis of {p[0]:.0f} kg with its COG moved by "
+            f"{shift:.2f} m and the front-axle pivot by {abs(p[4] - piv0):.3f} m from the "
+            f"file's: not this machine, or readings in the wrong unit or wheel order "
+            f"([fl, fr, rl, rr], [front, rear] in kg)"
+        )
+    res = meas - model(p)
+    sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    sc = [0.0, 0.0, 0.0, 0.0]
+    for j, k in enumerate(free[1:], start=1):
+        sc[k - 1] = float(sd[j])
+    out, i = [], 0
+    for w in record.weighings:
+        out.append(tuple(float(v) for v in res[i : i + w.measured.size]))
+        i += w.measured.size
+    return WeighingFit(
+        nominal=machine,
+        mass=float(p[0]),
+        cog=(float(p[1]), float(p[2]), float(p[3])),
+        pivot_y=float(p[4]),
+        sigma_mass=float(sd[0]),
+        sigma_cog=(sc[0], sc[1], sc[2]),
+        sigma_pivot_y=sc[3],
+        fitted=fitted,
+        fitted_pivot=pivot,
+        residuals=tuple(out),
+        chi2=float(np.sum((res / sig) ** 2)),
+        dof=int(meas.size - len(free)),
+    )
+
+
+def write_machine(machine: Machine, path: str | Path, header: str = "") -> None:
+    """Write a machine as a TOML machine file (readable by ``load_machine``); ``header``: comment
+    lines put on top (each prefixed with ``# ``)."""
+    import tomli_w
+
+    head = "".join(f"# {ln}\n" for ln in header.splitlines())
+    Path(path).write_text(head + tomli_w.dumps(machine.to_dict()), "utf-8")
