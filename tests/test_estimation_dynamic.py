@@ -117,6 +117,24 @@ def test_payload_cog_along_the_implement():
     assert _metrics(est, test)["E_mvrms_percent"] < 0.5
 
 
+def test_payload_cog_in_blocks_equals_whole(monkeypatch):
+    """The batch payload-COG solve runs in blocks (memory); blocks of 997 samples (not a
+    divisor of the log) give the same numbers as one block."""
+    import loadtwin.estimation.dynamic as dyn
+
+    cal = synthetic_log(payload=0.0, seed=1, duration=30.0, rate=RATE, **CLEAN)
+    test = synthetic_log(payload=800.0, seed=2, duration=20.0, rate=RATE, **CLEAN)
+    est = DynamicEstimator(damping="none", payload_point="estimate").calibrate(cal)
+    whole = est.estimate(test)
+    monkeypatch.setattr(dyn, "COG_CHUNK", 997)
+    assert len(test.df) > 10 * dyn.COG_CHUNK
+    blocks = est.estimate(test)
+    for c in ("payload_mass", "payload_x", "valid"):
+        np.testing.assert_allclose(
+            blocks[c].to_numpy(float), whole[c].to_numpy(float), rtol=1e-12, equal_nan=True
+        )
+
+
 def test_streaming_cost_and_filter_delay(real):
     est = DynamicEstimator().calibrate(real["cal0"])
     assert est.filter_delay == pytest.approx(4 / (2 * np.pi * 1.5), rel=1e-12)

@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -69,6 +70,11 @@ from loadtwin.estimation.model import (
 from loadtwin.estimation.signals import WindowStats
 from loadtwin.kinematics import cylinder_geometry
 from loadtwin.machine import Machine
+
+COG_CHUNK = 1 << 16
+"""Samples per block of the payload-COG solve in batch (memory: its temporaries per block)."""
+
+_COG_STATES = ("t2", "t3", "t4", "w2", "w3", "w4", "e2", "e3", "e4")
 
 F64 = NDArray[np.float64]
 
@@ -378,6 +384,16 @@ class DynamicEstimator(PayloadEstimator):
 
     def _cog(self, o: Any, P: KernelParams, s: Any, d34: Any, tau4: Any, den: Any
              ) -> tuple[Any, Any, Any]:
+        if o is VECTOR and np.size(d34) > COG_CHUNK:
+            # element-wise and stateless: in blocks, so that its ~30 whole-log temporaries
+            # (≈ 850 MB on a 1-hour 1 kHz log) are never alive at once
+            n = np.size(d34)
+            mm, u, okc = np.empty(n), np.empty(n), np.empty(n, dtype=bool)
+            for a in range(0, n, COG_CHUNK):
+                b = slice(a, min(n, a + COG_CHUNK))
+                blk = SimpleNamespace(**{k: getattr(s, k)[b] for k in _COG_STATES})
+                mm[b], u[b], okc[b] = self._cog(o, P, blk, d34[b], tau4[b], den[b])
+            return mm, u, okc
         mm, u = payload_cog_kernel(o, P, s.t2, s.t3, s.t4, s.w2, s.w3, s.w4, s.e2, s.e3, s.e4,
                                    d34, tau4)
         # trust the joint solve only where it is well posed and agrees in sign with eq. 13
