@@ -3,12 +3,14 @@ the compliance correction (model, cache, batch = streaming, off = the previous n
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from loadtwin.dynamics import vehicle_com
 from loadtwin.machine import load_machine
-from loadtwin.stability import RatedCapacityRule, RearAxleShareRule
+from loadtwin.stability import RatedCapacityRule, RearAxleShareRule, SupportPolygon
 from loadtwin.stability.compliance import (
     ComplianceModel,
     ComplianceRefresh,
@@ -104,6 +106,84 @@ def test_fast_path_equals_general_path(machine, rule, compliance):
                 assert got == want
 
 
+def _close(got, want, what):
+    """Equal to 1e-9 relative / 1e-12 absolute (infinities and NaN in the same places)."""
+    got, want = np.asarray(got, float), np.asarray(want, float)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12, err_msg=what)
+
+
+@pytest.mark.parametrize("compliance", [False, True])
+@pytest.mark.parametrize("rule", [None, RatedCapacityRule(0.5), RearAxleShareRule(0.2)])
+def test_fast_path_new_attitude_every_sample(machine, rule, compliance):
+    """A random attitude at every sample (the per-attitude rebuild of the plain-float support
+    polygon runs each time), roll beyond the axle stop on either side too: every output field
+    equals :meth:`VehicleStability.evaluate` (1e-9 relative, 1e-12 absolute), the polygon
+    (built lazily) included."""
+    vs = VehicleStability(machine, rule=rule, compliance=compliance)
+    fs = FastVehicleStability(machine, rule=rule, compliance=compliance)
+    stop = machine.spec.front_axle.roll_stop
+    rng = np.random.default_rng(2024)
+    n = 60 if compliance else 300
+    modes = set()
+    for i in range(n):
+        p, r = rng.uniform(-0.25, 0.25, 2)
+        ax = r + rng.uniform(-2.0, 2.0) * stop  # on a stop about half of the time
+        arm, imp = rng.uniform(-0.7, 0.7), rng.uniform(-1.0, 0.9)
+        pm, ps = rng.uniform(0, 2500), rng.uniform(0, 50)
+        a = vs.evaluate(p, r, ax, arm, imp, pm, ps)
+        b = fs.evaluate_one(p, r, ax, arm, imp, pm, ps)  # no time: refreshed every sample
+        if compliance:
+            assert fs.compliance_cache.refreshes == i + 1
+        modes.add(a.polygon.mode)
+        assert b.edge_names == a.polygon.edge_names
+        assert b.critical_edge == a.critical_edge
+        _close(b.margins, a.margins, "margins")
+        _close(b.min_margin, a.min_margin, "min_margin")
+        _close(b.cog, a.cog, "cog")
+        _close(b.allowable_kg, a.allowable.allowable, "allowable")
+        _close(b.tipping_mass, a.allowable.tipping_mass, "tipping_mass")
+        _close(b.tipping_mass_rigid, a.tipping_mass_rigid, "tipping_mass_rigid")
+        _close(b.load_ratio, a.allowable.load_ratio, "load_ratio")
+        pb, pa = b.polygon, a.polygon
+        assert isinstance(pb, SupportPolygon)
+        assert (pb.mode, pb.vertex_names, pb.edge_names) == (
+            pa.mode,
+            pa.vertex_names,
+            pa.edge_names,
+        )
+        if i % 10 == 0:  # the lazily built attributes
+            for f in ("vertices_2d", "normals", "offsets", "vertices_3d", "basis", "beam_length"):
+                np.testing.assert_allclose(getattr(pb, f), getattr(pa, f), rtol=0, atol=1e-12)
+            _close(pb.margins_2d(pb.project(a.cog)), a.margins, "margins_2d")
+    assert modes == {"floating", "stop-left", "stop-right"}
+    if not isinstance(rule, RearAxleShareRule):  # the plain-float polygon, never the NumPy one
+        assert fs._cache_key is None
+
+
+@pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")
+def test_fast_path_polygon_cache_and_bad_attitudes(machine):
+    """One polygon object per attitude (the pipeline keys on it); degenerate or non-finite
+    attitudes raise as the general path does."""
+    from loadtwin.stability import StabilityGeometryError
+
+    fs = FastVehicleStability(machine, compliance=False)
+    vs = VehicleStability(machine, compliance=False)
+    a = fs.evaluate_one(0.05, 0.1, 0.08, 0.2, 0.1, 500.0)
+    b = fs.evaluate_one(0.05, 0.1, 0.08, 0.4, 0.0, 900.0)
+    c = fs.evaluate_one(0.05, 0.1, 0.09, 0.4, 0.0, 900.0)
+    assert a.polygon is b.polygon and c.polygon is not b.polygon
+    assert a.polygon.vertices_2d is b.polygon.vertices_2d
+    assert not a.polygon.vertices_2d.flags.writeable
+    for bad in ((np.pi / 2, 0.0, 0.0), (math.nan, 0.0, 0.0), (0.0, math.inf, 0.0)):
+        for f in (vs.evaluate, fs.evaluate_one):
+            with pytest.raises(ValueError):
+                f(*bad, 0.2, 0.1, 500.0)
+    with pytest.raises(StabilityGeometryError):
+        fs.evaluate_one(np.pi / 2, 0.0, 0.0, 0.2, 0.1, 500.0)
+    d = fs.evaluate_one(0.05, 0.1, 0.08, 0.4, 0.0, 900.0)  # usable again after the errors
+    assert d.min_margin == pytest.approx(b.min_margin, abs=1e-12)
+
+
 def test_evaluate_log_groups_attitudes(machine):
     import pandas as pd
 
@@ -154,15 +234,17 @@ PREVIOUS = {  # FastVehicleStability before the compliance existed: tipping mass
 
 @pytest.mark.parametrize("factor", [None, 0.5])
 def test_compliance_off_gives_the_previous_numbers(machine, factor):
-    """``compliance=False``: exactly the numbers of the rigid model before the compliance
-    (recorded from that code), streaming and general path."""
+    """``compliance=False``: the numbers of the rigid model before the compliance (recorded
+    from that code), streaming and general path, to rounding (the streaming path builds the
+    support polygon in plain floats since: the last bits may differ)."""
     rule = None if factor is None else RatedCapacityRule(factor)
     fs = FastVehicleStability(machine, rule=rule, compliance=False)
     vs = VehicleStability(machine, rule=rule, compliance=False)
     for st, (tip, allow) in zip(STATES, PREVIOUS[factor], strict=True):
         b = fs.evaluate_one(*st, t=0.0)
-        assert (b.tipping_mass, b.allowable_kg) == (tip, allow)
-        assert b.tipping_mass_rigid == tip
+        assert b.tipping_mass == pytest.approx(tip, rel=1e-12)
+        assert b.allowable_kg == pytest.approx(allow, rel=1e-12)
+        assert b.tipping_mass_rigid == b.tipping_mass
         a = vs.evaluate(*st).allowable
         assert a.tipping_mass == pytest.approx(tip, rel=1e-12)
         assert a.allowable == pytest.approx(allow, rel=1e-12)

@@ -30,7 +30,7 @@ sample (streaming) or a whole log (batch). Per sample:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -40,6 +40,7 @@ from loadtwin.dynamics.com import attitude_matrix, vehicle_com
 from loadtwin.kinematics.angles import arm_phi_from_reading, theta4_from_reading
 from loadtwin.kinematics.forward import loader_points
 from loadtwin.machine import Machine
+from loadtwin.stability._common import TURN_RTOL
 from loadtwin.stability.allowable import (
     AllowableWeight,
     RatedCapacityRule,
@@ -50,10 +51,16 @@ from loadtwin.stability.allowable import (
 )
 from loadtwin.stability.assess import assess
 from loadtwin.stability.compliance import ComplianceModel, ComplianceRefresh, CompliantTipping
-from loadtwin.stability.polygon import AxleStop, SupportPolygon, support_polygon
+from loadtwin.stability.polygon import PIVOT_NAME, AxleStop, SupportPolygon, support_polygon
 
 F64 = NDArray[np.float64]
 _WHEELS = ("fl", "fr", "rl", "rr")
+# vertex and edge names of the support polygon (as support_polygon gives them)
+_FLOAT_V: tuple[str, ...] = (PIVOT_NAME, "rl", "rr")
+_FLOAT_E: tuple[str, ...] = ("front-left", "rear", "front-right")
+_STOP_V: tuple[str, ...] = ("fr", "fl", "rl", "rr")
+_STOP_E: tuple[str, ...] = ("front", "left", "rear", "right")
+_POLY_FIELDS = frozenset(f.name for f in fields(SupportPolygon))
 
 
 @dataclass(frozen=True)
@@ -395,7 +402,9 @@ class FastAssessment:
         margins: Per-edge margins [m]. edge_names: Their names. min_margin [m],
         critical_edge: smallest margin and its edge. allowable_kg [kg], tipping_mass [kg],
         load_ratio [-] (conservative payload / capacity). cog: World COG (x, y, z) [m].
-        polygon: The (cached) support polygon. tipping_mass_rigid [kg]: without the compliance.
+        polygon: The support polygon (one object per attitude; on the plain-float path its
+        NumPy attributes are built when first read). tipping_mass_rigid [kg]: without the
+        compliance.
     """
 
     margins: tuple[float, ...]
@@ -410,13 +419,64 @@ class FastAssessment:
     tipping_mass_rigid: float = math.nan
 
 
+class _FloatPolygon(SupportPolygon):
+    """The support polygon of :meth:`FastVehicleStability.evaluate_one`, built lazily.
+
+    The streaming path computes the polygon in plain floats (world x, y); this object carries
+    ``edge_names``, ``vertex_names`` and ``mode`` from that, ``vertices_2d`` from its vertices
+    on first access, and every other :class:`SupportPolygon` attribute on first access from
+    :func:`~loadtwin.stability.polygon.support_polygon` of the same attitude (the NumPy path of
+    :meth:`VehicleStability.polygon`; the same numbers to rounding).
+    """
+
+    def __init__(
+        self,
+        owner: VehicleStability,
+        attitude: tuple[float, float, float],
+        stop: AxleStop,
+        verts: tuple[tuple[float, float], ...],
+        heading: tuple[float, float],
+        vertex_names: tuple[str, ...],
+        edge_names: tuple[str, ...],
+        mode: str,
+    ) -> None:
+        d = self.__dict__
+        d["_source"] = (owner, attitude, stop, verts, heading)
+        d["vertex_names"] = vertex_names
+        d["edge_names"] = edge_names
+        d["mode"] = mode
+
+    def __getattr__(self, name: str) -> Any:
+        # only called for attributes not set yet: the lazily built SupportPolygon fields
+        d = self.__dict__
+        if name not in _POLY_FIELDS or "_source" not in d:
+            raise AttributeError(name)
+        owner, attitude, stop, verts, (hx, hy) = d["_source"]
+        if name == "vertices_2d":  # world (x, y) → the frame (e1, e2) of the heading
+            h = math.hypot(hx, hy)
+            ex, ey = hx / h, hy / h
+            v2 = np.array([(x * ex + y * ey, y * ex - x * ey) for x, y in verts])
+            v2.flags.writeable = False
+            d[name] = v2
+            return v2
+        contacts, pivot = owner.contacts_world(*attitude)
+        full = support_polygon(contacts, pivot, stop)
+        for f in _POLY_FIELDS - d.keys() - {"vertices_2d"}:
+            d[f] = getattr(full, f)
+        return d[name]
+
+
 class FastVehicleStability(VehicleStability):
     """The streaming path: the same mathematics as :meth:`VehicleStability.evaluate` for one
-    sample, in plain floats (≈10 µs instead of ≈200 µs), tested equal to it.
+    sample, in plain floats (≈5 µs instead of ≈200 µs; ≈3 µs more at a new attitude), tested
+    equal to it.
 
     Margins are linear in the COG: per attitude (cached) ``margin_i = a_i·c − o_i`` with
     ``a_i = n_iᵀ·E·R`` (n_i the inward edge normal in the gravity plane, E its basis, R the
-    attitude), c the COG in the chassis frame. The tipping mass on edge i is the payload m with
+    attitude), c the COG in the chassis frame. The polygon and these rows are rebuilt in plain
+    floats at each new attitude (:meth:`_attitude_floats`, no NumPy); the returned
+    :class:`SupportPolygon` builds its arrays only when they are read. The tipping mass on
+    edge i is the payload m with
     ``a_i·(S + m·p) / (M0 + m) − o_i = 0``: ``m_i = M0·g0_i / −gp_i`` with g0_i the unloaded
     margin and gp_i the payload point's margin (the same formula as :func:`allowable_weight`).
     Supports the tipping and rated-capacity rules; other rules fall back to the general path.
@@ -462,11 +522,18 @@ class FastVehicleStability(VehicleStability):
         self._si = (float(si.sign), si.zero_offset)
         self._A = (float(ld.arm_pivot[0]), float(ld.arm_pivot[1]))
         self._a3 = ld.arm.length
-        self._arm = (ld.arm.mass, ld.arm.r * np.cos(ld.arm.alpha), ld.arm.r * np.sin(ld.arm.alpha))
-        self._imp = (
-            ld.implement.mass,
-            ld.implement.r * np.cos(ld.implement.alpha),
-            ld.implement.r * np.sin(ld.implement.alpha),
+        # plain floats (np.float64 scalars would make every per-sample operation slower)
+        self._arm = tuple(
+            float(v)
+            for v in (ld.arm.mass, ld.arm.r * np.cos(ld.arm.alpha), ld.arm.r * np.sin(ld.arm.alpha))
+        )
+        self._imp = tuple(
+            float(v)
+            for v in (
+                ld.implement.mass,
+                ld.implement.r * np.cos(ld.implement.alpha),
+                ld.implement.r * np.sin(ld.implement.alpha),
+            )
         )
         self._pp = (float(self.payload_point[0]), float(self.payload_point[1]))
         self._acyl = (
@@ -484,32 +551,123 @@ class FastVehicleStability(VehicleStability):
             tuple(ic.rod),
         )
         self._fkey: tuple[float, float, float] | None = None
+        self._fpoly: SupportPolygon | None = None
         self._rows: tuple[tuple[float, float, float, float], ...] = ()
         self._Rt: tuple[tuple[float, ...], ...] = ()
         self._axle_mom = (0.0, 0.0, 0.0)
+        # plain-float polygon (_attitude_floats): contacts in the chassis frame, the front ones
+        # as (x, y, z) − pivot in y and z; the degeneracy tolerance 1e-9 × the contacts' size
+        cf = [tuple(float(v) for v in row) for row in self._contacts_c]
+        self._pivot_f = tuple(float(v) for v in self._pivot_c)
+        py, pz = self._pivot_f[1], self._pivot_f[2]
+        self._front_off = tuple((x, y - py, z - pz) for x, y, z in cf[:2])
+        self._rear_f = tuple(cf[2:])
+        self._tol = 1e-9 * float(np.ptp(self._contacts_c, axis=0).max())
 
-    def _attitude(self, roll: float, pitch: float, axle_roll: float) -> SupportPolygon:
-        import math
+    def _attitude(self, roll: float, pitch: float, axle_roll: float) -> None:
+        """Per-attitude constants of :meth:`evaluate_one`: the support polygon, the margin rows
+        ``(a_i, o_i)``, ``R`` and the front axle's mass moment. Plain floats
+        (:meth:`_attitude_floats`); degenerate or non-finite geometry goes through the NumPy
+        path (:meth:`_attitude_numpy`), which raises as :meth:`VehicleStability.polygon`."""
+        try:
+            done = self._attitude_floats(roll, pitch, axle_roll)
+        except (ValueError, ZeroDivisionError, OverflowError):
+            done = False
+        if not done:
+            self._attitude_numpy(roll, pitch, axle_roll)
+        self._fkey = (roll, pitch, axle_roll)
 
+    def _axle_moment(self, c: float, s: float) -> None:
+        """Mass moment of the front axle [kg·m], chassis frame, rolled by ``(cos, sin)``."""
+        ox, oy, oz = self._fa_off
+        px, py, pz = self._pivot_f
+        m = self._m_fa
+        self._axle_mom = (m * (px + ox), m * (py + c * oy - s * oz), m * (pz + s * oy + c * oz))
+
+    def _attitude_floats(self, roll: float, pitch: float, axle_roll: float) -> bool:
+        """:meth:`_attitude` in plain floats; False (nothing set) for degenerate geometry.
+
+        The mathematics of :func:`~loadtwin.stability.polygon.support_polygon` on
+        :meth:`contacts_world` with gravity ``(0, 0, −1)``: its 2D frame (heading ``e1``,
+        ``e2 = up × e1``) is a rotation of the world (x, y), so the margin rows are built in
+        world (x, y) (``a_i = n_iᵀ·R`` with ``n_i`` the inward normal there), the pivot point
+        is the point of fl–fr on the line through the pivot along the heading, and the checks
+        are those of ``support_polygon`` (heading, track, wheelbase, edge lengths, convexity).
+        """
+        cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+        r01, r02 = sp * sr, sp * cr  # R = Ry·Rx; world (x, y) = rows 0 and 1 (0, cr, −sr)
+        rel = axle_roll - roll
+        c, s = math.cos(rel), math.sin(rel)
+        px, py, pz = self._pivot_f
+        (x, oy, oz), (x1, oy1, oz1) = self._front_off  # front wheels roll about the pivot
+        y, z = py + c * oy - s * oz, pz + s * oy + c * oz
+        flx, fly = cp * x + r01 * y + r02 * z, cr * y - sr * z
+        y, z = py + c * oy1 - s * oz1, pz + s * oy1 + c * oz1
+        frx, fry = cp * x1 + r01 * y + r02 * z, cr * y - sr * z
+        (x, y, z), (x1, y1, z1) = self._rear_f
+        rlx, rly = cp * x + r01 * y + r02 * z, cr * y - sr * z
+        rrx, rry = cp * x1 + r01 * y1 + r02 * z1, cr * y1 - sr * z1
+        hx, hy = flx + frx - rlx - rrx, fly + fry - rly - rry  # twice the heading
+        ux, uy = frx - flx, fry - fly  # front contact line fl → fr
+        lat = hx * uy - hy * ux  # |h|·(lateral distance fl → fr)
+        bx, by = 0.5 * (rlx + rrx) - flx, 0.5 * (rly + rry) - fly
+        behind = uy * bx - ux * by  # |u|·(distance of the rear-axle midpoint behind fl–fr)
+        tol2 = self._tol * self._tol
+        h2 = hx * hx + hy * hy
+        if not (h2 > 4.0 * tol2 and lat * lat > tol2 * h2):
+            return False
+        if not behind * behind > tol2 * (ux * ux + uy * uy):
+            return False
+        stop = self.axle_stop(roll, axle_roll)
+        verts: tuple[tuple[float, float], ...]
+        if stop is None:  # floating: (pivot point on fl–fr, rl, rr)
+            pwx, pwy = cp * px + r01 * py + r02 * pz, cr * py - sr * pz
+            t = (hx * (pwy - fly) - hy * (pwx - flx)) / lat
+            verts = ((flx + t * ux, fly + t * uy), (rlx, rly), (rrx, rry))
+            vnames, enames, mode = _FLOAT_V, _FLOAT_E, "floating"
+        else:
+            verts = ((frx, fry), (flx, fly), (rlx, rly), (rrx, rry))
+            vnames, enames, mode = _STOP_V, _STOP_E, f"stop-{stop}"
+        rows = []
+        normals = []
+        tol = self._tol
+        wx, wy = verts[-1]
+        for vx, vy in verts:  # edges K−1, 0, 1, …, K−2: from the previous vertex (w) to v
+            dx, dy = vx - wx, vy - wy
+            ln = math.hypot(dx, dy)
+            if not ln > tol:
+                return False
+            nx, ny = -dy / ln, dx / ln  # inward normal (counter-clockwise)
+            normals.append((nx, ny))
+            rows.append((nx * cp, nx * r01 + ny * cr, nx * r02 - ny * sr, nx * wx + ny * wy))
+            wx, wy = vx, vy
+        rows.append(rows.pop(0))  # edge 0 first, as support_polygon
+        mx, my = normals[-1]
+        for nx, ny in normals:  # strictly convex, counter-clockwise: every turn to the left
+            if not mx * ny - my * nx > TURN_RTOL:
+                return False
+            mx, my = nx, ny
+        self._rows = tuple(rows)
+        self._Rt = ((cp, r01, r02), (0.0, cr, -sr), (-sp, cp * sr, cp * cr))
+        self._axle_moment(c, s)
+        att = (roll, pitch, axle_roll)
+        self._fpoly = _FloatPolygon(self, att, stop, verts, (hx, hy), vnames, enames, mode)
+        return True
+
+    def _attitude_numpy(self, roll: float, pitch: float, axle_roll: float) -> None:
+        """:meth:`_attitude` by :meth:`VehicleStability.polygon` (NumPy)."""
         poly = self.polygon(roll, pitch, axle_roll)
-        key = self._cache_key
-        if key != self._fkey:
-            R = self._cache_R
-            assert R is not None
-            A = poly.normals @ poly.basis @ R  # (K, 3)
-            self._rows = tuple(
-                (float(a[0]), float(a[1]), float(a[2]), float(o))
-                for a, o in zip(A, poly.offsets, strict=True)
-            )
-            self._Rt = tuple(tuple(float(v) for v in row) for row in R)
-            rel = axle_roll - roll
-            c, s = math.cos(rel), math.sin(rel)
-            ox, oy, oz = self._fa_off
-            px, py, pz = self._pivot_c
-            m = self._m_fa
-            self._axle_mom = (m * (px + ox), m * (py + c * oy - s * oz), m * (pz + s * oy + c * oz))
-            self._fkey = key
-        return poly
+        R = self._cache_R
+        assert R is not None
+        A = poly.normals @ poly.basis @ R  # (K, 3)
+        self._rows = tuple(
+            (float(a[0]), float(a[1]), float(a[2]), float(o))
+            for a, o in zip(A, poly.offsets, strict=True)
+        )
+        self._Rt = tuple(tuple(float(v) for v in row) for row in R)
+        rel = axle_roll - roll
+        self._axle_moment(math.cos(rel), math.sin(rel))
+        self._fpoly = poly
 
     def evaluate_one(
         self,
@@ -546,7 +704,10 @@ class FastVehicleStability(VehicleStability):
                 va.polygon,
                 float(va.tipping_mass_rigid),
             )
-        poly = self._attitude(roll, pitch, axle_roll)
+        if (roll, pitch, axle_roll) != self._fkey:
+            self._attitude(roll, pitch, axle_roll)
+        poly = self._fpoly
+        assert poly is not None
         phi = self._sa[0] * (arm_angle - self._sa[1])
         th4 = self._si[0] * (implement_angle - self._si[1])
         c, s = math.cos(phi), math.sin(phi)
