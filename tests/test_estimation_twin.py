@@ -62,3 +62,52 @@ def test_work_cycle_section_structure(tmp_path):
         assert res[f"goal_{key}"] in ("yes", "no")
     text = report.format_report({"work-cycles": [case]}, "twin")
     assert "## 5. Work cycles" in text and "paper, 1500 kg" in text
+
+
+def test_cached_logs_are_keyed_by_machine_and_code(tmp_path):
+    """A cached twin log's name carries a hash of the machine file, the scenario, the
+    overrides, the twin's code and the version: another machine or seed never reuses it."""
+    from loadtwin.estimation import report
+    from loadtwin.machine import load_machine
+    from loadtwin.stability.weighing import write_machine
+
+    a = report._cache_name("work-cycle", 800.0, 0, "reference", None)
+    assert a == report._cache_name("work-cycle", 800.0, 0, "reference", None)
+    d = load_machine("reference").to_dict()
+    d["chassis"]["mass"] += 1.0
+    from loadtwin.machine.machine import Machine
+
+    other = tmp_path / "other.toml"
+    write_machine(Machine.from_dict(d), other)
+    assert report._cache_name("work-cycle", 800.0, 0, str(other), None) != a
+    assert report._cache_name("work-cycle", 800.0, 1, "reference", None) != a
+    assert report._cache_name("work-cycle", 800.0, 0, "reference", {"start_loaded": True}) != a
+
+
+def test_report_refuses_logs_of_two_machines():
+    from types import SimpleNamespace
+
+    from loadtwin.estimation import report
+
+    def log(meta):  # the check reads the logs' metadata only
+        return SimpleNamespace(metadata=meta)
+
+    one, two = log({"machine_as_built_hash": "aaaa"}), log({"machine_as_built_hash": "bbbb"})
+    report.same_machine([one, one], ["cal", "test"])
+    report.same_machine([one, log({})], ["cal", "synthetic"])
+    with pytest.raises(ValueError, match=r"cal \(aaaa\), test \(bbbb\)"):
+        report.same_machine([one, two], ["cal", "test"])
+
+
+def test_work_cycle_within_one_percent_with_the_carry_calibration():
+    """The work-cycle goal (full-scale error within 1 % of 1500 kg) on a 1000 kg work cycle the
+    estimator was not calibrated on: calibrated on ``calibration-carry`` empty and with 1000 kg
+    (seal friction, η identified), the 10 s moving mean while loaded is within 15 kg on average
+    (report, seeds 0-2: 5.5 - 6.4 kg at 1000 kg)."""
+    from loadtwin.estimation import report
+
+    case = next(c for c in report.work_cycle_cases() if c.label.startswith("carry")
+                and c.test[1] == 1000.0)
+    res = report.run_case(case, report.twin_source(0), full_scale=report.WORK_CYCLE_FULL_SCALE)
+    assert res["abs_error_mvmean_kg"] < 15.0, res
+    assert res["goal_mvmean"] == "yes"

@@ -316,7 +316,7 @@ def test_tip_test_arm_lock_is_a_scenario_parameter() -> None:
         assert not sc.with_overrides(lock=False).phases[1].lock_arm
     for lock in (True, False):
         tw = Twin("reference", "tip-test", seed=0, overrides={"lock": lock})
-        tw.run(6.2)  # into the growth phase
+        tw.run(6.2)  # into the settle phase, locked like the growth that follows
         assert tw.data.eq_active[tw.eq_lock] == lock
 
 

@@ -318,9 +318,10 @@ def limit_lines(doc: dict[str, Any]) -> list[str]:
             f"({g['stream']['miss']}), inside the pipeline: the estimator's `update` "
             f"{b['estimator_update']:.0f} µs (alone, cache-warm: {_num(alone_e, '.0f')} µs), "
             f"the stability helper {b['stability_evaluate_one']:.0f} µs (alone: "
-            f"{_num(alone_s, '.0f')} µs; its support polygon is rebuilt with NumPy at every "
+            f"{_num(alone_s, '.0f')} µs; plain floats, its support polygon rebuilt at every "
             "attitude change, 100 Hz on twin data), the pipeline's own work (result object, "
-            f"dicts, status) {b['pipeline_rest']:.0f} µs."
+            f"dicts, status) {b['pipeline_rest']:.0f} µs; CPython without a compiled kernel "
+            "does not reach 20 µs."
         )
     la = sec.get("latency") or {}
     if (g.get("latency_p99") or {}).get("met") is False and la:

@@ -20,7 +20,8 @@ from loadtwin.commands import add_machine_option
 _OPTIONS: dict[str, tuple[str, str, Any]] = {
     "damping": ("damping", "dynamic: none | ideal (paper) | ls", str),
     "friction": ("friction", "dynamic: viscous | coulomb | coulomb_tanh | line_loss | full | "
-                 "full_tanh", str),
+                 "full_tanh | full_seal (Coulomb growing with pressure; identify it with a "
+                 "loaded log)", str),
     "latency": ("latency", "none | machine | identify (dynamic)", str),
     "payload_point": ("payload_point", "implement | nominal | estimate (dynamic)", str),
     "accel_gate": ("accel_gate", "dynamic: invalid above this |θ̈| [rad/s²]", float),

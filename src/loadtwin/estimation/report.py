@@ -58,7 +58,8 @@ def twin_source(seed: int = 0, cache: str | Path | None = None,
         if key in memo:
             return memo[key]
         ov = {"start_loaded": True} if payload > 0 and scenario not in FILLS_ITSELF else None
-        p = None if cache is None else Path(cache) / f"{scenario}_{payload:g}kg_seed{seed}.parquet"
+        p = None if cache is None else Path(cache) / _cache_name(
+            scenario, payload, seed, machine, ov)
         if p is not None and p.exists():
             lg = read_log(p)
         else:
@@ -70,6 +71,41 @@ def twin_source(seed: int = 0, cache: str | Path | None = None,
         return lg
 
     return get
+
+
+def _cache_name(scenario: str, payload: float, seed: int, machine: str,
+                overrides: dict[str, Any] | None) -> str:
+    """File name of a cached twin log: scenario, payload, seed and a hash of everything else
+    that makes the log (the machine file's content, the scenario's, the overrides, the twin's
+    code and the package version), so that a changed twin or machine never reuses a log."""
+    import hashlib
+    import json
+
+    from loadtwin import __version__
+    from loadtwin.machine import load_machine
+    from loadtwin.reproduce.data import twin_code_hash
+    from loadtwin.twin.scenario import load_scenario
+
+    doc = {"machine": load_machine(machine).hash, "scenario": load_scenario(scenario).to_dict(),
+           "payload": payload, "seed": seed, "overrides": overrides or {},
+           "twin_code": twin_code_hash(), "version": __version__}
+    h = hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:12]
+    return f"{scenario}_{payload:g}kg_seed{seed}_{h}.parquet"
+
+
+def same_machine(logs: Sequence[Log], names: Sequence[str]) -> None:
+    """Refuse logs of different machines as built (their ``machine_as_built_hash`` metadata):
+    calibrating on one tractor and testing on another measures the difference between them.
+
+    Raises:
+        ValueError: naming the logs and their hashes.
+    """
+    seen = {n: lg.metadata.get("machine_as_built_hash") for n, lg in zip(names, logs,
+                                                                       strict=True)}
+    known = {h for h in seen.values() if h}
+    if len(known) > 1:
+        raise ValueError("logs of different machines as built: " + ", ".join(
+            f"{n} ({h})" for n, h in seen.items()))
 
 
 def synthetic_source(seed: int = 0) -> LogSource:
@@ -143,6 +179,10 @@ PAPER = {"damping": "ideal"}
 ALL_OPTIONS = {"damping": "ls", "friction": "full", "latency": "identify",
                "payload_point": "nominal", "median": True}
 
+CARRY = {**ALL_OPTIONS, "friction": "full_seal", "eta": "identify"}
+"""All options with the pressure-dependent seal friction and identified pressure factors η_P,
+for a calibration on ``calibration-carry`` empty and with a known load."""
+
 
 def damping_cases() -> list[Case]:
     cal0 = ("calibration", 0.0)
@@ -185,6 +225,11 @@ def option_cases() -> list[Case]:
                      "dynamic", dict(ALL_OPTIONS), [cal0], test))
     rows.append(Case("all options, calibrated on calibration + yung2016 steady lifts (0 kg)",
                      "dynamic", dict(ALL_OPTIONS), [cal0, ("yung2016", 0.0)], test))
+    carry0, carry1000 = ("calibration-carry", 0.0), ("calibration-carry", 1000.0)
+    rows.append(Case("all options, calibrated on calibration-carry (0 kg)", "dynamic",
+                     dict(ALL_OPTIONS), [carry0], test))
+    rows.append(Case("all options + seal friction + η identified, calibration-carry 0 + 1000 kg",
+                     "dynamic", dict(CARRY), [carry0, carry1000], test))
     return rows
 
 
@@ -222,12 +267,17 @@ GOAL_FS_PERCENT = 1.0
 
 def work_cycle_cases() -> list[Case]:
     """``dynamic`` on ``work-cycle`` runs, the paper's method (calibrated on ``calibration``
-    0 + 475 kg) and all options (``calibration`` 0 kg alone, as in the other sections); the
-    work-cycle logs are never used for calibration."""
+    0 + 475 kg), all options (``calibration`` 0 kg alone, as in the other sections) and
+    :data:`CARRY` (``calibration-carry`` 0 + 1000 kg: steady lifts at the carry pose, the
+    pressure-dependent seal friction, η_P identified); the work-cycle logs are never used for
+    calibration."""
     cal_paper = [("calibration", 0.0), ("calibration", 475.0)]
     cal_all = [("calibration", 0.0)]
+    cal_carry = [("calibration-carry", 0.0), ("calibration-carry", 1000.0)]
     out = []
-    for label, s, cal in (("paper", PAPER, cal_paper), ("all options", ALL_OPTIONS, cal_all)):
+    for label, s, cal in (("paper", PAPER, cal_paper), ("all options", ALL_OPTIONS, cal_all),
+                          ("all options, carry calibration 0 kg", ALL_OPTIONS, cal_carry[:1]),
+                          ("carry calibration, seal friction, η identified", CARRY, cal_carry)):
         for m in (0.0, 500.0, 1000.0, 1500.0):
             out.append(Case(f"{label}, {m:g} kg", "dynamic", dict(s), cal, ("work-cycle", m),
                             judge="loaded"))
@@ -239,19 +289,22 @@ def _phase_times(lg: Log) -> dict[str, tuple[float, float]]:
             for p in lg.metadata.get("phases") or []}
 
 
-def loaded_figures(out: Any, test: Log, window_s: float, full_scale: float) -> dict[str, Any]:
+def loaded_figures(out: Any, test: Log, window_s: float, full_scale: float,
+                   delay: float = 0.0) -> dict[str, Any]:
     """Figures of a work cycle, judged only while the payload is in the bucket.
 
     ``evaluate`` compares sample by sample with a per-sample truth, and would count the moving
     window's lag across the fill and the dump (and the empty approach and return) as error; so:
 
-    * the loaded part L runs from the end of the ``fill`` phase to the start of the ``dump``
-      phase (from the phase metadata; without phases: the samples of positive truth, or the
-      whole log);
+    * the loaded part L runs from the end of the ``fill`` phase plus the estimator's filter
+      delay ``delay`` [s] (its output until then still describes the filling) to the start of
+      the ``dump`` phase (from the phase metadata; without phases: the samples of positive
+      truth, or the whole log);
     * the point estimate M̂ is judged over L (``evaluate`` on L's samples);
     * a window statistic (M̂_MvRMS, M̂_MvMean, M̂_MvMedian; causal, ``window_s`` long) is
       judged over the samples of L whose whole window lies after the payload entered (the
-      start of ``fill`` + ``window_s``), i.e. windows holding only loaded samples.
+      start of ``fill`` + ``window_s`` + ``delay``), i.e. windows holding only estimates made
+      after the payload was in the bucket.
 
     The estimate itself is run on the whole log (causal, as online). Returns ``evaluate``'s
     figures over L (M̂) and, from the window part, ``payload_{mvrms,mvmean}_mean``,
@@ -266,8 +319,8 @@ def loaded_figures(out: Any, test: Log, window_s: float, full_scale: float) -> d
     tr = test.df["true_payload_mass"].to_numpy(dtype=float)
     ph = _phase_times(test)
     if "fill" in ph and "dump" in ph:
-        a, b = ph["fill"][1], ph["dump"][0]
-        w0 = max(a, ph["fill"][0] + window_s)
+        a, b = ph["fill"][1] + delay, ph["dump"][0]
+        w0 = max(a, ph["fill"][0] + window_s + delay)
         loaded = (t >= a) & (t <= b)
         win = (t >= w0) & (t <= b)
     else:
@@ -315,12 +368,15 @@ def run_case(case: Case, source: LogSource, machine: str = "reference",
     for entry in case.calibration:
         lg = source(entry[0], entry[1])
         logs.append(_phase_slice(lg, entry[2]) if len(entry) > 2 else lg)
-    est.calibrate(logs, [float(e[1]) for e in case.calibration])
     test = source(*case.test)
+    same_machine([*logs, test], [f"{e[0]} {e[1]:g} kg" for e in case.calibration]
+                 + [f"{case.test[0]} {case.test[1]:g} kg (test)"])
+    est.calibrate(logs, [float(e[1]) for e in case.calibration])
     out = est.estimate(test)
     if case.judge == "loaded":
         res = loaded_figures(out, test, float(est.window_s),
-                             full_scale if full_scale is not None else WORK_CYCLE_FULL_SCALE)
+                             full_scale if full_scale is not None else WORK_CYCLE_FULL_SCALE,
+                             delay=float(getattr(est, "filter_delay", 0.0) or 0.0))
     else:
         res = evaluate(out, test.df["true_payload_mass"].to_numpy(float),
                        full_scale=full_scale)
@@ -406,10 +462,12 @@ def format_report(rep: dict[str, list[Case]], source_name: str) -> str:
                    "interpolation ≤ 10 % (real machine).",
         "work-cycles": "## 5. Work cycles (work-cycle scenario), full scale 1500 kg\n\n"
                        "dynamic, never calibrated on work cycles (paper: calibration 0 + 475 kg;"
-                       " all options: calibration 0 kg). Judged while the payload is in the "
-                       "bucket (end of fill → start of dump): M̂ over that part, the 10 s "
-                       "window statistics where the whole window is loaded (start of fill + "
-                       "10 s → start of dump). FS err = 100·mean|M̂ − M|/1500. Goal: FS err "
+                       " all options: calibration 0 kg; carry: calibration-carry 0 + 1000 kg). "
+                       "Judged while the payload is in the "
+                       "bucket (end of fill + the filter delay → start of dump): M̂ over that "
+                       "part, the 10 s window statistics where the whole window is loaded "
+                       "(start of fill + 10 s + the filter delay → start of dump). "
+                       "FS err = 100·mean|M̂ − M|/1500. Goal: FS err "
                        "within 1 % (0 kg judged in kg: mean abs err ≤ 15 kg); 'max' asks it of "
                        "every judged sample.",
     }

@@ -152,6 +152,7 @@ class Scenario(_Model):
 
 BUILTIN = (
     "calibration",
+    "calibration-carry",
     "work-cycle",
     "work-cycle-slope-pitch",
     "work-cycle-slope-roll",
