@@ -10,8 +10,11 @@ feeds the browser display. The script, repeated until Ctrl-C or ``--duration``:
 3. a heavy load (2400 kg) filled, carried low, then raised toward the tipping limit (status
    DANGER), held, lowered and dumped.
 
-The estimator's calibration is made on the fly at the first start from a twin calibration run
-(the ``calibration`` scenario, empty bucket) and cached in ``$XDG_CACHE_HOME/loadtwin/`` (else
+The estimator (``dynamic`` with the options beyond the paper: friction terms by one least
+squares, identified latency, moving median) is calibrated on the fly at the first start from a
+twin run of the ``calibration-carry`` scenario (empty bucket: the calibration excitation and
+steady lifts at the carry pose; Ē_MvRMS 0.7 – 2.0 % at 475 kg on three machines as built,
+docs/estimators.md) and cached in ``$XDG_CACHE_HOME/loadtwin/`` (else
 ``~/.cache/loadtwin/``), keyed by the machine's hash, the seed, the package version and a hash
 of the estimation code, so that
 ``pip install -e . && loadtwin demo`` works on a fresh machine. Before the service starts, the
@@ -123,11 +126,18 @@ def cache_dir() -> Path:
     return Path(base) / "loadtwin"
 
 
-def _new_estimator(machine: Machine) -> Any:
-    """The estimator the demo calibrates (the dynamic method, Tuerlinckx et al. 2025)."""
-    from loadtwin.estimation import make_estimator
+RECIPE = "carry-options"
+"""Names the demo's calibration recipe (scenario and settings) in its cache key."""
 
-    return make_estimator("dynamic", machine)
+
+def _new_estimator(machine: Machine) -> Any:
+    """The estimator the demo calibrates: the dynamic method (Tuerlinckx et al. 2025) with the
+    options beyond the paper (``loadtwin.estimation.report.ALL_OPTIONS``), which need only an
+    empty-bucket run."""
+    from loadtwin.estimation import make_estimator
+    from loadtwin.estimation.report import ALL_OPTIONS
+
+    return make_estimator("dynamic", machine, **ALL_OPTIONS)
 
 
 def _estimation_hash() -> str:
@@ -159,12 +169,13 @@ def demo_calibration(
         machine: The machine.
         seed: Twin seed (the machine as built and the sensor noise; the demo uses the same).
         directory: Cache directory (default :func:`cache_dir`).
-        duration: Length of the calibration run [s] (default the scenario's 60 s).
+        duration: Length of the calibration run [s] (default the scenario's 118 s).
         log: Where progress lines go.
     """
     d = directory if directory is not None else cache_dir()
     tag = "" if duration is None else f"-{duration:g}s"
-    name = f"demo-calibration-{machine.hash}-seed{seed}{tag}-{__version__}-{_estimation_hash()}"
+    name = (f"demo-calibration-{RECIPE}-{machine.hash}-seed{seed}{tag}-{__version__}-"
+            f"{_estimation_hash()}")
     path = d / f"{name}.json"
     if path.exists():
         try:
@@ -176,7 +187,7 @@ def demo_calibration(
 
     log(f"{PROG}: calibrating the estimator on a twin calibration run (first start only)...")
     t0 = time.perf_counter()
-    res = simulate("calibration", machine, seed=seed, duration=duration)
+    res = simulate("calibration-carry", machine, seed=seed, duration=duration)
     est = _new_estimator(machine)
     est.calibrate(res.df, 0.0)
     d.mkdir(parents=True, exist_ok=True)
