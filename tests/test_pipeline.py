@@ -30,6 +30,7 @@ from loadtwin.realtime.pipeline import (
     AssessmentPipeline,
     axle_stop,
     make_rule,
+    payload_used,
     reference_evaluation,
 )
 from loadtwin.realtime.service import Pipeline, Service
@@ -104,7 +105,8 @@ def test_numbers_equal_the_pieces(rule: str) -> None:
     """COG, polygon, margins, allowable and tipping mass equal calling the pieces directly
     (the rigid model: compliance off)."""
     est = FakeEstimator(mass=700.0, sigma=20.0)
-    pipe = AssessmentPipeline(MACHINE, est, rule=rule, k_sigma=2.0, compliance=False)
+    pipe = AssessmentPipeline(MACHINE, est, rule=rule, k_sigma=2.0, compliance=False,
+                              payload="mvrms")  # fmt: skip
     stops = set()
     for s in random_samples(150):
         r = pipe.process(s)
@@ -150,7 +152,8 @@ def test_compliance_streaming_equals_batch(rule: str) -> None:
                 s[c] += rng.normal(0.0, 0.002)
             data.append(s)
             t += 0.001
-    pipe = AssessmentPipeline(MACHINE, FakeEstimator(mass=900.0, sigma=25.0), rule=rule)
+    pipe = AssessmentPipeline(MACHINE, FakeEstimator(mass=900.0, sigma=25.0), rule=rule,
+                              payload="mvrms")  # fmt: skip
     res = [pipe.process(s) for s in data]
     df = pd.DataFrame(data)
     used = np.array([r.extra["payload_used"] for r in res])
@@ -180,8 +183,10 @@ def test_axle_stop_convention() -> None:
 def test_conservative_payload_drives_allowable() -> None:
     """allowable = capacity − (m + k·σ): a larger sigma lowers it by k·Δσ exactly."""
     s = sample(1.0, arm_angle=0.4)
-    a = AssessmentPipeline(MACHINE, FakeEstimator(600.0, 10.0), k_sigma=2.0).process(s)
-    b = AssessmentPipeline(MACHINE, FakeEstimator(600.0, 60.0), k_sigma=2.0).process(s)
+    a = AssessmentPipeline(MACHINE, FakeEstimator(600.0, 10.0), k_sigma=2.0,
+                           payload="mvrms").process(s)  # fmt: skip
+    b = AssessmentPipeline(MACHINE, FakeEstimator(600.0, 60.0), k_sigma=2.0,
+                           payload="mvrms").process(s)  # fmt: skip
     cap = a.extra["tipping_mass"]
     assert a.allowable_kg == pytest.approx(cap - 620.0)
     assert b.allowable_kg == pytest.approx(cap - 720.0)
@@ -216,8 +221,47 @@ def test_unknown_on_nan_payload() -> None:
         def update(self, s: Mapping[str, float]) -> dict[str, Any]:
             return {**super().update(s), "payload_mass_mvrms": math.nan}
 
-    r = AssessmentPipeline(MACHINE, NanEstimator(), hold_s=0.0).process(sample())
+    r = AssessmentPipeline(MACHINE, NanEstimator(), hold_s=0.0, payload="mvrms").process(sample())
     assert r.status == "unknown" and math.isnan(r.allowable_kg)
+    # the conservative default falls back on the per-sample estimate; NaN in both: unknown
+    r = AssessmentPipeline(MACHINE, NanEstimator(), hold_s=0.0).process(sample())
+    assert r.status != "unknown" and r.extra["payload_used"] == 503.0
+
+    class BothNan(NanEstimator):
+        def update(self, s: Mapping[str, float]) -> dict[str, Any]:
+            return {**super().update(s), "payload_mass": math.nan}
+
+    r = AssessmentPipeline(MACHINE, BothNan(), hold_s=0.0).process(sample())
+    assert r.status == "unknown" and math.isnan(r.allowable_kg)
+
+
+def test_payload_used_is_the_larger_estimate() -> None:
+    """The default ``payload="conservative"``: the larger of the per-sample estimate and the
+    moving window, so that neither a fill (the window lags) nor a dump (the per-sample
+    estimate drops first) makes the stability optimistic."""
+    assert payload_used("conservative", 2000.0, 0.0) == 2000.0  # just filled
+    assert payload_used("conservative", 0.0, 2000.0) == 2000.0  # just dumped
+    assert payload_used("conservative", math.nan, 700.0) == 700.0
+    assert payload_used("conservative", 700.0, math.nan) == 700.0
+    assert math.isnan(payload_used("conservative", math.nan, math.nan))
+    assert payload_used("mvrms", 2000.0, 0.0) == 0.0
+    assert payload_used("instant", 0.0, 2000.0) == 0.0
+
+    class Filling(FakeEstimator):  # the window still reads the empty bucket
+        def update(self, s: Mapping[str, float]) -> dict[str, Any]:
+            return {**super().update(s), "payload_mass": 2000.0, "payload_mass_mvrms": 100.0}
+
+    s = sample(0.0, arm_angle=0.3)
+    cons = AssessmentPipeline(MACHINE, Filling(sigma=20.0)).process(s)
+    lag = AssessmentPipeline(MACHINE, Filling(sigma=20.0), payload="mvrms").process(s)
+    assert cons.extra["payload_used"] == 2000.0 and lag.extra["payload_used"] == 100.0
+    assert cons.allowable_kg == pytest.approx(cons.extra["tipping_mass"] - 2040.0)
+    # 1900 kg more payload; the compliance correction (from the payload used) moves the
+    # tipping mass by a few % between the two
+    assert cons.allowable_kg < lag.allowable_kg - 1500.0
+    assert cons.extra["load_ratio"] > 10.0 * lag.extra["load_ratio"]
+    with pytest.raises(ValueError, match="conservative"):
+        AssessmentPipeline(MACHINE, Filling(), payload="median")  # type: ignore[arg-type]
 
 
 def test_hold_last_valid_payload() -> None:
@@ -230,7 +274,7 @@ def test_hold_last_valid_payload() -> None:
                 row.update(valid=False, payload_mass_mvrms=9999.0)
             return row
 
-    pipe = AssessmentPipeline(MACHINE, Flaky(mass=400.0), hold_s=0.5)
+    pipe = AssessmentPipeline(MACHINE, Flaky(mass=400.0), hold_s=0.5, payload="mvrms")
     pipe.process(sample(0.9))
     r = pipe.process(sample(1.2))
     assert r.status != "unknown" and r.extra["payload_held"] and r.extra["payload_used"] == 400.0

@@ -83,7 +83,7 @@ def test_json_table_and_plot(files, capsys):
     ref = stability_frame(
         VehicleStability(m),
         log.df,
-        e["payload_mass"].to_numpy(),
+        np.fmax(e["payload_mass"].to_numpy(), e["payload_mass_mvrms"].to_numpy()),
         e["payload_sigma"].to_numpy(),
         e["valid"].to_numpy(),
     )

@@ -106,7 +106,7 @@ class BaselinePipeline:
         thresholds: StatusThresholds | None = None,
         *,
         k_sigma: float = 2.0,
-        payload: str = "mvrms",
+        payload: str = "conservative",
         hold_s: float = 1.0,
         compliance: bool = True,
         refresh: Any = None,
@@ -160,7 +160,7 @@ class BaselinePipeline:
             assert vs.compliance_model is not None
             self.compliance = CompliantTipping(vs.compliance_model, vs.refresh)
         self.monitor = StatusMonitor(thresholds if thresholds is not None else StatusThresholds())
-        self.use_mvrms = payload == "mvrms"
+        self.payload_mode = payload
         self.hold_s = float(hold_s)
         self.reset()
 
@@ -313,7 +313,10 @@ class BaselinePipeline:
         roll, pitch, axle_roll = sample["roll"], sample["pitch"], sample["axle_roll"]
         arm, imp = sample["arm_angle"], sample["implement_angle"]
         sensor_ok = bool(np.all(np.isfinite([roll, pitch, axle_roll, arm, imp])))
-        m_use = mvrms if self.use_mvrms else mass
+        if self.payload_mode == "conservative":  # the larger, NaN only if both are
+            m_use = float(np.fmax(mass, mvrms))
+        else:
+            m_use = mvrms if self.payload_mode == "mvrms" else mass
         s_use = sigma
         if valid and math.isfinite(m_use) and math.isfinite(sigma) and sigma >= 0.0:
             self._held = (t, m_use, sigma)

@@ -161,10 +161,13 @@ def run(args: argparse.Namespace) -> int:
     stab = weighed(machine, args.weighing)
     vs = VehicleStability(stab, rule, k_sigma=args.k_sigma, compliance=not args.no_compliance)
     df = log.df
+    # the payload the stability uses: the larger of the per-sample estimate and its moving
+    # window (the window lags a fill by up to its length), as the service's pipeline does
+    m_use = np.fmax(e["payload_mass"].to_numpy(float), e["payload_mass_mvrms"].to_numpy(float))
     frame = stability_frame(
         vs,
         df,
-        e["payload_mass"].to_numpy(float),
+        m_use,
         e["payload_sigma"].to_numpy(float),
         e["valid"].to_numpy(bool),
     )

@@ -5,9 +5,13 @@ sample ``{'t': [s], channel: value [SI], ...}``:
 
 1. ``estimator.update(sample)`` gives ``payload_mass``, ``payload_mass_mvrms``,
    ``payload_sigma`` and ``valid`` (the estimators' streaming contract, ``loadtwin.estimation``).
-2. The **payload used** for stability is the estimator's moving-window figure
-   (``payload="mvrms"``, the operator's number; ``"instant"`` takes ``payload_mass``) with its
-   sigma, when the estimate is valid and finite. While the estimator is not valid, the last
+2. The **payload used** for stability (``payload="conservative"``, the default) is the larger of
+   the estimator's per-sample estimate ``payload_mass`` and its 10 s moving-window figure
+   ``payload_mass_mvrms`` (the operator's number), with its sigma, when the estimate is valid
+   and finite: the window lags a change of load by up to its length (after a fill it reads
+   low for up to 10 s, while the per-sample estimate follows within the state filter's delay,
+   ≈ 0.4 s); after a dump the window keeps the heavier figure. ``"mvrms"`` or ``"instant"``
+   take one of the two. While the estimator is not valid, the last
    valid payload is held for ``hold_s`` seconds of sample time; without any, the COG, margins
    and allowable weight are NaN and the status is ``unknown``.
 3. COG, support polygon, margins and allowable weight come from
@@ -199,6 +203,25 @@ def reference_evaluation(
     }
 
 
+PAYLOAD_MODES = ("conservative", "mvrms", "instant")
+"""Which estimate drives the stability numbers (:class:`AssessmentPipeline`)."""
+
+
+def payload_used(mode: str, mass: float, mvrms: float) -> float:
+    """The payload [kg] the stability uses: ``"instant"`` the per-sample estimate ``mass``,
+    ``"mvrms"`` the moving-window figure, ``"conservative"`` the larger of the two (the finite
+    one if only one is; NaN if neither)."""
+    if mode == "instant":
+        return mass
+    if mode == "mvrms":
+        return mvrms
+    if mass != mass:
+        return mvrms
+    if mvrms != mvrms:
+        return mass
+    return mass if mass > mvrms else mvrms
+
+
 class AssessmentPipeline:
     """Payload estimator + stability assessment per sample (implements ``Pipeline``).
 
@@ -209,8 +232,9 @@ class AssessmentPipeline:
         rule: Allowable-weight rule: a name of :data:`RULE_NAMES` or a rule object.
         thresholds: Status thresholds and hysteresis (default ``StatusThresholds()``).
         k_sigma: Coverage factor of the conservative payload ``m + k·σ`` (default 2).
-        payload: Which estimate drives the stability numbers: ``"mvrms"`` (default) or
-            ``"instant"``.
+        payload: Which estimate drives the stability numbers: ``"conservative"`` (default:
+            the larger of ``payload_mass`` and ``payload_mass_mvrms``, module docstring),
+            ``"mvrms"`` or ``"instant"``.
         hold_s: How long the last valid payload is used while the estimator reports not
             valid [s of sample time]; 0 disables.
         compliance: Tipping payload with the machine's compliance (default True); False: rigid.
@@ -230,13 +254,15 @@ class AssessmentPipeline:
         thresholds: StatusThresholds | None = None,
         *,
         k_sigma: float = 2.0,
-        payload: Literal["mvrms", "instant"] = "mvrms",
+        payload: Literal["conservative", "mvrms", "instant"] = "conservative",
         hold_s: float = 1.0,
         compliance: bool = True,
         refresh: ComplianceRefresh | None = None,
     ) -> None:
-        if payload not in ("mvrms", "instant"):
-            raise ValueError(f"payload must be 'mvrms' or 'instant', got {payload!r}")
+        if payload not in PAYLOAD_MODES:
+            raise ValueError(
+                f"payload must be one of {', '.join(PAYLOAD_MODES)}, got {payload!r}"
+            )
         if not hold_s >= 0.0:
             raise ValueError(f"hold_s must be >= 0, got {hold_s}")
         if not (math.isfinite(k_sigma) and k_sigma >= 0.0):
@@ -250,7 +276,7 @@ class AssessmentPipeline:
         )
         self.thresholds = thresholds if thresholds is not None else StatusThresholds()
         self.monitor = StatusMonitor(self.thresholds)
-        self.use_mvrms = payload == "mvrms"
+        self.payload_mode = payload
         self.hold_s = float(hold_s)
         self.samples = 0
         self._t_last = -_INF
@@ -287,7 +313,7 @@ class AssessmentPipeline:
         sensor_ok = (isfinite(roll) and isfinite(pitch) and isfinite(axle_roll)
                      and isfinite(arm) and isfinite(imp))  # fmt: skip
 
-        m_use = mvrms if self.use_mvrms else mass
+        m_use = payload_used(self.payload_mode, mass, mvrms)
         sigma_use = sigma
         held = False
         if valid and isfinite(m_use) and isfinite(sigma) and sigma >= 0.0:
