@@ -25,11 +25,12 @@ COG height). This module does that for a machine file:
 
   The pivot is the apex of the stability triangle: on level ground the two diagonal edges
   through it pass 0.2 – 0.4 m from the COG (loaded – empty), and 4 mm of pivot offset moves
-  the tipping payload by 1 %. The front wheels' split measures it, but together with the front
-  axle's own lateral COG, which the weighing cannot tell from it: on the twin, with error-free scales, the fitted
-  pivot was off by up to 2.4 mm (the as-built offsets are 3 mm, 1 sigma), and in the tip-test
-  validation (three machines as built) fitting it made the tipping payload worse (largest
-  error 2.6 % instead of 1.9 %). So ``pivot=False`` (default) keeps the file's pivot.
+  the tipping payload by 1 %. The front wheels' split measures it, but together with the
+  front axle's own lateral COG, which the weighing cannot tell from it: on the twin, with
+  error-free scales, the fitted pivot was off by up to 2.4 mm (the as-built offsets are 3 mm,
+  1 sigma), and in the tip-test validation (three machines as built) fitting it made the
+  tipping payload worse (largest error 2.6 % instead of 1.9 %). So ``pivot=False``
+  (default) keeps the file's pivot.
   Unobservable coordinates keep the file's value and are reported as not fitted;
 * :meth:`WeighingFit.machine`: the machine file with the fitted chassis, to give the stability
   model (``loadtwin machine weigh RECORD --out MACHINE.toml``, then ``--machine MACHINE.toml``).
