@@ -75,22 +75,14 @@ def twin_source(seed: int = 0, cache: str | Path | None = None,
 
 def _cache_name(scenario: str, payload: float, seed: int, machine: str,
                 overrides: dict[str, Any] | None) -> str:
-    """File name of a cached twin log: scenario, payload, seed and a hash of everything else
-    that makes the log (the machine file's content, the scenario's, the overrides, the twin's
-    code and the package version), so that a changed twin or machine never reuses a log."""
-    import hashlib
-    import json
+    """File name of a cached twin log: the key of :class:`loadtwin.reproduce.data.Run` (the
+    machine file's content, the resolved scenario, payload, seed, the twin's code and the
+    package version), so that a changed twin or machine never reuses a log."""
+    from loadtwin.reproduce.data import Run
 
-    from loadtwin import __version__
-    from loadtwin.machine import load_machine
-    from loadtwin.reproduce.data import twin_code_hash
-    from loadtwin.twin.scenario import load_scenario
-
-    doc = {"machine": load_machine(machine).hash, "scenario": load_scenario(scenario).to_dict(),
-           "payload": payload, "seed": seed, "overrides": overrides or {},
-           "twin_code": twin_code_hash(), "version": __version__}
-    h = hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:12]
-    return f"{scenario}_{payload:g}kg_seed{seed}_{h}.parquet"
+    if overrides is None and payload > 0:  # a work cycle fills itself: Run would start loaded
+        overrides = {"start_loaded": False}
+    return Run.make(scenario, payload, seed=seed, overrides=overrides, machine=machine).filename()
 
 
 def same_machine(logs: Sequence[Log], names: Sequence[str]) -> None:

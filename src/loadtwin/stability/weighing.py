@@ -122,8 +122,8 @@ class Weighing(_Model):
         loads = self.wheel_loads if self.wheel_loads is not None else self.axle_loads
         name = "wheel_loads" if self.wheel_loads is not None else "axle_loads"
         assert loads is not None
-        if not all(math.isfinite(v) and 0.0 <= v <= 1e6 for v in loads):
-            raise ValueError(f"{name}: readings must be finite and within 0 … 1e6 kg")
+        if not all(0.0 <= v <= 1e6 for v in loads):  # finite: the type ``F``
+            raise ValueError(f"{name}: readings must be within 0 … 1e6 kg")
         return self
 
     @property
@@ -277,11 +277,6 @@ class WeighingFit:
     def machine(self) -> Machine:
         """The machine file with the fitted chassis mass and COG."""
         return _with_chassis(self.nominal, self.mass, self.cog, self.pivot_y)
-
-    @property
-    def mass_change(self) -> float:
-        """Fitted minus the file's mass [kg] (chassis and whole machine alike)."""
-        return self.mass - self.nominal.spec.chassis.mass
 
     def summary(self) -> dict[str, Any]:
         """Plain-data summary (JSON-ready)."""
