@@ -181,17 +181,21 @@ def test_divergence_raises_with_time_and_place_and_leaves_no_log(
     assert list(tmp_path.iterdir()) == []
 
 
-def test_divergence_mid_run_reports_when_and_where(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("circuit", "where"), [("hyd_imp", "implement"), ("hyd_arm", "arm")])
+def test_divergence_mid_run_reports_when_and_where(circuit: str, where: str) -> None:
+    """The circuit that went bad is named, not the first one checked: a NaN force spreads
+    through MuJoCo to every joint and the other circuit within one step (MuJoCo 4.1 no longer
+    resets the state on it), so the check must come before the force is applied."""
     tw = Twin("reference", "work-cycle", seed=1)
 
     def poison(sample: dict[str, float]) -> None:
         if sample["t"] >= 0.5:
-            tw.hyd_imp.p_rod = math.nan  # an integration blow-up in the implement circuit
+            getattr(tw, circuit).p_rod = math.nan  # an integration blow-up in one circuit
 
     with pytest.raises(SimulationDivergedError) as ei:
         tw.run(2.0, on_sample=poison)
     assert ei.value.time == pytest.approx(0.501, abs=1e-9)
-    assert ei.value.where == "hydraulics implement"
+    assert ei.value.where == f"hydraulics {where}"
     assert "0.5010 s" in str(ei.value)
 
 

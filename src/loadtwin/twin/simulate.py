@@ -496,6 +496,13 @@ class Twin:
         fi = hi.force(qv.item(v_li))
         pca, pra = ha.port_pressures()
         pci, pri = hi.port_pressures()
+        # A circuit whose state went bad between blocks (a callback, a restored state) is named
+        # before its force enters MuJoCo: once a non-finite force is applied, the bad state
+        # spreads through the multibody to every joint and the other circuit within the same
+        # step (MuJoCo >= 4.1 no longer resets on it), and the cause could not be told apart.
+        if not (-lim < pca < lim and -lim < pra < lim and -lim < pci < lim and -lim < pri < lim):
+            where = self._first_failure_scalar(0.0, 0.0) or ("hydraulics", "pressures")
+            raise SimulationDivergedError(k0 * dt, *where)
         cnt = k0 % every
         cnt = 0 if cnt == 0 else every - cnt  # steps to the next control step
         done = 0
