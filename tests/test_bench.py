@@ -158,10 +158,20 @@ def test_goals_and_markdown_without_sections() -> None:
 def test_compare_flags_an_accuracy_loss() -> None:
     from loadtwin.bench.report import compare_docs, comparison_markdown
 
-    old = {"created": "a", "size": "quick", "twin_rtf": 40.0, "batch_samples_per_s": {"x": 2e6},
-           "accuracy": {"dynamic": {"E_percent": 10.0, "E_mvrms_percent": 3.0}}}  # fmt: skip
-    new = {"created": "b", "size": "quick", "twin_rtf": 44.0, "batch_samples_per_s": {"x": 3e6},
-           "accuracy": {"dynamic": {"E_percent": 10.0, "E_mvrms_percent": 3.2}}}  # fmt: skip
+    old = {
+        "created": "a",
+        "size": "quick",
+        "twin_rtf": 40.0,
+        "batch_samples_per_s": {"x": 2e6},
+        "accuracy": {"dynamic": {"E_percent": 10.0, "E_mvrms_percent": 3.0}},
+    }
+    new = {
+        "created": "b",
+        "size": "quick",
+        "twin_rtf": 44.0,
+        "batch_samples_per_s": {"x": 3e6},
+        "accuracy": {"dynamic": {"E_percent": 10.0, "E_mvrms_percent": 3.2}},
+    }
     c = compare_docs(old, new)
     assert c["accuracy_worse"] == ["dynamic"]
     assert c["figures"]["twin_rtf"]["ratio"] == pytest.approx(1.1)

@@ -57,17 +57,24 @@ def twin_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     known = simulate("tuerlinckx2025", machine, seed=0, duration=50.0)
     assert known.df["true_payload_mass"].min() == TRUE_PAYLOAD
     heavy = simulate(heavy_scenario(), machine, seed=0, duration=24.0)
-    return {"machine": machine, "cal": cal_path, "known": known.write(d / "known.parquet"),
-            "heavy": heavy.write(d / "heavy.parquet"), "n_known": len(known.df)}  # fmt: skip
+    return {
+        "machine": machine,
+        "cal": cal_path,
+        "known": known.write(d / "known.parquet"),
+        "heavy": heavy.write(d / "heavy.parquet"),
+        "n_known": len(known.df),
+    }
 
 
 @pytest.fixture
 def serving(twin_runs: dict[str, Any], free_tcp_port: int) -> Iterator[Serving]:
     machine = twin_runs["machine"]
     s = start_service(
-        machine, load_estimator(twin_runs["cal"], machine), udp=("127.0.0.1", 0),
+        machine,
+        load_estimator(twin_runs["cal"], machine),
+        udp=("127.0.0.1", 0),
         http=("127.0.0.1", free_tcp_port),
-    )  # fmt: skip
+    )
     try:
         yield s
     finally:
@@ -80,10 +87,21 @@ class Replayer:
 
     def __init__(self, log: Path, addr: tuple[str, int]) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "loadtwin.cli", "replay", str(log), "--to",
-             f"{addr[0]}:{addr[1]}", "--speed", str(SPEED)],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "-m",
+                "loadtwin.cli",
+                "replay",
+                str(log),
+                "--to",
+                f"{addr[0]}:{addr[1]}",
+                "--speed",
+                str(SPEED),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         self.output = ""
 
     def wait(self, timeout: float) -> int:
@@ -165,17 +183,23 @@ def test_replay_into_serve_in_chromium(
         _wait_time(page, READ_AT, timeout_ms=(READ_AT / SPEED + 30.0) * 1e3)
         window = time.monotonic() - t_replay
         up = serving.service.last_update
-        print(f"\n[e2e] page reached t={READ_AT} s after {window:.1f} s (replay: "
-              f"{READ_AT / SPEED:.1f} s); service at t={up.result.t if up else None:.2f} s")  # fmt: skip
+        print(
+            f"\n[e2e] page reached t={READ_AT} s after {window:.1f} s (replay: "
+            f"{READ_AT / SPEED:.1f} s); service at t={up.result.t if up else None:.2f} s"
+        )
         dom_rate = page.evaluate("() => window.__times.size") / window
-        print(f"[e2e] display: {(disp.updates_sent - pushes0) / window:.1f} pushes/s, "
-              f"{dom_rate:.1f} DOM updates/s in the browser")  # fmt: skip
+        print(
+            f"[e2e] display: {(disp.updates_sent - pushes0) / window:.1f} pushes/s, "
+            f"{dom_rate:.1f} DOM updates/s in the browser"
+        )
         values = parse_readout(page.get_by_test_id(TESTIDS["readout"]).inner_text())
         shown_status = status.get_attribute("data-status")
         payload, sigma = values["payload_kg"], values["payload_sigma_kg"]
         assert isinstance(payload, float) and isinstance(sigma, float)
-        print(f"[e2e] t={values['t_s']} s: page shows {payload:.0f} ± {sigma:.0f} kg "
-              f"(truth {TRUE_PAYLOAD:.0f} kg), status {shown_status}")  # fmt: skip
+        print(
+            f"[e2e] t={values['t_s']} s: page shows {payload:.0f} ± {sigma:.0f} kg "
+            f"(truth {TRUE_PAYLOAD:.0f} kg), status {shown_status}"
+        )
         assert 0.0 < sigma < 300.0
         assert abs(payload - TRUE_PAYLOAD) <= 2.0 * sigma, (payload, sigma)
         assert shown_status in ("ok", "warning")  # 475 kg low in the bucket is not dangerous
@@ -213,8 +237,10 @@ def test_replay_into_serve_in_chromium(
         values = parse_readout(page.get_by_test_id(TESTIDS["readout"]).inner_text())
         seen = page.evaluate("() => window.__status")
         print(f"[e2e] heavy part, statuses shown: {seen}")
-        print(f"[e2e] danger at t={values['t_s']} s: {values['payload_kg']} kg, "
-              f"min margin {values['min_margin_m']} m, allowable {values['allowable_kg']} kg")  # fmt: skip
+        print(
+            f"[e2e] danger at t={values['t_s']} s: {values['payload_kg']} kg, "
+            f"min margin {values['min_margin_m']} m, allowable {values['allowable_kg']} kg"
+        )
         # The approach: not danger with the empty bucket / while filling, danger later.
         first_danger = next(i for i, (st, _) in enumerate(seen) if st == "danger")
         assert any(st in ("ok", "warning") for st, _ in seen[:first_danger]), seen
@@ -235,8 +261,10 @@ def test_replay_into_serve_in_chromium(
         c = serving.service.counters()
         assert c.malformed_total == 0 and c.pipeline_errors == 0
         assert outside == []
-        print(f"[e2e] counters: {c.as_dict()}; display pushes {disp.updates_sent}; "
-              f"{time.monotonic() - t_start:.1f} s")  # fmt: skip
+        print(
+            f"[e2e] counters: {c.as_dict()}; display pushes {disp.updates_sent}; "
+            f"{time.monotonic() - t_start:.1f} s"
+        )
     finally:
         for rp in replayers:
             rp.stop()

@@ -20,7 +20,8 @@ RATE = 500.0
 @pytest.fixture(scope="module")
 def est():
     return DynamicEstimator().calibrate(
-        synthetic_log(payload=0.0, seed=31, duration=60.0, rate=RATE))
+        synthetic_log(payload=0.0, seed=31, duration=60.0, rate=RATE)
+    )
 
 
 @pytest.fixture(scope="module")
@@ -64,16 +65,17 @@ def test_nan_run_flags_then_recovers(est, test_df):
     df = test_df.copy()
     a, b = 8000, 8200  # 0.4 s of NaN pressure
     df.loc[a:b, "p_arm_cap"] = np.nan
-    df.loc[a + 50:a + 60, "arm_angle"] = np.nan
+    df.loc[a + 50 : a + 60, "arm_angle"] = np.nan
     out = est.estimate(df)
-    assert not out["valid"].iloc[a:b + 1].any()
+    assert not out["valid"].iloc[a : b + 1].any()
     settle = math.ceil(est._frontend().cfg.settle)
-    assert not out["valid"].iloc[b + 1:b + settle].any()
+    assert not out["valid"].iloc[b + 1 : b + settle].any()
     # later the estimate is back: valid again and close to the NaN-free run
     late = slice(b + settle + 3 * int(RATE), b + settle + 6 * int(RATE))
     assert out["valid"].iloc[late].mean() > 0.9
-    np.testing.assert_allclose(out["payload_mass"].iloc[late], ref["payload_mass"].iloc[late],
-                               rtol=0.02)
+    np.testing.assert_allclose(
+        out["payload_mass"].iloc[late], ref["payload_mass"].iloc[late], rtol=0.02
+    )
     assert np.isfinite(out["payload_mass_mvrms"].iloc[-1])
 
 
@@ -100,10 +102,17 @@ def test_all_nan_channel_does_not_crash(est, test_df):
 @pytest.mark.parametrize("method", sorted(ESTIMATORS))
 def test_stream_nan_samples(method, test_df):
     lift = dict(motion="lifts", rate=RATE, duration=40.0)
-    cal = {"interpolation": ([synthetic_log(payload=0.0, seed=1, **lift),
-                              synthetic_log(payload=1016.0, seed=2, **lift)], [0.0, 1016.0]),
-           "static": ([synthetic_log(payload=1016.0, seed=2, **lift)], [1016.0]),
-           "dynamic": ([synthetic_log(payload=0.0, seed=31, duration=60.0, rate=RATE)], [0.0])}
+    cal = {
+        "interpolation": (
+            [
+                synthetic_log(payload=0.0, seed=1, **lift),
+                synthetic_log(payload=1016.0, seed=2, **lift),
+            ],
+            [0.0, 1016.0],
+        ),
+        "static": ([synthetic_log(payload=1016.0, seed=2, **lift)], [1016.0]),
+        "dynamic": ([synthetic_log(payload=0.0, seed=31, duration=60.0, rate=RATE)], [0.0]),
+    }
     e = make_estimator(method).calibrate(*cal[method])
     df = synthetic_log(payload=392.0, seed=3, **lift).df.copy()
     df.loc[3000:3100, "p_arm_cap"] = np.nan
@@ -111,8 +120,9 @@ def test_stream_nan_samples(method, test_df):
     del rows[4000]["p_arm_rod"]  # a missing key counts as NaN
     stream = pd.DataFrame([e.update(r) for r in rows])
     assert len(stream) == len(df)
-    batch = e.estimate(df.assign(p_arm_rod=[np.nan if i == 4000 else v
-                                            for i, v in enumerate(df["p_arm_rod"])]))
+    batch = e.estimate(
+        df.assign(p_arm_rod=[np.nan if i == 4000 else v for i, v in enumerate(df["p_arm_rod"])])
+    )
     np.testing.assert_array_equal(stream["valid"].to_numpy(), batch["valid"].to_numpy())
     if method == "dynamic":
         assert not stream["valid"].iloc[3000:3101].any()

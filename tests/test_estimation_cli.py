@@ -12,17 +12,25 @@ from loadtwin.estimation.synthetic import synthetic_log
 from loadtwin.io import write_log
 
 RATE = 500.0
-KEYS = ("payload_mean", "payload_mvrms_mean", "E_percent", "E_mvrms_percent", "abs_error_kg",
-        "valid_fraction")
+KEYS = (
+    "payload_mean",
+    "payload_mvrms_mean",
+    "E_percent",
+    "E_mvrms_percent",
+    "abs_error_kg",
+    "valid_fraction",
+)
 
 
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     d = tmp_path_factory.mktemp("cli")
     out = {}
-    for name, kw in {"cal0": dict(payload=0.0, seed=51, duration=60.0),
-                     "t475": dict(payload=475.0, seed=52, duration=30.0),
-                     "t0": dict(payload=0.0, seed=53, duration=30.0)}.items():
+    for name, kw in {
+        "cal0": dict(payload=0.0, seed=51, duration=60.0),
+        "t475": dict(payload=475.0, seed=52, duration=30.0),
+        "t0": dict(payload=0.0, seed=53, duration=30.0),
+    }.items():
         lg = synthetic_log(rate=RATE, **kw)
         out[name] = write_log(lg.df, d / f"{name}.parquet", lg.metadata)
     out["dir"] = d
@@ -38,14 +46,45 @@ def _json(capsys):
 def test_calibrate_and_estimate(files, capsys):
     d = files["dir"]
     cal = d / "cal.json"
-    assert main(["calibrate", "dynamic", str(files["cal0"]), "--known-payload", "0",
-                 "--out", str(cal), "--damping", "ls", "--friction", "full",
-                 "--latency", "machine"]) == 0
+    assert (
+        main(
+            [
+                "calibrate",
+                "dynamic",
+                str(files["cal0"]),
+                "--known-payload",
+                "0",
+                "--out",
+                str(cal),
+                "--damping",
+                "ls",
+                "--friction",
+                "full",
+                "--latency",
+                "machine",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     doc = json.loads(cal.read_text())
     assert doc["settings"]["friction"] == "full" and doc["method"] == "dynamic"
-    assert main(["estimate", "--calibration", str(cal), str(files["t475"]), "--json",
-                 "--out", str(d / "est.parquet"), "--plot", str(d / "est.png")]) == 0
+    assert (
+        main(
+            [
+                "estimate",
+                "--calibration",
+                str(cal),
+                str(files["t475"]),
+                "--json",
+                "--out",
+                str(d / "est.parquet"),
+                "--plot",
+                str(d / "est.png"),
+            ]
+        )
+        == 0
+    )
     r = _json(capsys)
     for k in KEYS:
         assert k in r
@@ -65,10 +104,23 @@ def test_log_without_truth(files, capsys, tmp_path):
     assert main(["calibrate", "dynamic", str(files["cal0"]), "--out", str(cal), "--json"]) == 0
     assert _json(capsys)["method"] == "dynamic"
     df = pd.read_parquet(files["t475"])
-    bare = write_log(df[[c for c in df.columns if not c.startswith("true_")]],
-                     tmp_path / "bare.csv")
-    assert main(["estimate", "--calibration", str(cal), str(bare), "--json",
-                 "--plot", str(tmp_path / "p.png")]) == 0
+    bare = write_log(
+        df[[c for c in df.columns if not c.startswith("true_")]], tmp_path / "bare.csv"
+    )
+    assert (
+        main(
+            [
+                "estimate",
+                "--calibration",
+                str(cal),
+                str(bare),
+                "--json",
+                "--plot",
+                str(tmp_path / "p.png"),
+            ]
+        )
+        == 0
+    )
     r = _json(capsys)
     assert r["E_percent"] is None and r["abs_error_kg"] is None
     assert r["payload_mean"] is not None
@@ -76,14 +128,36 @@ def test_log_without_truth(files, capsys, tmp_path):
 
 def test_errors_exit_nonzero(files, capsys, tmp_path):
     with pytest.raises(SystemExit):
-        main(["calibrate", "interpolation", str(files["cal0"]), "--out", str(tmp_path / "x.json"),
-              "--damping", "ls"])
+        main(
+            [
+                "calibrate",
+                "interpolation",
+                str(files["cal0"]),
+                "--out",
+                str(tmp_path / "x.json"),
+                "--damping",
+                "ls",
+            ]
+        )
     # one log for interpolation: a CalibrationError, reported, exit 1
-    assert main(["calibrate", "interpolation", str(files["cal0"]), "--known-payload", "0",
-                 "--out", str(tmp_path / "x.json")]) == 1
+    assert (
+        main(
+            [
+                "calibrate",
+                "interpolation",
+                str(files["cal0"]),
+                "--known-payload",
+                "0",
+                "--out",
+                str(tmp_path / "x.json"),
+            ]
+        )
+        == 1
+    )
     assert "two calibration logs" in capsys.readouterr().err
-    assert main(["estimate", "--calibration", str(tmp_path / "missing.json"),
-                 str(files["t0"])]) == 1
+    assert (
+        main(["estimate", "--calibration", str(tmp_path / "missing.json"), str(files["t0"])]) == 1
+    )
 
 
 def test_report_tables_are_computed():

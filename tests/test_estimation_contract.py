@@ -41,11 +41,29 @@ CASES = {
     "interpolation": ({}, ("lift0", "lift1016"), (0.0, 1016.0)),
     "static": ({}, ("lift1016",), (1016.0,)),
     "dynamic": ({}, ("excite0",), (0.0,)),
-    "dynamic-options": ({"damping": "ls", "friction": "full", "latency": "machine",
-                         "payload_point": "estimate", "median": True, "accel_gate": 1.0},
-                        ("excite0",), (0.0,)),
-    "dynamic-seal": ({"damping": "ls", "friction": "full_seal", "eta": [0.9, 1.1],
-                      "latency": "identify", "filter_order": 6}, ("excite0",), (0.0,)),
+    "dynamic-options": (
+        {
+            "damping": "ls",
+            "friction": "full",
+            "latency": "machine",
+            "payload_point": "estimate",
+            "median": True,
+            "accel_gate": 1.0,
+        },
+        ("excite0",),
+        (0.0,),
+    ),
+    "dynamic-seal": (
+        {
+            "damping": "ls",
+            "friction": "full_seal",
+            "eta": [0.9, 1.1],
+            "latency": "identify",
+            "filter_order": 6,
+        },
+        ("excite0",),
+        (0.0,),
+    ),
 }
 
 
@@ -124,13 +142,17 @@ def test_contract(case, logs, tmp_path):
 def test_truth_columns_change_nothing(case, logs):
     est = _make(case).calibrate(*_cal(case, logs))
     full = logs["test"]
-    sensors = Log(df=full.df.loc[:, [c for c in full.df.columns
-                                     if not c.startswith("true_")]], metadata=full.metadata)
+    sensors = Log(
+        df=full.df.loc[:, [c for c in full.df.columns if not c.startswith("true_")]],
+        metadata=full.metadata,
+    )
     _same(est.estimate(full), est.estimate(sensors))
     # calibration logs without truth: the same calibration
     cal_logs, payloads = _cal(case, logs)
-    stripped = [Log(df=lg.df.loc[:, [c for c in lg.df.columns if not c.startswith("true_")]])
-                for lg in cal_logs]
+    stripped = [
+        Log(df=lg.df.loc[:, [c for c in lg.df.columns if not c.startswith("true_")]])
+        for lg in cal_logs
+    ]
     other = _make(case).calibrate(stripped, payloads)
     _same(est.estimate(full), other.estimate(full))
     # corrupt the truth: still the same
@@ -145,8 +167,9 @@ def test_truth_columns_change_nothing(case, logs):
 def test_calibration_file_refusals(case, logs, tmp_path):
     est = _make(case).calibrate(*_cal(case, logs))
     path = est.save(tmp_path / "cal.json")
-    other = parse_machine(reference_text().replace('name = "reference"', 'name = "other"'),
-                          source="other.toml")
+    other = parse_machine(
+        reference_text().replace('name = "reference"', 'name = "other"'), source="other.toml"
+    )
     with pytest.raises(CalibrationFileError, match="hash"):
         load_calibration(path, other)
     doc = json.loads(path.read_text())

@@ -11,17 +11,26 @@ from loadtwin.estimation import DynamicEstimator, evaluate
 from loadtwin.estimation.synthetic import synthetic_log
 
 RATE = 500.0
-CLEAN = dict(damping=0.0, coulomb=0.0, line_loss=0.0, noise=False, offsets=False,
-             latency=False, perturb=False)
+CLEAN = dict(
+    damping=0.0,
+    coulomb=0.0,
+    line_loss=0.0,
+    noise=False,
+    offsets=False,
+    latency=False,
+    perturb=False,
+)
 
 
 @pytest.fixture(scope="module")
 def real():
     """Realistic synthetic logs of one machine (machine_seed 0)."""
     kw = dict(rate=RATE)
-    return {"cal0": synthetic_log(payload=0.0, seed=21, duration=90.0, **kw),
-            "cal475": synthetic_log(payload=475.0, seed=22, duration=90.0, **kw),
-            "test": synthetic_log(payload=475.0, seed=23, duration=60.0, **kw)}
+    return {
+        "cal0": synthetic_log(payload=0.0, seed=21, duration=90.0, **kw),
+        "cal475": synthetic_log(payload=475.0, seed=22, duration=90.0, **kw),
+        "test": synthetic_log(payload=475.0, seed=23, duration=60.0, **kw),
+    }
 
 
 def _metrics(est, log):
@@ -43,8 +52,9 @@ def test_clean_model_is_recovered():
 
 def test_damping_compensation_lowers_mvrms_error_threefold(real):
     none = DynamicEstimator(damping="none").calibrate(real["cal0"])
-    paper = DynamicEstimator(damping="ideal").calibrate([real["cal0"], real["cal475"]],
-                                                       [0.0, 475.0])
+    paper = DynamicEstimator(damping="ideal").calibrate(
+        [real["cal0"], real["cal475"]], [0.0, 475.0]
+    )
     ls = DynamicEstimator(damping="ls").calibrate(real["cal475"], 475.0)  # (b): loaded log alone
     e_none = _metrics(none, real["test"])["E_mvrms_percent"]
     e_paper = _metrics(paper, real["test"])["E_mvrms_percent"]
@@ -57,7 +67,8 @@ def test_damping_compensation_lowers_mvrms_error_threefold(real):
 def test_friction_latency_options_improve_on_the_paper(real):
     paper = DynamicEstimator().calibrate(real["cal0"])
     best = DynamicEstimator(damping="ls", friction="full", latency="identify").calibrate(
-        real["cal0"])
+        real["cal0"]
+    )
     # synthetic sensors: 60 ms camera latency + half a 30 Hz frame − 1 ms pressure latency
     assert best.latency_s_ == pytest.approx(0.0757, abs=0.01)
     e0 = _metrics(paper, real["test"])
@@ -71,9 +82,9 @@ def test_eta_identified_near_one(real):
     """With a model that has what the machine has, the identified η is near its true 1; with
     the paper's bare viscous model η drifts to absorb what the model lacks (Table 1's 0.58 and
     0.69 are such fits)."""
-    est = DynamicEstimator(damping="ls", eta="identify", friction="full", latency="machine",
-                           payload_point="nominal").calibrate(
-        [real["cal0"], real["cal475"]], [0.0, 475.0])
+    est = DynamicEstimator(
+        damping="ls", eta="identify", friction="full", latency="machine", payload_point="nominal"
+    ).calibrate([real["cal0"], real["cal475"]], [0.0, 475.0])
     ea, ei = est.report_["eta_identified"]
     assert ea == pytest.approx(1.0, abs=0.03) and ei == pytest.approx(1.0, abs=0.05)
     assert est.eta_ == pytest.approx([ea, ea, ei, ei])
@@ -113,7 +124,7 @@ def test_payload_cog_along_the_implement():
     est = DynamicEstimator(damping="none", payload_point="estimate").calibrate(cal)
     out = est.estimate(test)
     x = out["payload_x"].to_numpy()
-    assert np.nanmedian(x[len(x) // 2:]) == pytest.approx(0.50, abs=0.02)  # payload_point x
+    assert np.nanmedian(x[len(x) // 2 :]) == pytest.approx(0.50, abs=0.02)  # payload_point x
     assert _metrics(est, test)["E_mvrms_percent"] < 0.5
 
 

@@ -52,9 +52,9 @@ def test_value_is_emitted_at_lift_end_and_held(lifts):
     out = est.estimate(lifts[392.0])
     ends = np.flatnonzero(out["lift_end"].to_numpy())
     assert not out["valid"].iloc[: ends[0]].any()
-    assert out["valid"].iloc[ends[0]:].all()
+    assert out["valid"].iloc[ends[0] :].all()
     m = out["payload_mass"].to_numpy()
-    assert np.all(m[ends[0]:ends[1]] == m[ends[0]])
+    assert np.all(m[ends[0] : ends[1]] == m[ends[0]])
     lifting = out["lifting"].to_numpy()
     assert not lifting[ends].any() and lifting[ends - 1].all()
 

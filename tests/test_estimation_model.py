@@ -36,29 +36,59 @@ def setup():
     m = load_machine("reference")
     rng = np.random.default_rng(5)
     ga, gi = cylinder_geometry(m, "arm"), cylinder_geometry(m, "implement")
-    q = np.stack([m.beta + rng.uniform(-0.05, 0.05, N), rng.uniform(*ga.angle_range(), N),
-                  rng.uniform(*gi.angle_range(), N)], -1)
+    q = np.stack(
+        [
+            m.beta + rng.uniform(-0.05, 0.05, N),
+            rng.uniform(*ga.angle_range(), N),
+            rng.uniform(*gi.angle_range(), N),
+        ],
+        -1,
+    )
     qd = rng.normal(0, 0.3, (N, 3))
     qdd = rng.normal(0, 1.0, (N, 3))
     imp = m.spec.loader.implement
     px, pz = float(imp.payload_point[0]), float(imp.payload_point[1])
     fr = tuple(float(v) for v in rng.uniform(100, 1000, len(FRICTION_TERMS)))
-    P = KernelParams(tuple(physical_parameters(m)), m.a2, m.a3, m.g, px, pz, Cyl.of(ga),
-                     Cyl.of(gi), fr, fr[::-1], (1.0, 2.0, 3.0))
+    P = KernelParams(
+        tuple(physical_parameters(m)),
+        m.a2,
+        m.a3,
+        m.g,
+        px,
+        pz,
+        Cyl.of(ga),
+        Cyl.of(gi),
+        fr,
+        fr[::-1],
+        (1.0, 2.0, 3.0),
+    )
     return m, q, qd, qdd, P, ga, gi
 
 
 def _args(q, qd, qdd, fa, fi):
-    return (q[..., 0], q[..., 1], q[..., 2], qd[..., 0], qd[..., 1], qd[..., 2],
-            qdd[..., 0], qdd[..., 1], qdd[..., 2], fa, fi)
+    return (
+        q[..., 0],
+        q[..., 1],
+        q[..., 2],
+        qd[..., 0],
+        qd[..., 1],
+        qd[..., 2],
+        qdd[..., 0],
+        qdd[..., 1],
+        qdd[..., 2],
+        fa,
+        fi,
+    )
 
 
 def test_jacobian_matches_kinematics(setup):
     _m, q, *_, ga, gi = setup
-    np.testing.assert_allclose(jacobian(VECTOR, Cyl.of(ga), q[:, 1]), ga.jacobian(q[:, 1]),
-                               rtol=1e-14)
-    np.testing.assert_allclose(jacobian(VECTOR, Cyl.of(gi), q[:, 2]), gi.jacobian(q[:, 2]),
-                               rtol=1e-14)
+    np.testing.assert_allclose(
+        jacobian(VECTOR, Cyl.of(ga), q[:, 1]), ga.jacobian(q[:, 1]), rtol=1e-14
+    )
+    np.testing.assert_allclose(
+        jacobian(VECTOR, Cyl.of(gi), q[:, 2]), gi.jacobian(q[:, 2]), rtol=1e-14
+    )
 
 
 def test_kernel_recovers_payload_and_matches_dynamics(setup):
@@ -75,12 +105,14 @@ def test_kernel_recovers_payload_and_matches_dynamics(setup):
     pa, pi_ = np.full(N, 5e6), np.full(N, 3e6)
     fa = (tau[:, 0] + tau[:, 1]) / J3 + friction(VECTOR, P.fr_arm, v3, pa)
     fi = tau[:, 0] / J4 + friction(VECTOR, P.fr_imp, v4, pi_)
-    M, den, d34, var, kv3, kv4, tau4 = payload_kernel(VECTOR, P, *_args(q, qd, qdd, fa, fi),
-                                                      pa, pi_)
+    M, den, d34, var, kv3, kv4, tau4 = payload_kernel(
+        VECTOR, P, *_args(q, qd, qdd, fa, fi), pa, pi_
+    )
     r = np.hypot(P.px, P.pz)
     al = np.arctan2(P.pz, P.px)
-    np.testing.assert_allclose(den, payload_denominator(q, qd, qdd, m.a2, m.a3, r, al, m.g),
-                               rtol=1e-10, atol=1e-9)
+    np.testing.assert_allclose(
+        den, payload_denominator(q, qd, qdd, m.a2, m.a3, r, al, m.g), rtol=1e-10, atol=1e-9
+    )
     np.testing.assert_allclose(d34, Y[:, 1] @ (pi_l - np.array(P.pi)), rtol=1e-8, atol=1e-6)
     ok = np.abs(den) > 5
     np.testing.assert_allclose(M[ok], mass, rtol=1e-8)
@@ -93,8 +125,13 @@ def test_kernel_recovers_payload_and_matches_dynamics(setup):
     np.testing.assert_allclose(u[good] / mm[good], P.px, rtol=1e-6)
     # scalar path = vector path
     for i in range(0, N, 37):
-        s = payload_kernel(SCALAR, P, *(float(a[i]) for a in _args(q, qd, qdd, fa, fi)),
-                           float(pa[i]), float(pi_[i]))
+        s = payload_kernel(
+            SCALAR,
+            P,
+            *(float(a[i]) for a in _args(q, qd, qdd, fa, fi)),
+            float(pa[i]),
+            float(pi_[i]),
+        )
         for a, b in zip(s, (M, den, d34, var, kv3, kv4, tau4), strict=True):
             assert a == pytest.approx(float(b[i]), rel=1e-10, abs=1e-9)  # libm vs NumPy ulps
 
@@ -105,11 +142,16 @@ def test_friction_features_are_the_friction_model():
     pm = rng.uniform(1e6, 1e7, 100)
     k = tuple(float(x) for x in rng.uniform(-5, 5, len(FRICTION_TERMS)))
     cols = friction_features(VECTOR, v, FRICTION_TERMS, pm)
-    np.testing.assert_allclose(sum(c * kk for c, kk in zip(cols, k, strict=True)),
-                               friction(VECTOR, k, v, pm), rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(
+        sum(c * kk for c, kk in zip(cols, k, strict=True)),
+        friction(VECTOR, k, v, pm),
+        rtol=1e-12,
+        atol=1e-9,
+    )
     for i in range(10):
         assert friction(SCALAR, k, float(v[i]), float(pm[i])) == pytest.approx(
-            float(friction(VECTOR, k, v, pm)[i]), rel=1e-13)
+            float(friction(VECTOR, k, v, pm)[i]), rel=1e-13
+        )
 
 
 def test_nominal_parameters_are_table1(setup):
@@ -128,8 +170,17 @@ def test_frontend_conversion_equals_kinematics_and_hydraulics() -> None:
     from loadtwin.machine import load_machine
 
     m = load_machine("reference")
-    fe = Frontend(m, FrontendConfig(dt=1e-3, cutoff_hz=1.5, zeta=1.0, delays=Delays(0, 0, 0, 0),
-                                    settle=0, eta=(1.0, 1.0, 1.0, 1.0)))
+    fe = Frontend(
+        m,
+        FrontendConfig(
+            dt=1e-3,
+            cutoff_hz=1.5,
+            zeta=1.0,
+            delays=Delays(0, 0, 0, 0),
+            settle=0,
+            eta=(1.0, 1.0, 1.0, 1.0),
+        ),
+    )
     rng = np.random.default_rng(5)
     pitch, arm, imp = rng.normal(0, 0.05, 50), rng.uniform(-0.7, 0.7, 50), rng.uniform(-1, 0.9, 50)
     p = rng.uniform(0, 2e7, (4, 50))

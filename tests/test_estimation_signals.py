@@ -47,10 +47,10 @@ def test_state_filter_derivatives_and_delay(order):
     k = t > 10
     g = (1 + (0.1 / 2.0) ** 2) ** (-order / 2)  # |H| of the critically damped sections
     np.testing.assert_allclose(bp.batch(x, 0.0)[k], g * np.sin(w * (t[k] - d)), atol=5e-4)
-    np.testing.assert_allclose(bv.batch(x, 0.0)[k], g * w * np.cos(w * (t[k] - d)),
-                               atol=5e-4 * w)
-    np.testing.assert_allclose(ba.batch(x, 0.0)[k], -g * w * w * np.sin(w * (t[k] - d)),
-                               atol=5e-3 * w * w)
+    np.testing.assert_allclose(bv.batch(x, 0.0)[k], g * w * np.cos(w * (t[k] - d)), atol=5e-4 * w)
+    np.testing.assert_allclose(
+        ba.batch(x, 0.0)[k], -g * w * w * np.sin(w * (t[k] - d)), atol=5e-3 * w * w
+    )
 
 
 def test_acceleration_noise_rolls_off_with_order():
@@ -89,8 +89,11 @@ def test_ffill_and_delay():
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.lists(st.floats(-1e3, 1e3), min_size=1, max_size=200),
-       st.integers(1, 30), st.integers(0, 2**32 - 1))
+@given(
+    st.lists(st.floats(-1e3, 1e3), min_size=1, max_size=200),
+    st.integers(1, 30),
+    st.integers(0, 2**32 - 1),
+)
 def test_window_stats_stream_equals_batch_and_direct(values, window, seed):
     m = np.array(values)
     rng = np.random.default_rng(seed)
@@ -101,8 +104,9 @@ def test_window_stats_stream_equals_batch_and_direct(values, window, seed):
         cnt, mean, rms, med = s.step(float(m[i]), bool(valid[i]))
         for key, v in (("count", cnt), ("mean", mean), ("rms", rms), ("median", med)):
             bv = b[key][i]
-            assert (math.isnan(bv) and math.isnan(v)) or bv == pytest.approx(v, rel=1e-12,
-                                                                            abs=1e-9), key
+            assert (math.isnan(bv) and math.isnan(v)) or bv == pytest.approx(
+                v, rel=1e-12, abs=1e-9
+            ), key
         w = slice(max(0, i - window + 1), i + 1)
         sel = m[w][valid[w]]
         assert cnt == sel.size

@@ -15,8 +15,9 @@ pytestmark = pytest.mark.slow
 def twin_logs():
     sim = pytest.importorskip("loadtwin.twin.simulate")
     cal0 = sim.simulate("calibration", "reference", seed=0)
-    cal475 = sim.simulate("calibration", "reference", seed=0, payload=475.0,
-                          overrides={"start_loaded": True})
+    cal475 = sim.simulate(
+        "calibration", "reference", seed=0, payload=475.0, overrides={"start_loaded": True}
+    )
     test = sim.simulate("tuerlinckx2025", "reference", seed=0, payload=475.0)
     return cal0.df, cal475.df, test.df
 
@@ -32,8 +33,9 @@ def test_damping_compensation_threefold_on_twin(twin_logs):
     paper = _e(DynamicEstimator(damping="ideal").calibrate([cal0, cal475], [0.0, 475.0]), test)
     assert none["E_mvrms_percent"] >= 3 * paper["E_mvrms_percent"]
     assert paper["E_mvrms_percent"] < 8.0
-    best = _e(DynamicEstimator(damping="ls", friction="full", latency="identify").calibrate(cal0),
-              test)
+    best = _e(
+        DynamicEstimator(damping="ls", friction="full", latency="identify").calibrate(cal0), test
+    )
     assert best["E_mvrms_percent"] < paper["E_mvrms_percent"]
     assert best["valid_fraction"] > 0.9
 
@@ -106,8 +108,9 @@ def test_work_cycle_within_one_percent_with_the_carry_calibration():
     (report, seeds 0-2: 5.5 - 6.4 kg at 1000 kg)."""
     from loadtwin.estimation import report
 
-    case = next(c for c in report.work_cycle_cases() if c.label.startswith("carry")
-                and c.test[1] == 1000.0)
+    case = next(
+        c for c in report.work_cycle_cases() if c.label.startswith("carry") and c.test[1] == 1000.0
+    )
     res = report.run_case(case, report.twin_source(0), full_scale=report.WORK_CYCLE_FULL_SCALE)
     assert res["abs_error_mvmean_kg"] < 15.0, res
     assert res["goal_mvmean"] == "yes"

@@ -230,7 +230,8 @@ def test_result_round_trip_property(
     seq: int, t: float, nums: list[float], status: Status, faults: int, chans: int, flags: int
 ) -> None:
     m, mv, sd, margin, allow, cx, cy, cz = nums
-    r = ResultPacket(seq, t, m, mv, sd, margin, allow, (cx, cy, cz), status, Fault(faults), chans,
-                     flags)  # fmt: skip
+    r = ResultPacket(
+        seq, t, m, mv, sd, margin, allow, (cx, cy, cz), status, Fault(faults), chans, flags
+    )
     data = encode_result(r)
     assert encode_result(decode_result(data)) == data

@@ -105,8 +105,9 @@ def test_numbers_equal_the_pieces(rule: str) -> None:
     """COG, polygon, margins, allowable and tipping mass equal calling the pieces directly
     (the rigid model: compliance off)."""
     est = FakeEstimator(mass=700.0, sigma=20.0)
-    pipe = AssessmentPipeline(MACHINE, est, rule=rule, k_sigma=2.0, compliance=False,
-                              payload="mvrms")  # fmt: skip
+    pipe = AssessmentPipeline(
+        MACHINE, est, rule=rule, k_sigma=2.0, compliance=False, payload="mvrms"
+    )
     stops = set()
     for s in random_samples(150):
         r = pipe.process(s)
@@ -120,8 +121,11 @@ def test_numbers_equal_the_pieces(rule: str) -> None:
         np.testing.assert_allclose(list(r.margins.values()), ref["margins"], atol=1e-12)
         assert r.min_margin == pytest.approx(ref["min_margin"], abs=1e-12)
         assert r.extra["critical_edge"] == ref["critical_edge"]
-        for key, got in (("allowable_kg", r.allowable_kg), ("tipping_mass",
-                         r.extra["tipping_mass"]), ("load_ratio", r.extra["load_ratio"])):  # fmt: skip
+        for key, got in (
+            ("allowable_kg", r.allowable_kg),
+            ("tipping_mass", r.extra["tipping_mass"]),
+            ("load_ratio", r.extra["load_ratio"]),
+        ):
             want = ref[key]
             if math.isinf(want):
                 assert got == want
@@ -143,8 +147,12 @@ def test_compliance_streaming_equals_batch(rule: str) -> None:
     rng = np.random.default_rng(8)
     data, t = [], 0.0
     for _ in range(6):  # 6 poses held for 0.2 s each, sensor noise on top
-        pose = sample(roll=rng.uniform(-0.1, 0.1), pitch=rng.uniform(-0.1, 0.1),
-                      arm_angle=rng.uniform(-0.6, 0.6), implement_angle=rng.uniform(-0.8, 0.8))  # fmt: skip
+        pose = sample(
+            roll=rng.uniform(-0.1, 0.1),
+            pitch=rng.uniform(-0.1, 0.1),
+            arm_angle=rng.uniform(-0.6, 0.6),
+            implement_angle=rng.uniform(-0.8, 0.8),
+        )
         pose["axle_roll"] = pose["roll"]
         for _ in range(200):
             s = dict(pose, t=t)
@@ -152,8 +160,9 @@ def test_compliance_streaming_equals_batch(rule: str) -> None:
                 s[c] += rng.normal(0.0, 0.002)
             data.append(s)
             t += 0.001
-    pipe = AssessmentPipeline(MACHINE, FakeEstimator(mass=900.0, sigma=25.0), rule=rule,
-                              payload="mvrms")  # fmt: skip
+    pipe = AssessmentPipeline(
+        MACHINE, FakeEstimator(mass=900.0, sigma=25.0), rule=rule, payload="mvrms"
+    )
     res = [pipe.process(s) for s in data]
     df = pd.DataFrame(data)
     used = np.array([r.extra["payload_used"] for r in res])
@@ -183,10 +192,12 @@ def test_axle_stop_convention() -> None:
 def test_conservative_payload_drives_allowable() -> None:
     """allowable = capacity − (m + k·σ): a larger sigma lowers it by k·Δσ exactly."""
     s = sample(1.0, arm_angle=0.4)
-    a = AssessmentPipeline(MACHINE, FakeEstimator(600.0, 10.0), k_sigma=2.0,
-                           payload="mvrms").process(s)  # fmt: skip
-    b = AssessmentPipeline(MACHINE, FakeEstimator(600.0, 60.0), k_sigma=2.0,
-                           payload="mvrms").process(s)  # fmt: skip
+    a = AssessmentPipeline(
+        MACHINE, FakeEstimator(600.0, 10.0), k_sigma=2.0, payload="mvrms"
+    ).process(s)
+    b = AssessmentPipeline(
+        MACHINE, FakeEstimator(600.0, 60.0), k_sigma=2.0, payload="mvrms"
+    ).process(s)
     cap = a.extra["tipping_mass"]
     assert a.allowable_kg == pytest.approx(cap - 620.0)
     assert b.allowable_kg == pytest.approx(cap - 720.0)
@@ -324,8 +335,15 @@ def test_benchmark_per_sample(capsys: pytest.CaptureFixture[str]) -> None:
     """Prints the pipeline's own cost per sample (trivial estimator); no timing assertion."""
     samples = random_samples(200)
     # The twin's IMU is 100 Hz: the attitude changes every 10th sample at 1 kHz.
-    held = [dict(s, roll=samples[i // 10 * 10]["roll"], pitch=samples[i // 10 * 10]["pitch"],
-                 axle_roll=samples[i // 10 * 10]["axle_roll"]) for i, s in enumerate(samples)]  # fmt: skip
+    held = [
+        dict(
+            s,
+            roll=samples[i // 10 * 10]["roll"],
+            pitch=samples[i // 10 * 10]["pitch"],
+            axle_roll=samples[i // 10 * 10]["axle_roll"],
+        )
+        for i, s in enumerate(samples)
+    ]
     figures = {}
     for name, data in (("attitude every sample", samples), ("attitude at 100 Hz", held)):
         for compliance in (False, True):
@@ -430,8 +448,10 @@ def test_display_bridge_flickering_status_is_bounded() -> None:
         def update(self, s: Mapping[str, float]) -> dict[str, Any]:
             return {**super().update(s), "valid": self.n % 2 == 0}
 
-    svc = Service(AssessmentPipeline(MACHINE, Flicker(), hold_s=0.0),
-                  SensorWatchdog(freeze_times=dict.fromkeys(SENSOR_NAMES)))  # fmt: skip
+    svc = Service(
+        AssessmentPipeline(MACHINE, Flicker(), hold_s=0.0),
+        SensorWatchdog(freeze_times=dict.fromkeys(SENSOR_NAMES)),
+    )
     now = [0.0]
     bridge = DisplayBridge(MACHINE, FakeDisplay(), rate_hz=10.0, clock=lambda: now[0])
     statuses = set()

@@ -35,8 +35,17 @@ def test_dummy_pipeline_is_a_pipeline() -> None:
 
 
 def test_pipeline_result_normalises_arrays() -> None:
-    r = PipelineResult(1.0, 1.0, 0.1, True, 0.3, 5.0, [1, 2, 3], "ok",  # type: ignore[arg-type]
-                       support_polygon=[[0, 0], [1, 0], [1, 1]])  # type: ignore[arg-type]  # fmt: skip
+    r = PipelineResult(
+        1.0,
+        1.0,
+        0.1,
+        True,
+        0.3,
+        5.0,
+        [1, 2, 3],
+        "ok",  # type: ignore[arg-type]
+        support_polygon=[[0, 0], [1, 0], [1, 1]],
+    )  # type: ignore[arg-type]
     assert r.cog.dtype == np.float64 and r.cog.shape == (3,)
     assert r.support_polygon is not None and r.support_polygon.shape == (3, 2)
     with pytest.raises(ValueError):

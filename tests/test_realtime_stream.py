@@ -205,6 +205,11 @@ def test_time_going_back_resets_freeze_state() -> None:
 
 def test_counters_defaults() -> None:
     c = Counters()
-    assert c.malformed_total == 0 and set(c.malformed) == {"size", "magic", "version", "nan",
-                                                           "range"}  # fmt: skip
+    assert c.malformed_total == 0 and set(c.malformed) == {
+        "size",
+        "magic",
+        "version",
+        "nan",
+        "range",
+    }
     assert c.as_dict()["malformed"] == dict(c.malformed)

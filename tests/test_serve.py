@@ -86,26 +86,52 @@ def receiver() -> Iterator[Receiver]:
 
 def test_load_estimator_is_the_streaming_contract(runs: dict[str, Path]) -> None:
     est = load_estimator(runs["cal"], MACHINE)
-    row = est.update({"t": 0.0, "pitch": 0.0, "arm_angle": 0.0, "implement_angle": 0.0,
-                      "p_arm_cap": 5e6, "p_arm_rod": 1e6, "p_imp_cap": 2e6, "p_imp_rod": 1e6})  # fmt: skip
+    row = est.update(
+        {
+            "t": 0.0,
+            "pitch": 0.0,
+            "arm_angle": 0.0,
+            "implement_angle": 0.0,
+            "p_arm_cap": 5e6,
+            "p_arm_rod": 1e6,
+            "p_imp_cap": 2e6,
+            "p_imp_rod": 1e6,
+        }
+    )
     assert {"payload_mass", "payload_mass_mvrms", "payload_sigma", "valid"} <= set(row)
 
 
 def test_serve_cli_replay_cli_publish(
-    runs: dict[str, Path], receiver: Receiver, free_udp_port: int, tmp_path: Path,
+    runs: dict[str, Path],
+    receiver: Receiver,
+    free_udp_port: int,
+    tmp_path: Path,
     capsys: pytest.CaptureFixture[str],
-) -> None:  # fmt: skip
+) -> None:
     """``loadtwin serve`` (no display) answers every packet ``loadtwin replay`` sends."""
     codes: list[int] = []
     rec = tmp_path / "run.mcap"
-    argv = ["serve", "--calibration", str(runs["cal"]), "--udp", f"127.0.0.1:{free_udp_port}",
-            "--publish", receiver.address, "--no-display", "--record", str(rec),
-            "--duration", "6"]  # fmt: skip
+    argv = [
+        "serve",
+        "--calibration",
+        str(runs["cal"]),
+        "--udp",
+        f"127.0.0.1:{free_udp_port}",
+        "--publish",
+        receiver.address,
+        "--no-display",
+        "--record",
+        str(rec),
+        "--duration",
+        "6",
+    ]
     th = threading.Thread(target=lambda: codes.append(main(argv)))
     th.start()
     time.sleep(1.0)  # the service binds
-    assert main(["replay", str(runs["log"]), "--to", f"127.0.0.1:{free_udp_port}",
-                 "--speed", "4"]) == 0  # fmt: skip
+    assert (
+        main(["replay", str(runs["log"]), "--to", f"127.0.0.1:{free_udp_port}", "--speed", "4"])
+        == 0
+    )
     th.join(15.0)
     assert codes == [0]
     out = capsys.readouterr()
@@ -123,8 +149,9 @@ def test_serve_cli_replay_cli_publish(
 
 
 def test_serve_prints_display_url_and_binds_localhost(runs: dict[str, Path]) -> None:
-    with start_service(MACHINE, load_estimator(runs["cal"], MACHINE), udp=("127.0.0.1", 0),
-                       http=("127.0.0.1", 0)) as s:  # fmt: skip
+    with start_service(
+        MACHINE, load_estimator(runs["cal"], MACHINE), udp=("127.0.0.1", 0), http=("127.0.0.1", 0)
+    ) as s:
         assert s.udp_address[0] == "127.0.0.1"
         assert s.url is not None and s.url.startswith("http://127.0.0.1:")
         assert isinstance(s.pipeline, AssessmentPipeline) and s.bridge is not None
@@ -142,9 +169,12 @@ def test_serve_bad_arguments(runs: dict[str, Path], capsys: pytest.CaptureFixtur
 
 def _start(argv: list[str], env: dict[str, str] | None = None) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, "-m", "loadtwin.cli", *argv], stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, text=True, env={**os.environ, **(env or {})},
-    )  # fmt: skip
+        [sys.executable, "-m", "loadtwin.cli", *argv],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, **(env or {})},
+    )
 
 
 def _wait_for(proc: subprocess.Popen[str], pattern: str, timeout: float) -> list[str]:
@@ -164,8 +194,17 @@ def _wait_for(proc: subprocess.Popen[str], pattern: str, timeout: float) -> list
 
 
 def test_serve_ctrl_c_stops_cleanly(runs: dict[str, Path], free_port: int) -> None:
-    proc = _start(["serve", "--calibration", str(runs["cal"]), "--udp", "127.0.0.1:0",
-                   "--http", f"127.0.0.1:{free_port}"])  # fmt: skip
+    proc = _start(
+        [
+            "serve",
+            "--calibration",
+            str(runs["cal"]),
+            "--udp",
+            "127.0.0.1:0",
+            "--http",
+            f"127.0.0.1:{free_port}",
+        ]
+    )
     try:
         lines = _wait_for(proc, r"running \(Ctrl-C to stop\)", 60.0)
         assert any(f"operator display at http://127.0.0.1:{free_port}/" in x for x in lines)
@@ -182,8 +221,19 @@ def test_serve_ctrl_c_stops_cleanly(runs: dict[str, Path], free_port: int) -> No
 def test_demo_runs_by_itself_and_stops_on_ctrl_c(tmp_path: Path, free_port: int) -> None:
     """A fresh cache: the demo calibrates, serves, the twin sends; Ctrl-C ends it cleanly."""
     env = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
-    proc = _start(["demo", "--http", f"127.0.0.1:{free_port}", "--udp", "127.0.0.1:0",
-                   "--no-browser-wait", "--duration", "60"], env)  # fmt: skip
+    proc = _start(
+        [
+            "demo",
+            "--http",
+            f"127.0.0.1:{free_port}",
+            "--udp",
+            "127.0.0.1:0",
+            "--no-browser-wait",
+            "--duration",
+            "60",
+        ],
+        env,
+    )
     try:
         lines = _wait_for(proc, r"work cycle, 300 kg", 90.0)
         text = "".join(lines)
@@ -237,7 +287,9 @@ def test_benchmark_latency_1khz(runs: dict[str, Path], capsys: pytest.CaptureFix
 
     st = measure_latency(factory, rate_hz=1000.0, duration_s=2.0)
     with capsys.disabled():
-        print(f"\n[benchmark] serve round trip at 1 kHz, real pipeline: p50 {st.p50_ms:.2f} ms, "
-              f"p99 {st.p99_ms:.2f} ms, max {st.max_ms:.1f} ms, {st.received}/{st.sent} "
-              f"answered, process CPU {st.cpu_share:.0%} of a core")  # fmt: skip
+        print(
+            f"\n[benchmark] serve round trip at 1 kHz, real pipeline: p50 {st.p50_ms:.2f} ms, "
+            f"p99 {st.p99_ms:.2f} ms, max {st.max_ms:.1f} ms, {st.received}/{st.sent} "
+            f"answered, process CPU {st.cpu_share:.0%} of a core"
+        )
     assert st.received > 0.9 * st.sent

@@ -415,8 +415,9 @@ def test_allowable_vectorized_equals_scalar_calls() -> None:
 
 
 def test_status_rises_immediately_and_falls_after_band_and_hold() -> None:
-    mon = StatusMonitor(StatusThresholds(margin_warning=0.30, margin_danger=0.10,
-                                         margin_band=0.05, hold_time=0.5))
+    mon = StatusMonitor(
+        StatusThresholds(margin_warning=0.30, margin_danger=0.10, margin_band=0.05, hold_time=0.5)
+    )
     assert mon.status is Status.UNKNOWN
     assert mon.update(1.0, 0.1, t=0.0) is Status.OK
     assert mon.update(0.29, 0.1, t=0.01) is Status.WARNING  # immediately
@@ -475,8 +476,9 @@ def test_status_sequence_matches_and_validates() -> None:
     t = np.arange(6) * 0.1
     m = np.array([1.0, 0.2, np.nan, 0.5, 0.5, 0.05])
     th = StatusThresholds(margin_warning=0.30, margin_danger=0.10, margin_band=0.05)
-    out = status_sequence(t, m, np.full(6, 0.2), [True, True, True, False, True, True],
-                          thresholds=th)
+    out = status_sequence(
+        t, m, np.full(6, 0.2), [True, True, True, False, True, True], thresholds=th
+    )
     assert [s.value for s in out] == ["ok", "warning", "unknown", "unknown", "warning", "danger"]
     with pytest.raises(ValueError, match="margin"):
         status_sequence(t, m[:3])

@@ -134,8 +134,23 @@ def test_rules_and_text_output(files, capsys):
     # --no-compliance: the rigid tipping payload (the default run's tipping_mass_rigid)
     rigid = d / "rigid.csv"
     args = ["stability", "--calibration", str(d / "cal.json"), str(d / "wc.parquet")]
-    assert main([*args, "--rule", "rated-capacity", "--preset", "pallet-forks",
-                 "--k-sigma", "1", "--no-compliance", "--out", str(rigid)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                *args,
+                "--rule",
+                "rated-capacity",
+                "--preset",
+                "pallet-forks",
+                "--k-sigma",
+                "1",
+                "--no-compliance",
+                "--out",
+                str(rigid),
+            ]
+        )
+        == 0
+    )
     assert "no compliance" in capsys.readouterr().out
     r = pd.read_csv(rigid)
     np.testing.assert_array_equal(r["tipping_mass"], r["tipping_mass_rigid"])

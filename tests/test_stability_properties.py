@@ -270,7 +270,11 @@ def test_status_never_flickers_on_noise_at_a_threshold(
     if which == "warning":  # start well clear (ok), then hover at the warning threshold
         threshold, start, first = th.margin_warning, 1.0, Status.OK
     else:  # start between the thresholds (warning), then hover at the danger threshold
-        threshold, start, first = th.margin_danger, (th.margin_warning + th.margin_danger) / 2, Status.WARNING
+        threshold, start, first = (
+            th.margin_danger,
+            (th.margin_warning + th.margin_danger) / 2,
+            Status.WARNING,
+        )
     amp = amp_frac * th.margin_band / 2.0
     margins = [start] * 5 + [threshold + amp * x for x in noise]
     out = status_sequence(np.arange(len(margins)) * 1e-3, margins, None, thresholds=th)

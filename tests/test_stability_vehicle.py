@@ -286,19 +286,31 @@ def test_support_loads_are_the_twins(machine):
     rng = np.random.default_rng(5)
     for _ in range(20):
         p, r = rng.normal(0, 0.1, 2)
-        s = dict(pitch=p, roll=r, axle_roll=r + rng.normal(0, 0.1),
-                 arm_angle=rng.uniform(-0.7, 0.7), implement_angle=rng.uniform(-1, 0.9))  # fmt: skip
+        s = dict(
+            pitch=p,
+            roll=r,
+            axle_roll=r + rng.normal(0, 0.1),
+            arm_angle=rng.uniform(-0.7, 0.7),
+            implement_angle=rng.uniform(-1, 0.9),
+        )
         m = rng.uniform(0, 3000)
         N = static_wheel_loads(vs, s, m)
         fa = machine.spec.front_axle
         rel = s["axle_roll"] - s["roll"]
-        a = vs.evaluate(s["pitch"], s["roll"], s["axle_roll"], s["arm_angle"],
-                        s["implement_angle"], m)  # fmt: skip
+        a = vs.evaluate(
+            s["pitch"], s["roll"], s["axle_roll"], s["arm_angle"], s["implement_angle"], m
+        )
         R = attitude_matrix(s["roll"], s["pitch"])
         cm = ComplianceModel(machine)
         axle = np.array(cm._axle_com(rel))
-        want = static_support(machine, R.T @ a.cog, cm._M0 + m, axle, fa.mass,
-                              R.T @ np.array([0, 0, -machine.spec.model.gravity]))  # fmt: skip
+        want = static_support(
+            machine,
+            R.T @ a.cog,
+            cm._M0 + m,
+            axle,
+            fa.mass,
+            R.T @ np.array([0, 0, -machine.spec.model.gravity]),
+        )
         np.testing.assert_allclose(N, [want[w] for w in ("fl", "fr", "rl", "rr")], rtol=1e-9)
 
 
@@ -315,8 +327,12 @@ def _reference_compliant(machine, s0, m0):
         if not np.isfinite(m_tip):
             break
         d = deflection(machine, static_wheel_loads(vs0, s, m_tip) - N0)
-        s = dict(s0, pitch=s0["pitch"] + d.pitch, roll=s0["roll"] + d.roll,
-                 axle_roll=s0["axle_roll"] + d.axle_roll)  # fmt: skip
+        s = dict(
+            s0,
+            pitch=s0["pitch"] + d.pitch,
+            roll=s0["roll"] + d.roll,
+            axle_roll=s0["axle_roll"] + d.axle_roll,
+        )
         vs = RoundTyreStability(machine, normal, d.shifts, d.pivot_shift)
         m_new = min(edge_tipping_masses(vs, s).values())
         done, m_tip = abs(m_new - m_tip) < 0.1, m_new
@@ -333,22 +349,38 @@ def test_compliance_model_equals_its_pieces(machine):
     for i in range(12):
         p, r = rng.normal(0, 0.08, 2)
         ax = r + (0.2 if i % 4 == 0 else rng.normal(0, 0.05))  # sometimes on a stop
-        s0 = dict(pitch=p, roll=r, axle_roll=ax, arm_angle=rng.uniform(-0.7, 0.7),
-                  implement_angle=rng.uniform(-1.0, 0.9))  # fmt: skip
+        s0 = dict(
+            pitch=p,
+            roll=r,
+            axle_roll=ax,
+            arm_angle=rng.uniform(-0.7, 0.7),
+            implement_angle=rng.uniform(-1.0, 0.9),
+        )
         m0 = rng.uniform(0, 1500)
         want, s_want, vs = _reference_compliant(machine, s0, m0)
-        got = cm.solve(*(s0[k] for k in ("pitch", "roll", "axle_roll", "arm_angle",
-                                         "implement_angle")), m0)  # fmt: skip
+        got = cm.solve(
+            *(s0[k] for k in ("pitch", "roll", "axle_roll", "arm_angle", "implement_angle")), m0
+        )
         assert got.tipping_mass == pytest.approx(want, rel=1e-9)
         assert got.readings["pitch"] == pytest.approx(s_want["pitch"], abs=1e-12)
         assert got.rigid == pytest.approx(
-            float(VehicleStability(machine, compliance=False)
-                  .evaluate(p, r, ax, s0["arm_angle"], s0["implement_angle"], 0.0)
-                  .allowable.tipping_mass), rel=1e-9)  # fmt: skip
+            float(
+                VehicleStability(machine, compliance=False)
+                .evaluate(p, r, ax, s0["arm_angle"], s0["implement_angle"], 0.0)
+                .allowable.tipping_mass
+            ),
+            rel=1e-9,
+        )
         if got.iterations < 8:  # converged: on the edge of the deflected machine (0.1 kg)
             sw = s_want
-            a = vs.evaluate(sw["pitch"], sw["roll"], sw["axle_roll"], sw["arm_angle"],
-                            sw["implement_angle"], want)  # fmt: skip
+            a = vs.evaluate(
+                sw["pitch"],
+                sw["roll"],
+                sw["axle_roll"],
+                sw["arm_angle"],
+                sw["implement_angle"],
+                want,
+            )
             assert abs(a.min_margin) < 1e-4  # [m]
 
 
@@ -361,14 +393,16 @@ def _moving_log(n=3000, dt=1e-3, step=False):
     imu = np.floor(t / 0.01) * 0.01
     pm = np.clip(400.0 * t, 0.0, 900.0)
     pm -= 500.0 * ((t > 2.5) if step else np.clip((t - 2.5) / 0.4, 0.0, 1.0))
-    df = pd.DataFrame({
-        "t": t,
-        "pitch": 0.02 + 0.01 * np.sin(imu) + 0.00002 * pm,
-        "roll": 0.03 * np.sin(0.7 * imu),
-        "axle_roll": 0.01,
-        "arm_angle": -0.5 + 0.4 * t,
-        "implement_angle": 0.1 * np.cos(t),
-    })  # fmt: skip
+    df = pd.DataFrame(
+        {
+            "t": t,
+            "pitch": 0.02 + 0.01 * np.sin(imu) + 0.00002 * pm,
+            "roll": 0.03 * np.sin(0.7 * imu),
+            "axle_roll": 0.01,
+            "arm_angle": -0.5 + 0.4 * t,
+            "implement_angle": 0.1 * np.cos(t),
+        }
+    )
     return df, pm, np.full(n, 15.0)
 
 
@@ -383,9 +417,13 @@ def test_streaming_cache_equals_batch(machine, rule):
     cols = df[["t", "pitch", "roll", "axle_roll", "arm_angle", "implement_angle"]].to_numpy()
     for i, (t, p, r, ax, arm, imp) in enumerate(cols):
         b = fs.evaluate_one(p, r, ax, arm, imp, pm[i], ps[i], t)
-        for got, key in ((b.tipping_mass, "tipping_mass"), (b.allowable_kg, "allowable_kg"),
-                         (b.load_ratio, "load_ratio"), (b.tipping_mass_rigid, "tipping_mass_rigid"),
-                         (b.min_margin, "min_margin")):  # fmt: skip
+        for got, key in (
+            (b.tipping_mass, "tipping_mass"),
+            (b.allowable_kg, "allowable_kg"),
+            (b.load_ratio, "load_ratio"),
+            (b.tipping_mass_rigid, "tipping_mass_rigid"),
+            (b.min_margin, "min_margin"),
+        ):
             assert got == pytest.approx(out[key][i], rel=1e-9, abs=1e-9), (i, key)
     n = fs.compliance_cache.refreshes
     assert 10 < n <= 3.0 / rf.min_interval + 1  # decimated: at most every 50 ms

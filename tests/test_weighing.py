@@ -157,16 +157,23 @@ def weighed():
     """Seed 0's machine as built (with 600 kg of rear ballast) on the twin's scales."""
     ov = {"rear_ballast": 600.0}
     rec = weighbridge(seed=0, overrides=ov)
-    tw = Twin("reference", "hold", seed=0, overrides={**ov, "payload": 0.0, "initial_arm": -0.3,
-                                                       "initial_implement": 0.1})  # fmt: skip
+    tw = Twin(
+        "reference",
+        "hold",
+        seed=0,
+        overrides={**ov, "payload": 0.0, "initial_arm": -0.3, "initial_implement": 0.1},
+    )
     return rec, tw, fit_weighing(tw.machine_nominal, rec)
 
 
 def test_weighbridge_record(weighed):
     rec, _, fit = weighed
     assert [w.name for w in rec.weighings] == [
-        "level", "level, scales swapped", "nose-up 10°", "nose-down 10°"
-    ]  # fmt: skip
+        "level",
+        "level, scales swapped",
+        "nose-up 10°",
+        "nose-down 10°",
+    ]
     lvl, swp = rec.weighings[0], rec.weighings[1]
     assert lvl.pitch == swp.pitch and lvl.wheel_loads != swp.wheel_loads  # the same loads
     for w in rec.weighings:  # readings on the display step
@@ -191,8 +198,10 @@ def test_weighed_mass_and_cog_against_mujoco(weighed):
     assert abs(m_fit - m_true) < 4 * fit.sigma_mass + 1.0, (m_fit, m_true)
     assert abs(m_true - tw.machine_nominal.total_mass) > 4 * fit.sigma_mass  # it was needed
     seg = df.iloc[-500:]
-    s = {c: float(seg[c].mean()) for c in ("pitch", "roll", "axle_roll", "arm_angle",
-                                            "implement_angle")}  # fmt: skip
+    s = {
+        c: float(seg[c].mean())
+        for c in ("pitch", "roll", "axle_roll", "arm_angle", "implement_angle")
+    }
     m = fit.machine
     phi = float(arm_phi_from_reading(m, s["arm_angle"]))
     th4 = float(theta4_from_reading(m, s["implement_angle"]))
@@ -236,8 +245,13 @@ class _FixedPayload:
     """A streaming estimator stub: 500 kg, always valid."""
 
     def update(self, sample):
-        return {"t": sample["t"], "payload_mass": 500.0, "payload_mass_mvrms": 500.0,
-                "payload_sigma": 10.0, "valid": True}  # fmt: skip
+        return {
+            "t": sample["t"],
+            "payload_mass": 500.0,
+            "payload_mass_mvrms": 500.0,
+            "payload_sigma": 10.0,
+            "valid": True,
+        }
 
     def reset(self):
         pass

@@ -138,8 +138,15 @@ def bench_latency(fx: Any, size: Size, timeout: float = 300.0) -> dict[str, Any]
     """The latency section in a fresh process (as ``loadtwin serve`` runs: the service alone,
     not the benchmark's heap); ``fx``: a ``bench.fixtures.Fixtures``."""
     cal = fx.calibration_file("dynamic")
-    cmd = [sys.executable, "-m", "loadtwin.bench.latency", str(cal), str(fx.machine),
-           repr(size.latency_s), repr(size.latency_dummy_s)]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "loadtwin.bench.latency",
+        str(cal),
+        str(fx.machine),
+        repr(size.latency_s),
+        repr(size.latency_dummy_s),
+    ]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
     lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
     if p.returncode != 0 or not lines:

@@ -123,11 +123,19 @@ def bench_stream(fx: Any, size: Size) -> dict[str, Any]:
     _, c_est = _timed(fx.load("dynamic").update, rows)
     stab = FastVehicleStability(machine, rule=make_rule("tipping", machine), k_sigma=2.0)
     calls = [
-        (s["pitch"], s["roll"], s["axle_roll"], s["arm_angle"], s["implement_angle"],
-         float(r.extra["payload_used"]), float(r.payload_sigma), s["t"])
+        (
+            s["pitch"],
+            s["roll"],
+            s["axle_roll"],
+            s["arm_angle"],
+            s["implement_angle"],
+            float(r.extra["payload_used"]),
+            float(r.payload_sigma),
+            s["t"],
+        )
         for s, r in zip(rows, results, strict=True)
         if math.isfinite(r.min_margin)
-    ]  # fmt: skip
+    ]
     c0 = time.process_time()
     for args in calls:
         stab.evaluate_one(*args)

@@ -19,9 +19,13 @@ from loadtwin.commands import add_machine_option
 # option dest → (setting name, help)
 _OPTIONS: dict[str, tuple[str, str, Any]] = {
     "damping": ("damping", "dynamic: none | ideal (paper) | ls", str),
-    "friction": ("friction", "dynamic: viscous | coulomb | coulomb_tanh | line_loss | full | "
-                 "full_tanh | full_seal (Coulomb growing with pressure; identify it with a "
-                 "loaded log)", str),
+    "friction": (
+        "friction",
+        "dynamic: viscous | coulomb | coulomb_tanh | line_loss | full | "
+        "full_tanh | full_seal (Coulomb growing with pressure; identify it with a "
+        "loaded log)",
+        str,
+    ),
     "latency": ("latency", "none | machine | identify (dynamic)", str),
     "payload_point": ("payload_point", "implement | nominal | estimate (dynamic)", str),
     "accel_gate": ("accel_gate", "dynamic: invalid above this |θ̈| [rad/s²]", float),
@@ -34,25 +38,45 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
     from loadtwin.estimation import ESTIMATORS
 
     p = sub.add_parser(
-        "calibrate", help="calibrate a payload estimator from logs with known payloads",
+        "calibrate",
+        help="calibrate a payload estimator from logs with known payloads",
         description="Calibrate a payload estimator (interpolation, static, dynamic) and write "
-        "its calibration file (JSON). Estimators read only the sensor channels of the logs.")
-    p.add_argument("method", choices=sorted(ESTIMATORS), metavar="METHOD",
-                   help=f"one of: {', '.join(sorted(ESTIMATORS))}")
+        "its calibration file (JSON). Estimators read only the sensor channels of the logs.",
+    )
+    p.add_argument(
+        "method",
+        choices=sorted(ESTIMATORS),
+        metavar="METHOD",
+        help=f"one of: {', '.join(sorted(ESTIMATORS))}",
+    )
     p.add_argument("logs", nargs="+", metavar="LOG", help="calibration log(s) (Parquet or CSV)")
     p.add_argument("--out", required=True, metavar="CAL.json", help="calibration file to write")
-    p.add_argument("--known-payload", type=float, action="append", default=None, metavar="KG",
-                   help="known payload of each log [kg], in the order of the logs (repeat)")
+    p.add_argument(
+        "--known-payload",
+        type=float,
+        action="append",
+        default=None,
+        metavar="KG",
+        help="known payload of each log [kg], in the order of the logs (repeat)",
+    )
     add_machine_option(p)
     for dest, (_, hlp, typ) in _OPTIONS.items():
-        p.add_argument("--" + dest.replace("_", "-"), dest=dest, type=typ, default=None,
-                       help=hlp)
-    p.add_argument("--eta", default=None, metavar="machine|identify|A,I",
-                   help="pressure factors η_P: the machine file's, identified (dynamic, ls), or "
-                   "two numbers arm,implement")
+        p.add_argument("--" + dest.replace("_", "-"), dest=dest, type=typ, default=None, help=hlp)
+    p.add_argument(
+        "--eta",
+        default=None,
+        metavar="machine|identify|A,I",
+        help="pressure factors η_P: the machine file's, identified (dynamic, ls), or "
+        "two numbers arm,implement",
+    )
     p.add_argument("--median", action="store_true", help="also output the moving median")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="any estimator setting (JSON value), repeatable")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="any estimator setting (JSON value), repeatable",
+    )
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(run=run)
 
@@ -89,8 +113,10 @@ def settings_from_args(method: str, args: argparse.Namespace) -> dict[str, Any]:
     s.update(_parse_set(getattr(args, "set", [])))
     bad = sorted(set(s) - allowed)
     if bad:
-        raise SystemExit(f"loadtwin calibrate: {', '.join(bad)} is not a setting of {method} "
-                         f"(settings: {', '.join(sorted(allowed))})")
+        raise SystemExit(
+            f"loadtwin calibrate: {', '.join(bad)} is not a setting of {method} "
+            f"(settings: {', '.join(sorted(allowed))})"
+        )
     return s
 
 
@@ -99,9 +125,15 @@ def summary(est: Any) -> dict[str, Any]:
     from loadtwin.estimation.calfile import to_json
 
     learned = {n: getattr(est, n) for n in type(est).learned_names if n != "report_"}
-    return to_json({"method": est.method, "machine": est.machine.identity,
-                    "settings": est.get_params(), "learned": learned,
-                    "filter_delay_s": est.filter_delay})
+    return to_json(
+        {
+            "method": est.method,
+            "machine": est.machine.identity,
+            "settings": est.get_params(),
+            "learned": learned,
+            "filter_delay_s": est.filter_delay,
+        }
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -112,8 +144,10 @@ def run(args: argparse.Namespace) -> int:
     est = make_estimator(args.method, machine, **settings_from_args(args.method, args))
     known = args.known_payload
     if known is not None and len(known) != len(args.logs):
-        print(f"loadtwin calibrate: {len(args.logs)} logs but {len(known)} --known-payload",
-              file=sys.stderr)
+        print(
+            f"loadtwin calibrate: {len(args.logs)} logs but {len(known)} --known-payload",
+            file=sys.stderr,
+        )
         return 2
     est.calibrate(args.logs, known)
     path = est.save(args.out)
@@ -121,8 +155,10 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(info, allow_nan=False))
     else:
-        print(f"wrote {path} ({args.method} calibration for machine {machine.name!r}, "
-              f"hash {machine.hash})")
+        print(
+            f"wrote {path} ({args.method} calibration for machine {machine.name!r}, "
+            f"hash {machine.hash})"
+        )
         for k, v in info["learned"].items():
             print(f"  {k:<20} {v}")
     return 0

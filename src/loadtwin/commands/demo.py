@@ -78,30 +78,46 @@ def heavy_scenario(payload: float = 2400.0) -> Any:
     dumped, back to the start pose (50 s)."""
     from loadtwin.twin.scenario import parse_scenario_dict
 
-    return parse_scenario_dict({
-        "name": "demo-heavy",
-        "description": "Heavy load filled, carried low, raised toward the tipping limit, "
-                       "lowered and dumped.",
-        "payload": float(payload),
-        "initial_arm": -0.6,
-        "initial_implement": 0.0,
-        "phases": [
-            {"name": "approach", "duration": 2.0, "implement": 0.0},
-            {"name": "fill", "duration": 3.0, "payload_rate": float(payload) / 2.5,
-             "payload_max": float(payload), "implement": 0.3, "implement_speed": 0.4},
-            {"name": "carry", "duration": 8.0, "arm": -0.6, "implement": 0.3},
-            {"name": "raise", "duration": 8.0, "arm": 0.0, "arm_speed": 0.1, "implement": 0.3},
-            {"name": "hold-out", "duration": 8.0, "arm": 0.0, "implement": 0.3},
-            {"name": "lower", "duration": 8.0, "arm": -0.6, "arm_speed": 0.1,
-             "implement": 0.3},
-            {"name": "dump", "duration": 4.0, "arm": -0.6, "implement": -0.75,
-             "implement_speed": 0.6},
-            {"name": "emptied", "duration": 1.0, "dump": True, "arm": -0.6,
-             "implement": -0.75},
-            {"name": "return", "duration": 4.0, "arm": -0.6, "implement": 0.0,
-             "implement_speed": 0.5},
-        ],
-    })  # fmt: skip
+    return parse_scenario_dict(
+        {
+            "name": "demo-heavy",
+            "description": "Heavy load filled, carried low, raised toward the tipping limit, "
+            "lowered and dumped.",
+            "payload": float(payload),
+            "initial_arm": -0.6,
+            "initial_implement": 0.0,
+            "phases": [
+                {"name": "approach", "duration": 2.0, "implement": 0.0},
+                {
+                    "name": "fill",
+                    "duration": 3.0,
+                    "payload_rate": float(payload) / 2.5,
+                    "payload_max": float(payload),
+                    "implement": 0.3,
+                    "implement_speed": 0.4,
+                },
+                {"name": "carry", "duration": 8.0, "arm": -0.6, "implement": 0.3},
+                {"name": "raise", "duration": 8.0, "arm": 0.0, "arm_speed": 0.1, "implement": 0.3},
+                {"name": "hold-out", "duration": 8.0, "arm": 0.0, "implement": 0.3},
+                {"name": "lower", "duration": 8.0, "arm": -0.6, "arm_speed": 0.1, "implement": 0.3},
+                {
+                    "name": "dump",
+                    "duration": 4.0,
+                    "arm": -0.6,
+                    "implement": -0.75,
+                    "implement_speed": 0.6,
+                },
+                {"name": "emptied", "duration": 1.0, "dump": True, "arm": -0.6, "implement": -0.75},
+                {
+                    "name": "return",
+                    "duration": 4.0,
+                    "arm": -0.6,
+                    "implement": 0.0,
+                    "implement_speed": 0.5,
+                },
+            ],
+        }
+    )
 
 
 @dataclass(frozen=True)
@@ -174,8 +190,10 @@ def demo_calibration(
     """
     d = directory if directory is not None else cache_dir()
     tag = "" if duration is None else f"-{duration:g}s"
-    name = (f"demo-calibration-{RECIPE}-{machine.hash}-seed{seed}{tag}-{__version__}-"
-            f"{_estimation_hash()}")
+    name = (
+        f"demo-calibration-{RECIPE}-{machine.hash}-seed{seed}{tag}-{__version__}-"
+        f"{_estimation_hash()}"
+    )
     path = d / f"{name}.json"
     if path.exists():
         try:
@@ -295,18 +313,37 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         "raised toward the tipping limit. Ctrl-C stops.",
     )
     add_machine_option(p)
-    p.add_argument("--http", default="127.0.0.1:8080", metavar="HOST:PORT",
-                   help="operator display address (default 127.0.0.1:8080)")  # fmt: skip
-    p.add_argument("--udp", default="127.0.0.1:5005", metavar="HOST:PORT",
-                   help="service UDP address (default 127.0.0.1:5005)")  # fmt: skip
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="stop by itself after S seconds (default: until Ctrl-C)")  # fmt: skip
-    p.add_argument("--no-browser-wait", action="store_true",
-                   help="start the twin at once, not when a browser opens the page")  # fmt: skip
+    p.add_argument(
+        "--http",
+        default="127.0.0.1:8080",
+        metavar="HOST:PORT",
+        help="operator display address (default 127.0.0.1:8080)",
+    )
+    p.add_argument(
+        "--udp",
+        default="127.0.0.1:5005",
+        metavar="HOST:PORT",
+        help="service UDP address (default 127.0.0.1:5005)",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop by itself after S seconds (default: until Ctrl-C)",
+    )
+    p.add_argument(
+        "--no-browser-wait",
+        action="store_true",
+        help="start the twin at once, not when a browser opens the page",
+    )
     p.add_argument("--seed", type=int, default=0, help="twin seed (machine as built, noise)")
-    p.add_argument("--no-weighing", action="store_true",
-                   help="assess stability with the drawing (the machine file) instead of the "
-                   "machine as weighed on the twin's wheel scales")  # fmt: skip
+    p.add_argument(
+        "--no-weighing",
+        action="store_true",
+        help="assess stability with the drawing (the machine file) instead of the "
+        "machine as weighed on the twin's wheel scales",
+    )
     p.set_defaults(run=run)
 
 
@@ -360,9 +397,11 @@ def run(args: argparse.Namespace) -> int:
                         break
                     time.sleep(0.2)
             source = TwinSource(
-                machine, serving.udp_address, seed=args.seed,
+                machine,
+                serving.udp_address,
+                seed=args.seed,
                 on_segment=lambda title: _say(f"{PROG}: {title}"),
-            )  # fmt: skip
+            )
             source.start()
             _say(f"{PROG}: running (Ctrl-C to stop)")
             remaining = None if end is None else max(0.0, end - time.monotonic())

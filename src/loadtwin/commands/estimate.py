@@ -20,19 +20,36 @@ from loadtwin.commands import add_machine_option
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
-    p = sub.add_parser("estimate", help="estimate the payload over a log with a calibration",
-                       description="Estimate the payload at every sample of a log.")
+    p = sub.add_parser(
+        "estimate",
+        help="estimate the payload over a log with a calibration",
+        description="Estimate the payload at every sample of a log.",
+    )
     p.add_argument("log", metavar="LOG", help="sensor log (Parquet or CSV)")
-    p.add_argument("--calibration", required=True, metavar="CAL.json",
-                   help="calibration file (loadtwin calibrate)")
+    p.add_argument(
+        "--calibration",
+        required=True,
+        metavar="CAL.json",
+        help="calibration file (loadtwin calibrate)",
+    )
     add_machine_option(p)
     p.add_argument("--out", metavar="EST.parquet", help="write the per-sample estimate")
     p.add_argument("--plot", metavar="EST.png", help="draw the estimate against the truth")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--full-scale", type=float, default=None, metavar="KG",
-                   help="full scale of the full-scale error [kg] (default: the log's payload)")
-    p.add_argument("--t0", type=float, default=None, metavar="S",
-                   help="ignore samples before this time in the metrics [s]")
+    p.add_argument(
+        "--full-scale",
+        type=float,
+        default=None,
+        metavar="KG",
+        help="full scale of the full-scale error [kg] (default: the log's payload)",
+    )
+    p.add_argument(
+        "--t0",
+        type=float,
+        default=None,
+        metavar="S",
+        help="ignore samples before this time in the metrics [s]",
+    )
     p.set_defaults(run=run)
 
 
@@ -72,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(metrics, allow_nan=False))
     else:
+
         def fmt(v: Any) -> str:
             return "—" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))
 

@@ -15,10 +15,19 @@ from loadtwin.realtime.replay import run_replay
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
     p = sub.add_parser("replay", help="stream a sensor log as UDP sensor packets")
     p.add_argument("log", metavar="LOG", help="log file (.parquet or .csv, the log schema)")
-    p.add_argument("--to", required=True, metavar="HOST:PORT",
-                   help="where to send the packets (e.g. 127.0.0.1:5005)")  # fmt: skip
-    p.add_argument("--speed", type=float, default=1.0, metavar="X",
-                   help="speed factor (default 1; 0 or inf: as fast as possible)")  # fmt: skip
+    p.add_argument(
+        "--to",
+        required=True,
+        metavar="HOST:PORT",
+        help="where to send the packets (e.g. 127.0.0.1:5005)",
+    )
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="speed factor (default 1; 0 or inf: as fast as possible)",
+    )
     p.set_defaults(run=run)
 
 

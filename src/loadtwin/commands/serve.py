@@ -164,22 +164,46 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         "and shown on the browser display. Binds 127.0.0.1 unless told otherwise; Ctrl-C stops.",
     )
     add_machine_option(p)
-    p.add_argument("--calibration", required=True, metavar="CAL.json",
-                   help="calibration file (loadtwin calibrate) of this machine")  # fmt: skip
+    p.add_argument(
+        "--calibration",
+        required=True,
+        metavar="CAL.json",
+        help="calibration file (loadtwin calibrate) of this machine",
+    )
     add_weighing_option(p)
-    p.add_argument("--udp", default="127.0.0.1:5005", metavar="HOST:PORT",
-                   help="where sensor packets arrive (default 127.0.0.1:5005)")  # fmt: skip
-    p.add_argument("--http", default="127.0.0.1:8080", metavar="HOST:PORT",
-                   help="operator display address (default 127.0.0.1:8080)")  # fmt: skip
-    p.add_argument("--publish", default=None, metavar="HOST:PORT",
-                   help="send result packets there")  # fmt: skip
-    p.add_argument("--record", default=None, metavar="RUN.mcap",
-                   help="record sensor and result packets to an MCAP file")  # fmt: skip
-    p.add_argument("--rule", default="tipping", choices=RULE_NAMES,
-                   help="allowable-weight rule (default tipping)")  # fmt: skip
+    p.add_argument(
+        "--udp",
+        default="127.0.0.1:5005",
+        metavar="HOST:PORT",
+        help="where sensor packets arrive (default 127.0.0.1:5005)",
+    )
+    p.add_argument(
+        "--http",
+        default="127.0.0.1:8080",
+        metavar="HOST:PORT",
+        help="operator display address (default 127.0.0.1:8080)",
+    )
+    p.add_argument("--publish", default=None, metavar="HOST:PORT", help="send result packets there")
+    p.add_argument(
+        "--record",
+        default=None,
+        metavar="RUN.mcap",
+        help="record sensor and result packets to an MCAP file",
+    )
+    p.add_argument(
+        "--rule",
+        default="tipping",
+        choices=RULE_NAMES,
+        help="allowable-weight rule (default tipping)",
+    )
     p.add_argument("--no-display", action="store_true", help="no browser display")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="stop by itself after S seconds (default: until Ctrl-C)")  # fmt: skip
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop by itself after S seconds (default: until Ctrl-C)",
+    )
     p.set_defaults(run=run)
 
 
@@ -234,9 +258,15 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         serving = start_service(
-            machine, estimator, udp=udp, http=http, publish=publish, record=args.record,
-            rule=args.rule, stability_machine=stab,
-        )  # fmt: skip
+            machine,
+            estimator,
+            udp=udp,
+            http=http,
+            publish=publish,
+            record=args.record,
+            rule=args.rule,
+            stability_machine=stab,
+        )
     except OSError as e:
         print(f"{prog}: cannot bind: {e}", file=sys.stderr)
         return 1

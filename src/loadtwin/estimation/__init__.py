@@ -35,8 +35,9 @@ ESTIMATORS: dict[str, type[PayloadEstimator]] = {
 """Method name → estimator class."""
 
 
-def make_estimator(method: str, machine: Machine | str | Path = "reference",
-                   **settings: Any) -> PayloadEstimator:
+def make_estimator(
+    method: str, machine: Machine | str | Path = "reference", **settings: Any
+) -> PayloadEstimator:
     """A new (uncalibrated) estimator of ``method`` with ``settings``."""
     try:
         cls = ESTIMATORS[method]
@@ -45,8 +46,9 @@ def make_estimator(method: str, machine: Machine | str | Path = "reference",
     return cls(machine, **settings)
 
 
-def load_calibration(path: str | Path, machine: Machine | str | Path = "reference"
-                     ) -> PayloadEstimator:
+def load_calibration(
+    path: str | Path, machine: Machine | str | Path = "reference"
+) -> PayloadEstimator:
     """The calibrated estimator stored in a calibration file (any method).
 
     Raises:
@@ -56,8 +58,9 @@ def load_calibration(path: str | Path, machine: Machine | str | Path = "referenc
     doc = read_calibration(path, m)
     cls = ESTIMATORS.get(doc["method"])
     if cls is None:
-        raise CalibrationFileError(f"unknown method {doc['method']!r}", path=str(path),
-                                   field="method")
+        raise CalibrationFileError(
+            f"unknown method {doc['method']!r}", path=str(path), field="method"
+        )
     return cls._from_doc(doc, m, str(path))
 
 

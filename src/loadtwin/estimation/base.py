@@ -46,8 +46,14 @@ from loadtwin.machine import Machine, load_machine
 F64 = NDArray[np.float64]
 LogLike: TypeAlias = Log | pd.DataFrame | str | Path
 
-BASE_COLUMNS = ("t", "payload_mass", "payload_mass_mvrms", "payload_sigma", "valid",
-                "payload_mass_mvmean")
+BASE_COLUMNS = (
+    "t",
+    "payload_mass",
+    "payload_mass_mvrms",
+    "payload_sigma",
+    "valid",
+    "payload_mass_mvmean",
+)
 """Columns every estimator outputs (then ``payload_mass_mvmedian`` if asked,
 ``window_count``, and the method's diagnostics)."""
 
@@ -107,11 +113,19 @@ class PayloadEstimator(abc.ABC):
     learned_names: ClassVar[tuple[str, ...]] = ("dt_", "delays_", "eta_")
     diag_names: ClassVar[tuple[str, ...]] = ()
 
-    def __init__(self, machine: Machine | str | Path = "reference", *, cutoff_hz: float = 1.5,
-                 zeta: float = 1.0, filter_order: int = 4, window_s: float = 10.0,
-                 median: bool = False,
-                 settle_s: float | None = None, eta: str | Sequence[float] = "machine",
-                 latency: str = "none") -> None:
+    def __init__(
+        self,
+        machine: Machine | str | Path = "reference",
+        *,
+        cutoff_hz: float = 1.5,
+        zeta: float = 1.0,
+        filter_order: int = 4,
+        window_s: float = 10.0,
+        median: bool = False,
+        settle_s: float | None = None,
+        eta: str | Sequence[float] = "machine",
+        latency: str = "none",
+    ) -> None:
         self.machine = load_machine(machine)
         self.cutoff_hz = cutoff_hz
         self.zeta = zeta
@@ -137,8 +151,9 @@ class PayloadEstimator(abc.ABC):
     @property
     def filter_delay(self) -> float:
         """How far the estimate lags the sensors because of the state filter [s]."""
-        return StateFilter(self.cutoff_hz, self.zeta, getattr(self, "dt_", 1e-3),
-                           self.filter_order).delay
+        return StateFilter(
+            self.cutoff_hz, self.zeta, getattr(self, "dt_", 1e-3), self.filter_order
+        ).delay
 
     @property
     def is_calibrated(self) -> bool:
@@ -151,11 +166,15 @@ class PayloadEstimator(abc.ABC):
         if not self.is_calibrated:
             raise NotCalibratedError(
                 f"{type(self).__name__} is not calibrated: call calibrate(...) or load a "
-                "calibration file first")
+                "calibration file first"
+            )
 
     # --- contract ----------------------------------------------------------------------------
-    def calibrate(self, logs: LogLike | Sequence[LogLike],
-                  known_payloads: float | Sequence[float] | None = None) -> Self:
+    def calibrate(
+        self,
+        logs: LogLike | Sequence[LogLike],
+        known_payloads: float | Sequence[float] | None = None,
+    ) -> Self:
         """Learn from one or several logs with their known payloads [kg] (one per log).
 
         Raises:
@@ -176,8 +195,14 @@ class PayloadEstimator(abc.ABC):
         dt = float(dts[0])
         cols = [self._columns(lg, dt) for lg in loaded]
         self._calibration_logs = [
-            {"path": lg.path, "known_payload": pl, "samples": len(lg.df),
-             "machine_hash": lg.machine_hash} for lg, pl in zip(loaded, payloads, strict=True)]
+            {
+                "path": lg.path,
+                "known_payload": pl,
+                "samples": len(lg.df),
+                "machine_hash": lg.machine_hash,
+            }
+            for lg, pl in zip(loaded, payloads, strict=True)
+        ]
         self.dt_ = dt
         self.eta_ = self._eta_setting()
         self.delays_ = self._machine_delays(dt) if self.latency == "machine" else Delays().as_dict()
@@ -193,9 +218,13 @@ class PayloadEstimator(abc.ABC):
         res = self._batch(cols)
         ws = WindowStats(self._window(), self.median).batch(res["payload_mass"], res["valid"])
         out: dict[str, Any] = {
-            "t": cols["t"], "payload_mass": res["payload_mass"], "payload_mass_mvrms": ws["rms"],
-            "payload_sigma": res["payload_sigma"], "valid": res["valid"],
-            "payload_mass_mvmean": ws["mean"]}
+            "t": cols["t"],
+            "payload_mass": res["payload_mass"],
+            "payload_mass_mvrms": ws["rms"],
+            "payload_sigma": res["payload_sigma"],
+            "valid": res["valid"],
+            "payload_mass_mvmean": ws["mean"],
+        }
         if self.median:
             out["payload_mass_mvmedian"] = ws["median"]
         out["window_count"] = ws["count"]
@@ -211,8 +240,7 @@ class PayloadEstimator(abc.ABC):
         """
         self._check()
         if self._stream is None:
-            self._stream = (self._stream_init(),
-                            WindowStats(self._window(), self.median).stream())
+            self._stream = (self._stream_init(), WindowStats(self._window(), self.median).stream())
         t = float(sample.get("t", math.nan))
         if not (t > self._last_t):
             return self._row(t, None, None)
@@ -233,14 +261,17 @@ class PayloadEstimator(abc.ABC):
     def save(self, path: str | Path) -> Path:
         """Write the calibration file (JSON, atomic)."""
         self._check()
-        return write_calibration(path, {
-            "method": self.method,
-            "machine": self.machine.identity,
-            "loadtwin_version": __version__,
-            "settings": self.get_params(),
-            "learned": {n: getattr(self, n) for n in type(self).learned_names},
-            "calibration_logs": getattr(self, "_calibration_logs", []),
-        })
+        return write_calibration(
+            path,
+            {
+                "method": self.method,
+                "machine": self.machine.identity,
+                "loadtwin_version": __version__,
+                "settings": self.get_params(),
+                "learned": {n: getattr(self, n) for n in type(self).learned_names},
+                "calibration_logs": getattr(self, "_calibration_logs", []),
+            },
+        )
 
     @classmethod
     def load(cls, path: str | Path, machine: Machine | str | Path = "reference") -> Self:
@@ -249,8 +280,10 @@ class PayloadEstimator(abc.ABC):
         doc = read_calibration(path, m)
         if cls.method and doc["method"] != cls.method:
             raise CalibrationFileError(
-                f"a {doc['method']!r} calibration, not {cls.method!r}", path=str(path),
-                field="method")
+                f"a {doc['method']!r} calibration, not {cls.method!r}",
+                path=str(path),
+                field="method",
+            )
         return cls._from_doc(doc, m, str(path))
 
     @classmethod
@@ -258,13 +291,11 @@ class PayloadEstimator(abc.ABC):
         try:
             est = cls(machine, **doc["settings"])
         except (TypeError, ValueError) as exc:
-            raise CalibrationFileError(f"bad settings: {exc}", path=path,
-                                       field="settings") from exc
+            raise CalibrationFileError(f"bad settings: {exc}", path=path, field="settings") from exc
         learned = doc["learned"]
         for n in cls.learned_names:
             if n not in learned:
-                raise CalibrationFileError("missing learned value", path=path,
-                                           field=f"learned.{n}")
+                raise CalibrationFileError("missing learned value", path=path, field=f"learned.{n}")
             setattr(est, n, est._learned_from_json(n, learned[n]))
         est._calibration_logs = doc.get("calibration_logs", [])
         est._after_load()
@@ -272,8 +303,7 @@ class PayloadEstimator(abc.ABC):
 
     def _learned_from_json(self, name: str, value: Any) -> Any:
         """Decode a learned value (lists of numbers → float arrays, null → NaN)."""
-        if isinstance(value, list) and all(isinstance(v, int | float) or v is None
-                                           for v in value):
+        if isinstance(value, list) and all(isinstance(v, int | float) or v is None for v in value):
             return np.array([math.nan if v is None else v for v in value], dtype=float)
         if value is None:
             return math.nan
@@ -295,14 +325,20 @@ class PayloadEstimator(abc.ABC):
         df = sensor_frame(lg)
         mh = lg.machine_hash
         if mh is not None and mh != self.machine.hash:
-            warnings.warn(f"log {lg.path or '<memory>'} was recorded for machine hash {mh}, "
-                          f"the estimator's machine is {self.machine.hash}", stacklevel=3)
+            warnings.warn(
+                f"log {lg.path or '<memory>'} was recorded for machine hash {mh}, "
+                f"the estimator's machine is {self.machine.hash}",
+                stacklevel=3,
+            )
         t = df["t"].to_numpy(dtype=float)
         period = self._period(t)
         if abs(period - dt) > 1e-3 * dt:
             raise LogFormatError(
                 f"sample period {period:.6g} s differs from the calibration's {dt:.6g} s; "
-                "resample the log", path=lg.path, field="t")
+                "resample the log",
+                path=lg.path,
+                field="t",
+            )
         cols = {"t": t}
         gap = np.zeros(t.size, dtype=bool)
         gap[1:] = np.diff(t) > GAP_FACTOR * dt
@@ -332,43 +368,67 @@ class PayloadEstimator(abc.ABC):
         def eff(rate: float, lat: float) -> float:
             return lat + (0.5 / rate if rate < 0.99 * fs else 0.0)
 
-        lat = {"pitch": eff(se.imu_chassis.rate, se.imu_chassis.latency),
-               "arm": eff(se.arm_angle.rate, se.arm_angle.latency),
-               "implement": eff(se.implement_angle.rate, se.implement_angle.latency),
-               "pressure": eff(se.pressure.rate, se.pressure.latency)}
+        lat = {
+            "pitch": eff(se.imu_chassis.rate, se.imu_chassis.latency),
+            "arm": eff(se.arm_angle.rate, se.arm_angle.latency),
+            "implement": eff(se.implement_angle.rate, se.implement_angle.latency),
+            "pressure": eff(se.pressure.rate, se.pressure.latency),
+        }
         top = max(lat.values())
         return {k: round((top - v) / dt) for k, v in lat.items()}
 
     def _frontend(self) -> Frontend:
         fe = getattr(self, "_fe_cache", None)
-        key = (self.dt_, tuple(sorted(self.delays_.items())), tuple(self.eta_),
-               self._needs_pressures())
+        key = (
+            self.dt_,
+            tuple(sorted(self.delays_.items())),
+            tuple(self.eta_),
+            self._needs_pressures(),
+        )
         if fe is None or fe[0] != key:
             filt = StateFilter(self.cutoff_hz, self.zeta, self.dt_, self.filter_order)
             settle_s = filt.settle if self.settle_s is None else self.settle_s
-            cfg = FrontendConfig(self.dt_, self.cutoff_hz, self.zeta, Delays(**self.delays_),
-                                 math.ceil(settle_s / self.dt_),
-                                 tuple(float(e) for e in self.eta_),  # type: ignore[arg-type]
-                                 self.filter_order, self._needs_pressures())
+            cfg = FrontendConfig(
+                self.dt_,
+                self.cutoff_hz,
+                self.zeta,
+                Delays(**self.delays_),
+                math.ceil(settle_s / self.dt_),
+                tuple(float(e) for e in self.eta_),  # type: ignore[arg-type]
+                self.filter_order,
+                self._needs_pressures(),
+            )
             fe = (key, Frontend(self.machine, cfg))
             self._fe_cache = fe
         return fe[1]
 
-    def _row(self, t: float, r: tuple[Any, ...] | None,
-             w: tuple[float, float, float, float] | None) -> dict[str, Any]:
+    def _row(
+        self, t: float, r: tuple[Any, ...] | None, w: tuple[float, float, float, float] | None
+    ) -> dict[str, Any]:
         nan = math.nan
         names = self._diag_names()
         if r is None or w is None:
-            row: dict[str, Any] = {"t": t, "payload_mass": nan, "payload_mass_mvrms": nan,
-                                   "payload_sigma": nan, "valid": False,
-                                   "payload_mass_mvmean": nan}
+            row: dict[str, Any] = {
+                "t": t,
+                "payload_mass": nan,
+                "payload_mass_mvrms": nan,
+                "payload_sigma": nan,
+                "valid": False,
+                "payload_mass_mvmean": nan,
+            }
             if self.median:
                 row["payload_mass_mvmedian"] = nan
             row["window_count"] = nan
             row.update(dict.fromkeys(names, nan))
             return row
-        row = {"t": t, "payload_mass": r[0], "payload_mass_mvrms": w[2], "payload_sigma": r[1],
-               "valid": bool(r[2]), "payload_mass_mvmean": w[1]}
+        row = {
+            "t": t,
+            "payload_mass": r[0],
+            "payload_mass_mvrms": w[2],
+            "payload_sigma": r[1],
+            "valid": bool(r[2]),
+            "payload_mass_mvmean": w[1],
+        }
         if self.median:
             row["payload_mass_mvmedian"] = w[3]
         row["window_count"] = w[0]
@@ -386,8 +446,7 @@ class PayloadEstimator(abc.ABC):
         return type(self).diag_names
 
     @abc.abstractmethod
-    def _fit(self, cols: list[dict[str, F64]], payloads: list[float | None]) -> None:
-        ...
+    def _fit(self, cols: list[dict[str, F64]], payloads: list[float | None]) -> None: ...
 
     @abc.abstractmethod
     def _batch(self, cols: dict[str, F64]) -> dict[str, NDArray[Any]]:
@@ -395,8 +454,7 @@ class PayloadEstimator(abc.ABC):
         ...
 
     @abc.abstractmethod
-    def _stream_init(self) -> Any:
-        ...
+    def _stream_init(self) -> Any: ...
 
     @abc.abstractmethod
     def _stream_step(self, state: Any, raw: list[float]) -> tuple[Any, ...]:

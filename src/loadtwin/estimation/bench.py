@@ -24,8 +24,16 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
     "interpolation": ("interpolation", {}),
     "static": ("static", {}),
     "dynamic": ("dynamic", {}),
-    "dynamic+options": ("dynamic", {"damping": "ls", "friction": "full", "latency": "machine",
-                                    "payload_point": "estimate", "accel_gate": 1.0}),
+    "dynamic+options": (
+        "dynamic",
+        {
+            "damping": "ls",
+            "friction": "full",
+            "latency": "machine",
+            "payload_point": "estimate",
+            "accel_gate": 1.0,
+        },
+    ),
     "dynamic+median": ("dynamic", {"median": True}),
 }
 """Benchmark name → (method, settings)."""
@@ -97,23 +105,31 @@ def bench_stream(est: PayloadEstimator, log: Log, n: int = 20_000) -> float:
     return (time.perf_counter() - t0) / n * 1e6
 
 
-def bench_estimators(names: Sequence[str] | None = None, batch_samples: int = 1_000_000,
-                     stream_samples: int = 20_000) -> list[BenchResult]:
+def bench_estimators(
+    names: Sequence[str] | None = None, batch_samples: int = 1_000_000, stream_samples: int = 20_000
+) -> list[BenchResult]:
     """Benchmark every (or the named) configuration."""
     out = []
     for name in names or list(CONFIGS):
         est, log = calibrated(name)
-        out.append(BenchResult(name, bench_batch(est, log, batch_samples),
-                               bench_stream(est, log, stream_samples), batch_samples,
-                               stream_samples))
+        out.append(
+            BenchResult(
+                name,
+                bench_batch(est, log, batch_samples),
+                bench_stream(est, log, stream_samples),
+                batch_samples,
+                stream_samples,
+            )
+        )
     return out
 
 
 def format_results(rows: Sequence[BenchResult]) -> str:
     """A Markdown table of the results."""
     lines = ["| estimator | batch [samples/s] | streaming [µs/sample] |", "| --- | --- | --- |"]
-    lines += [f"| {r.name} | {r.batch_samples_per_s:,.0f} | {r.stream_us_per_sample:.1f} |"
-              for r in rows]
+    lines += [
+        f"| {r.name} | {r.batch_samples_per_s:,.0f} | {r.stream_us_per_sample:.1f} |" for r in rows
+    ]
     return "\n".join(lines)
 
 

@@ -100,15 +100,19 @@ def read_calibration(path: str | Path, machine: Machine) -> dict[str, Any]:
     except json.JSONDecodeError as exc:
         raise CalibrationFileError(f"not JSON: {exc.msg}", path=p, line=exc.lineno) from exc
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise CalibrationFileError(f"not a loadtwin calibration file (format must be {FORMAT!r})",
-                                   path=p, field="format")
+        raise CalibrationFileError(
+            f"not a loadtwin calibration file (format must be {FORMAT!r})", path=p, field="format"
+        )
     ver = doc.get("schema_version")
     if not isinstance(ver, int) or isinstance(ver, bool) or ver < 1:
         raise CalibrationFileError(f"bad schema_version {ver!r}", path=p, field="schema_version")
     if ver > SCHEMA_VERSION:
         raise CalibrationFileError(
             f"written by a newer loadtwin (calibration schema {ver} > {SCHEMA_VERSION} that this "
-            "version reads); upgrade loadtwin or calibrate again", path=p, field="schema_version")
+            "version reads); upgrade loadtwin or calibrate again",
+            path=p,
+            field="schema_version",
+        )
     ident = doc.get("machine")
     if not isinstance(ident, dict) or "hash" not in ident:
         raise CalibrationFileError("missing the machine identity", path=p, field="machine.hash")
@@ -116,7 +120,10 @@ def read_calibration(path: str | Path, machine: Machine) -> dict[str, Any]:
         raise CalibrationFileError(
             f"calibrated for machine {ident.get('name')!r} (hash {ident['hash']}), not for "
             f"{machine.name!r} (hash {machine.hash}) from {machine.source}; calibrate this "
-            "machine", path=p, field="machine.hash")
+            "machine",
+            path=p,
+            field="machine.hash",
+        )
     for key in ("method", "settings", "learned"):
         if key not in doc:
             raise CalibrationFileError(f"missing '{key}'", path=p, field=key)

@@ -116,23 +116,62 @@ class DynamicEstimator(PayloadEstimator):
 
     method = "dynamic"
     learned_names: ClassVar[tuple[str, ...]] = (
-        "dt_", "delays_", "eta_", "pi_", "friction_arm_", "friction_imp_", "range_", "s_res_",
-        "condition_number_", "residual_rms_", "latency_s_", "report_")
+        "dt_",
+        "delays_",
+        "eta_",
+        "pi_",
+        "friction_arm_",
+        "friction_imp_",
+        "range_",
+        "s_res_",
+        "condition_number_",
+        "residual_rms_",
+        "latency_s_",
+        "report_",
+    )
     diag_names: ClassVar[tuple[str, ...]] = (
-        "denominator", "tau34_excess", "v_arm", "v_imp", "acc_arm", "acc_imp", "in_range")
+        "denominator",
+        "tau34_excess",
+        "v_arm",
+        "v_imp",
+        "acc_arm",
+        "acc_imp",
+        "in_range",
+    )
 
-    def __init__(self, machine: Machine | str | Path = "reference", *, damping: str = "ideal",
-                 friction: str = "viscous", force_offset: bool = False,
-                 eta: str | Sequence[float] = "machine", latency: str = "none",
-                 payload_point: str = "implement", accel_gate: float | None = None,
-                 min_denominator: float | None = None, range_margin: float = 0.05,
-                 max_condition: float = 1.0e4, max_latency_s: float = 0.25,
-                 cutoff_hz: float = 1.5, zeta: float = 1.0, filter_order: int = 4,
-                 window_s: float = 10.0, median: bool = False,
-                 settle_s: float | None = None) -> None:
-        super().__init__(machine, cutoff_hz=cutoff_hz, zeta=zeta, filter_order=filter_order,
-                         window_s=window_s, median=median, settle_s=settle_s, eta=eta,
-                         latency=latency)
+    def __init__(
+        self,
+        machine: Machine | str | Path = "reference",
+        *,
+        damping: str = "ideal",
+        friction: str = "viscous",
+        force_offset: bool = False,
+        eta: str | Sequence[float] = "machine",
+        latency: str = "none",
+        payload_point: str = "implement",
+        accel_gate: float | None = None,
+        min_denominator: float | None = None,
+        range_margin: float = 0.05,
+        max_condition: float = 1.0e4,
+        max_latency_s: float = 0.25,
+        cutoff_hz: float = 1.5,
+        zeta: float = 1.0,
+        filter_order: int = 4,
+        window_s: float = 10.0,
+        median: bool = False,
+        settle_s: float | None = None,
+    ) -> None:
+        super().__init__(
+            machine,
+            cutoff_hz=cutoff_hz,
+            zeta=zeta,
+            filter_order=filter_order,
+            window_s=window_s,
+            median=median,
+            settle_s=settle_s,
+            eta=eta,
+            latency=latency,
+        )
         self.damping = damping
         self.friction = friction
         self.force_offset = force_offset
@@ -153,8 +192,9 @@ class DynamicEstimator(PayloadEstimator):
 
     def _terms(self) -> tuple[str, ...]:
         if self.friction not in FRICTION_MODELS:
-            raise ValueError(f"friction must be one of {sorted(FRICTION_MODELS)}, "
-                             f"not {self.friction!r}")
+            raise ValueError(
+                f"friction must be one of {sorted(FRICTION_MODELS)}, not {self.friction!r}"
+            )
         return FRICTION_MODELS[self.friction] + (("f0",) if self.force_offset else ())
 
     def _point(self) -> tuple[float, float]:
@@ -189,7 +229,8 @@ class DynamicEstimator(PayloadEstimator):
         if self.eta == "identify" and (self.damping != "ls" or max(pl) <= 0):
             raise CalibrationError(
                 "eta='identify' needs damping='ls' and a calibration log with a known non-zero "
-                "payload (the payload fixes the scale of the pressure factors)")
+                "payload (the payload fixes the scale of the pressure factors)"
+            )
         m = self.machine
         terms = self._terms()
         px, pz = self._point()
@@ -203,16 +244,25 @@ class DynamicEstimator(PayloadEstimator):
         zero = (0.0,) * len(FRICTION_TERMS)
         inflation = max(1.0, self.filter_delay / (self._decimation() * self.dt_))
         if self.damping == "ls":
-            sol = solve_problem(build_problem(samples, terms=terms, eta=self.eta == "identify",
-                                              **kw), self.max_condition, inflation)
+            sol = solve_problem(
+                build_problem(samples, terms=terms, eta=self.eta == "identify", **kw),
+                self.max_condition,
+                inflation,
+            )
             fr_a, fr_i = self._coefs(sol, "arm", terms), self._coefs(sol, "imp", terms)
             if self.eta == "identify":
                 ea, ei = sol.get("eta_arm"), sol.get("eta_imp")
                 if not (ea > 0 and ei > 0):
-                    raise CalibrationError(f"identified pressure factors are not positive: "
-                                           f"eta_arm={ea:.3g}, eta_imp={ei:.3g}")
-                self.eta_ = [self.eta_[0] * ea, self.eta_[1] * ea, self.eta_[2] * ei,
-                             self.eta_[3] * ei]
+                    raise CalibrationError(
+                        f"identified pressure factors are not positive: "
+                        f"eta_arm={ea:.3g}, eta_imp={ei:.3g}"
+                    )
+                self.eta_ = [
+                    self.eta_[0] * ea,
+                    self.eta_[1] * ea,
+                    self.eta_[2] * ei,
+                    self.eta_[3] * ei,
+                ]
                 info["eta_identified"] = [ea, ei]
                 samples = self._samples(cols, pl)
             fit_samples = samples
@@ -220,16 +270,19 @@ class DynamicEstimator(PayloadEstimator):
             if self.damping == "ideal":
                 loaded = [s for s in samples if s.payload > 0] or samples
                 ca, ci, info["ideal_fit"] = fit_against_ideal(
-                    loaded, physical_parameters(m), terms=terms, **kw)
+                    loaded, physical_parameters(m), terms=terms, **kw
+                )
                 fr_a = self._expand(terms, ca)
                 fr_i = self._expand(terms, ci)
             else:
                 fr_a = fr_i = zero
             fit_samples = [s for s in samples if s.payload == 0] or samples
-            sol = solve_problem(build_problem(fit_samples, comp=(fr_a, fr_i), **kw),
-                                self.max_condition, inflation)
-        self.pi_ = np.array([sol.get(n) for n in
-                             ("pi_d1", "pi_d2", "pi_s1", "pi_s2", "pi_s3", "pi_s4")])
+            sol = solve_problem(
+                build_problem(fit_samples, comp=(fr_a, fr_i), **kw), self.max_condition, inflation
+            )
+        self.pi_ = np.array(
+            [sol.get(n) for n in ("pi_d1", "pi_d2", "pi_s1", "pi_s2", "pi_s3", "pi_s4")]
+        )
         self.friction_arm_ = list(fr_a)
         self.friction_imp_ = list(fr_i)
         self.condition_number_ = sol.condition_number
@@ -259,9 +312,14 @@ class DynamicEstimator(PayloadEstimator):
             out.append(make_samples(o, mask & sel, arm, imp, p))
         return out
 
-    def _search_latency(self, cols: list[dict[str, F64]], pl: list[float],
-                        terms: tuple[str, ...], px: float, pz: float
-                        ) -> tuple[dict[str, int], dict[str, Any]]:
+    def _search_latency(
+        self,
+        cols: list[dict[str, F64]],
+        pl: list[float],
+        terms: tuple[str, ...],
+        px: float,
+        pz: float,
+    ) -> tuple[dict[str, int], dict[str, Any]]:
         m = self.machine
         kw: dict[str, Any] = {"a2": m.a2, "a3": m.a3, "g": m.g, "px": px, "pz": pz}
         cost: dict[int, float] = {}
@@ -270,8 +328,9 @@ class DynamicEstimator(PayloadEstimator):
             if d not in cost:
                 self.delays_ = {"pitch": d, "arm": 0, "implement": 0, "pressure": d}
                 try:
-                    sol = solve_problem(build_problem(self._samples(cols, pl), terms=terms, **kw),
-                                        math.inf)
+                    sol = solve_problem(
+                        build_problem(self._samples(cols, pl), terms=terms, **kw), math.inf
+                    )
                     cost[d] = math.sqrt(sol.sigma[0] * sol.sigma[1])
                 except (CalibrationError, np.linalg.LinAlgError):
                     cost[d] = math.inf
@@ -283,8 +342,10 @@ class DynamicEstimator(PayloadEstimator):
         best = min(range(max(0, best - step), min(top, best + step) + 1), key=evaluate)
         delays = {"pitch": best, "arm": 0, "implement": 0, "pressure": best}
         self.delays_ = delays
-        return delays, {"best_s": best * self.dt_,
-                        "cost": {f"{d * self.dt_:.4f}": c for d, c in sorted(cost.items())}}
+        return delays, {
+            "best_s": best * self.dt_,
+            "cost": {f"{d * self.dt_:.4f}": c for d, c in sorted(cost.items())},
+        }
 
     @staticmethod
     def _expand(terms: tuple[str, ...], coefs: Sequence[float]) -> tuple[float, ...]:
@@ -301,13 +362,14 @@ class DynamicEstimator(PayloadEstimator):
         r34, e23, w23, off = [], [], [], 0
         for s in samples:
             n = s.q.shape[0]
-            r34.append(r[off + n: off + 2 * n])
+            r34.append(r[off + n : off + 2 * n])
             e23.append(s.qdd[:, 0] + s.qdd[:, 1])
             w23.append(s.qd[:, 0] + s.qd[:, 1])
             off += 2 * n
         del n4
-        s0, s1, s2 = fit_residual_variance(np.concatenate(e23), np.concatenate(w23),
-                                           np.concatenate(r34))
+        s0, s1, s2 = fit_residual_variance(
+            np.concatenate(e23), np.concatenate(w23), np.concatenate(r34)
+        )
         # parameter uncertainty, averaged over the calibration states (π block only)
         from loadtwin.dynamics import loader_regressor
 
@@ -316,16 +378,17 @@ class DynamicEstimator(PayloadEstimator):
         qd = np.concatenate([s.qd for s in samples])
         qdd = np.concatenate([s.qdd for s in samples])
         y = loader_regressor(q, qd, qdd, m.a2, m.a3, m.g)[:, 1, :]
-        idx = [sol.names.index(n) for n in ("pi_d1", "pi_d2", "pi_s1", "pi_s2", "pi_s3",
-                                            "pi_s4")]
+        idx = [sol.names.index(n) for n in ("pi_d1", "pi_d2", "pi_s1", "pi_s2", "pi_s3", "pi_s4")]
         C = sol.cov[np.ix_(idx, idx)]
         par = float(np.mean(np.einsum("ni,ij,nj->n", y, C, y)))
         return [s0 + par, s1, s2]
 
     # --- the model ---------------------------------------------------------------------------
     def _cyls(self) -> tuple[Cyl, Cyl]:
-        return (Cyl.of(cylinder_geometry(self.machine, "arm")),
-                Cyl.of(cylinder_geometry(self.machine, "implement")))
+        return (
+            Cyl.of(cylinder_geometry(self.machine, "arm")),
+            Cyl.of(cylinder_geometry(self.machine, "implement")),
+        )
 
     def _params(self) -> KernelParams:
         kp: KernelParams | None = getattr(self, "_kp", None)
@@ -333,9 +396,19 @@ class DynamicEstimator(PayloadEstimator):
             m = self.machine
             arm, imp = self._cyls()
             px, pz = self._point()
-            kp = KernelParams(tuple(float(v) for v in self.pi_), m.a2, m.a3, m.g, px, pz, arm,
-                              imp, tuple(self.friction_arm_), tuple(self.friction_imp_),
-                              tuple(self.s_res_))  # type: ignore[arg-type]
+            kp = KernelParams(
+                tuple(float(v) for v in self.pi_),
+                m.a2,
+                m.a3,
+                m.g,
+                px,
+                pz,
+                arm,
+                imp,
+                tuple(self.friction_arm_),
+                tuple(self.friction_imp_),
+                tuple(self.s_res_),  # type: ignore[arg-type]
+            )
             self._kp = kp
         return kp
 
@@ -344,11 +417,18 @@ class DynamicEstimator(PayloadEstimator):
         self.delays_ = {k: int(v) for k, v in self.delays_.items()}
         self.eta_ = [float(v) for v in self.eta_]
 
-    def _valid(self, o: Any, ok: Any, den: Any, t2: Any, t3: Any, t4: Any, e23: Any,
-               e234: Any) -> tuple[Any, Any]:
+    def _valid(
+        self, o: Any, ok: Any, den: Any, t2: Any, t3: Any, t4: Any, e23: Any, e234: Any
+    ) -> tuple[Any, Any]:
         r = self.range_
-        inr = ((t2 >= r[0][0]) & (t2 <= r[0][1]) & (t3 >= r[1][0]) & (t3 <= r[1][1])
-               & (t4 >= r[2][0]) & (t4 <= r[2][1]))
+        inr = (
+            (t2 >= r[0][0])
+            & (t2 <= r[0][1])
+            & (t3 >= r[1][0])
+            & (t3 <= r[1][1])
+            & (t4 >= r[2][0])
+            & (t4 <= r[2][1])
+        )
         v = ok & inr & (o.abs(den) >= self._dmin())
         if self.accel_gate is not None:
             a = float(self.accel_gate)
@@ -361,14 +441,34 @@ class DynamicEstimator(PayloadEstimator):
         P = self._params()
         with np.errstate(all="ignore"):
             M, den, d34, var34, v3, v4, tau4 = payload_kernel(
-                VECTOR, P, o.t2, o.t3, o.t4, o.w2, o.w3, o.w4, o.e2, o.e3, o.e4, o.fa, o.fi,
-                o.pa, o.pi)
+                VECTOR,
+                P,
+                o.t2,
+                o.t3,
+                o.t4,
+                o.w2,
+                o.w3,
+                o.w4,
+                o.e2,
+                o.e3,
+                o.e4,
+                o.fa,
+                o.fi,
+                o.pa,
+                o.pi,
+            )
             e23, e234 = o.e2 + o.e3, o.e2 + o.e3 + o.e4
             valid, inr = self._valid(VECTOR, o.ok, den, o.t2, o.t3, o.t4, e23, e234)
             sigma = np.sqrt(var34) / np.abs(den)
             res: dict[str, NDArray[Any]] = {
-                "denominator": den, "tau34_excess": d34, "v_arm": v3, "v_imp": v4,
-                "acc_arm": e23, "acc_imp": e234, "in_range": inr}
+                "denominator": den,
+                "tau34_excess": d34,
+                "v_arm": v3,
+                "v_imp": v4,
+                "acc_arm": e23,
+                "acc_imp": e234,
+                "in_range": inr,
+            }
             if self.payload_point == "estimate":
                 mm, u, okc = self._cog(VECTOR, P, o, d34, tau4, den)
                 valid = valid & okc
@@ -376,14 +476,14 @@ class DynamicEstimator(PayloadEstimator):
                 ws = WindowStats(self._window())
                 su = ws.batch(u, valid)["mean"]
                 sm = ws.batch(mm, valid)["mean"]
-                res["payload_x"] = np.divide(su, sm, out=np.full_like(su, np.nan),
-                                             where=sm != 0)
+                res["payload_x"] = np.divide(su, sm, out=np.full_like(su, np.nan), where=sm != 0)
         valid = valid & np.isfinite(M)
         res.update(payload_mass=M, payload_sigma=sigma, valid=valid)
         return res
 
-    def _cog(self, o: Any, P: KernelParams, s: Any, d34: Any, tau4: Any, den: Any
-             ) -> tuple[Any, Any, Any]:
+    def _cog(
+        self, o: Any, P: KernelParams, s: Any, d34: Any, tau4: Any, den: Any
+    ) -> tuple[Any, Any, Any]:
         if o is VECTOR and np.size(d34) > COG_CHUNK:
             # element-wise and stateless: in blocks, so that its ~30 whole-log temporaries
             # (≈ 850 MB on a 1-hour 1 kHz log) are never alive at once
@@ -394,8 +494,9 @@ class DynamicEstimator(PayloadEstimator):
                 blk = SimpleNamespace(**{k: getattr(s, k)[b] for k in _COG_STATES})
                 mm[b], u[b], okc[b] = self._cog(o, P, blk, d34[b], tau4[b], den[b])
             return mm, u, okc
-        mm, u = payload_cog_kernel(o, P, s.t2, s.t3, s.t4, s.w2, s.w3, s.w4, s.e2, s.e3, s.e4,
-                                   d34, tau4)
+        mm, u = payload_cog_kernel(
+            o, P, s.t2, s.t3, s.t4, s.w2, s.w3, s.w4, s.e2, s.e3, s.e4, d34, tau4
+        )
         # trust the joint solve only where it is well posed and agrees in sign with eq. 13
         okc = (mm == mm) & (o.abs(d34 / den - mm) <= 0.5 * o.abs(d34 / den) + 50.0)
         return mm, u, okc
@@ -419,8 +520,9 @@ class DynamicEstimator(PayloadEstimator):
             return (nan, nan, False, nan, nan, nan, nan, nan, nan, False) + ((nan,) if est else ())
         (t2, t3, t4, w2, w3, w4, e2, e3, e4, fa, fi, pa, pim), ok = r
         P = st["P"]
-        M, den, d34, var34, v3, v4, tau4 = _scalar_kernel(P, t2, t3, t4, w2, w3, w4, e2, e3,
-                                                          e4, fa, fi, pa, pim)
+        M, den, d34, var34, v3, v4, tau4 = _scalar_kernel(
+            P, t2, t3, t4, w2, w3, w4, e2, e3, e4, fa, fi, pa, pim
+        )
         e23, e234 = e2 + e3, e2 + e3 + e4
         valid, inr = self._valid(SCALAR, ok, den, t2, t3, t4, e23, e234)
         sigma = math.sqrt(var34) / abs(den) if den else nan

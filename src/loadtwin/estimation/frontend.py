@@ -36,8 +36,15 @@ from loadtwin.machine import Machine
 
 F64 = NDArray[np.float64]
 
-INPUTS = ("pitch", "arm_angle", "implement_angle", "p_arm_cap", "p_arm_rod", "p_imp_cap",
-          "p_imp_rod")
+INPUTS = (
+    "pitch",
+    "arm_angle",
+    "implement_angle",
+    "p_arm_cap",
+    "p_arm_rod",
+    "p_imp_cap",
+    "p_imp_rod",
+)
 """Log channels the front-end reads, in the order :meth:`FrontendStream.step` takes them."""
 
 OUTPUTS = ("t2", "t3", "t4", "w2", "w3", "w4", "e2", "e3", "e4", "fa", "fi", "pa", "pi")
@@ -59,8 +66,12 @@ class Delays:
     pressure: int = 0
 
     def as_dict(self) -> dict[str, int]:
-        return {"pitch": self.pitch, "arm": self.arm, "implement": self.implement,
-                "pressure": self.pressure}
+        return {
+            "pitch": self.pitch,
+            "arm": self.arm,
+            "implement": self.implement,
+            "pressure": self.pressure,
+        }
 
 
 @dataclass(frozen=True)
@@ -127,8 +138,9 @@ class Frontend:
         self.pre: list[Biquad] = pre
         self.bq: tuple[Biquad, Biquad, Biquad] = bq
 
-    def convert(self, pitch: Any, arm: Any, imp: Any, pac: Any, par: Any, pic: Any,
-                pir: Any) -> tuple[Any, ...]:
+    def convert(
+        self, pitch: Any, arm: Any, imp: Any, pac: Any, par: Any, pic: Any, pir: Any
+    ) -> tuple[Any, ...]:
         """Readings → model quantities, for floats (stream) and arrays (batch) alike.
 
         ``(θ2, θ3, θ4)`` [rad] as :func:`loadtwin.kinematics.model_angles`, the rod forces
@@ -164,25 +176,33 @@ class Frontend:
         out["ok"] = np.zeros(n, dtype=bool)
         live = np.zeros(n, dtype=bool)
         if i0 < n:
-            seg = self._batch_live([ffill(v[i0:], 0) for v in x],
-                                   [g_pitch[i0:], g_arm[i0:], g_imp[i0:], g_p[i0:]])
+            seg = self._batch_live(
+                [ffill(v[i0:], 0) for v in x], [g_pitch[i0:], g_arm[i0:], g_imp[i0:], g_p[i0:]]
+            )
             for name in (*OUTPUTS, "ok"):
                 out[name][i0:] = seg[name]
             live[i0:] = True
         return FrontendOut(**out, live=live)
 
-    def _batch_live(self, x: list[F64], flags: list[NDArray[np.bool_]]
-                    ) -> dict[str, NDArray[Any]]:
+    def _batch_live(self, x: list[F64], flags: list[NDArray[np.bool_]]) -> dict[str, NDArray[Any]]:
         pitch, arm, imp, pac, par, pic, pir = x
         d = self.cfg.delays
         th2, th3, th4, fa, fi, pa, pim = self.convert(pitch, arm, imp, pac, par, pic, pir)
-        dl_p, dl_a, dl_i, dl_f = (DelayLine(d.pitch), DelayLine(d.arm), DelayLine(d.implement),
-                                  DelayLine(d.pressure))
+        dl_p, dl_a, dl_i, dl_f = (
+            DelayLine(d.pitch),
+            DelayLine(d.arm),
+            DelayLine(d.implement),
+            DelayLine(d.pressure),
+        )
         th2, th3, th4 = dl_p.batch(th2), dl_a.batch(th3), dl_i.batch(th4)
         fa, fi = dl_f.batch(fa), dl_f.batch(fi)
         pa, pim = dl_f.batch(pa), dl_f.batch(pim)
-        badd: NDArray[Any] = (dl_p.batch(flags[0]) | dl_a.batch(flags[1])
-                              | dl_i.batch(flags[2]) | dl_f.batch(flags[3]))
+        badd: NDArray[Any] = (
+            dl_p.batch(flags[0])
+            | dl_a.batch(flags[1])
+            | dl_i.batch(flags[2])
+            | dl_f.batch(flags[3])
+        )
         bp, bv, ba = self.bq
         res: dict[str, NDArray[Any]] = {}
         # every section starts at steady state for the raw first value (as the stream does)
@@ -301,8 +321,12 @@ class FrontendStream:
         self.hold = list(x)
         pitch, arm, imp, pac, par, pic, pir = x
         th2, th3, th4, fa, fi, pa, pim = fe.convert(pitch, arm, imp, pac, par, pic, pir)
-        firsts: list[object] = [(th2, False), (th3, False), (th4, False),
-                                ((fa, fi, pa, pim), False)]
+        firsts: list[object] = [
+            (th2, False),
+            (th3, False),
+            (th4, False),
+            ((fa, fi, pa, pim), False),
+        ]
         self.rings = [DelayLine(d).state(f) for d, f in zip(self.dl, firsts, strict=True)]
         bp, bv, ba = fe.bq
         x0 = [th2, th3, th4, fa, fi, pa, pim]
@@ -314,8 +338,12 @@ class FrontendStream:
                 z += sec.state(x0[j])
         # outputs in OUTPUTS order: positions, velocities, accelerations of the angles, then
         # the low-passed forces and pressures
-        plan = [(j, bp) for j in range(3)] + [(j, bv) for j in range(3)] + [
-            (j, ba) for j in range(3)] + [(j, bp) for j in range(3, self.nch)]
+        plan = (
+            [(j, bp) for j in range(3)]
+            + [(j, bv) for j in range(3)]
+            + [(j, ba) for j in range(3)]
+            + [(j, bp) for j in range(3, self.nch)]
+        )
         for j, c in plan:
             z += c.state(x0[j])
         self.z = z

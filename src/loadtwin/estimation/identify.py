@@ -33,8 +33,14 @@ from loadtwin.estimation.model import VECTOR, Cyl, friction_features, jacobian
 
 F64 = NDArray[np.float64]
 
-_JOINT_OF = {"pi_d1": "implement", "pi_s1": "implement", "pi_s2": "implement",
-             "pi_d2": "arm", "pi_s3": "arm", "pi_s4": "arm"}
+_JOINT_OF = {
+    "pi_d1": "implement",
+    "pi_s1": "implement",
+    "pi_s2": "implement",
+    "pi_d2": "arm",
+    "pi_s3": "arm",
+    "pi_s4": "arm",
+}
 
 
 @dataclass
@@ -62,19 +68,30 @@ class Samples:
     payload: float
 
 
-def make_samples(out: object, mask: NDArray[np.bool_], arm: Cyl, imp: Cyl,
-                 payload: float) -> Samples:
+def make_samples(
+    out: object, mask: NDArray[np.bool_], arm: Cyl, imp: Cyl, payload: float
+) -> Samples:
     """Samples from a :class:`~loadtwin.estimation.frontend.FrontendOut` where ``mask``."""
-    g = {k: np.asarray(getattr(out, k))[mask] for k in
-         ("t2", "t3", "t4", "w2", "w3", "w4", "e2", "e3", "e4", "fa", "fi", "pa", "pi")}
+    g = {
+        k: np.asarray(getattr(out, k))[mask]
+        for k in ("t2", "t3", "t4", "w2", "w3", "w4", "e2", "e3", "e4", "fa", "fi", "pa", "pi")
+    }
     J3 = jacobian(VECTOR, arm, g["t3"])
     J4 = jacobian(VECTOR, imp, g["t4"])
     return Samples(
         q=np.stack([g["t2"], g["t3"], g["t4"]], -1),
         qd=np.stack([g["w2"], g["w3"], g["w4"]], -1),
         qdd=np.stack([g["e2"], g["e3"], g["e4"]], -1),
-        tau3=J3 * g["fa"], tau4=J4 * g["fi"], v3=J3 * g["w3"], v4=J4 * g["w4"],
-        J3=J3, J4=J4, pa=g["pa"], pi=g["pi"], payload=float(payload))
+        tau3=J3 * g["fa"],
+        tau4=J4 * g["fi"],
+        v3=J3 * g["w3"],
+        v4=J4 * g["w4"],
+        J3=J3,
+        J4=J4,
+        pa=g["pa"],
+        pi=g["pi"],
+        payload=float(payload),
+    )
 
 
 def payload_delta(mass: float, px: float, pz: float, a3: float) -> F64:
@@ -100,10 +117,20 @@ class Problem:
     fixed: dict[str, float] = field(default_factory=dict)
 
 
-def build_problem(samples: list[Samples], *, a2: float, a3: float, g: float, px: float,
-                  pz: float, terms: tuple[str, ...] = (), with_pi: bool = True,
-                  pi_fixed: F64 | None = None, eta: bool = False,
-                  comp: tuple[tuple[float, ...], tuple[float, ...]] | None = None) -> Problem:
+def build_problem(
+    samples: list[Samples],
+    *,
+    a2: float,
+    a3: float,
+    g: float,
+    px: float,
+    pz: float,
+    terms: tuple[str, ...] = (),
+    with_pi: bool = True,
+    pi_fixed: F64 | None = None,
+    eta: bool = False,
+    comp: tuple[tuple[float, ...], tuple[float, ...]] | None = None,
+) -> Problem:
     """Stack the rows of every log.
 
     Args:
@@ -161,10 +188,14 @@ def build_problem(samples: list[Samples], *, a2: float, a3: float, g: float, px:
         blocks_A.append(np.concatenate([np.stack(cols4, -1), np.stack(cols34, -1)], 0))
         blocks_b.append(np.concatenate([b4, b34]))
         kinds.append(np.concatenate([np.zeros(n, np.int8), np.ones(n, np.int8)]))
-    joint = tuple(_JOINT_OF.get(nm, "arm" if nm.endswith("_arm") else "implement")
-                  for nm in names)
-    return Problem(np.concatenate(blocks_A, 0), np.concatenate(blocks_b), tuple(names),
-                   np.concatenate(kinds), joint)
+    joint = tuple(_JOINT_OF.get(nm, "arm" if nm.endswith("_arm") else "implement") for nm in names)
+    return Problem(
+        np.concatenate(blocks_A, 0),
+        np.concatenate(blocks_b),
+        tuple(names),
+        np.concatenate(kinds),
+        joint,
+    )
 
 
 @dataclass
@@ -200,7 +231,8 @@ def solve_problem(p: Problem, max_condition: float, inflation: float = 1.0) -> S
     """
     if p.A.shape[0] < 4 * p.A.shape[1]:
         raise CalibrationError(
-            f"too few usable samples ({p.A.shape[0] // 2}) for {p.A.shape[1]} parameters")
+            f"too few usable samples ({p.A.shape[0] // 2}) for {p.A.shape[1]} parameters"
+        )
     w = np.ones(p.A.shape[0])
     sig = (1.0, 1.0)
     for _ in range(2):
@@ -210,7 +242,8 @@ def solve_problem(p: Problem, max_condition: float, inflation: float = 1.0) -> S
         if np.any(norms == 0):
             k = int(np.argmin(norms))
             raise CalibrationError(
-                f"parameter {p.names[k]} is not excited at all: the {p.joint[k]} needs motion")
+                f"parameter {p.names[k]} is not excited at all: the {p.joint[k]} needs motion"
+            )
         An = Aw / norms
         U, S, Vt = np.linalg.svd(An, full_matrices=False)
         theta_n = Vt.T @ ((U.T @ bw) / S)
@@ -224,16 +257,23 @@ def solve_problem(p: Problem, max_condition: float, inflation: float = 1.0) -> S
         raise CalibrationError(
             f"the calibration log(s) do not excite the model: condition number {cond:.3g} > "
             f"{max_condition:.3g}; {p.names[k]} is the worst determined — the {p.joint[k]} needs "
-            "more motion (wider angle range, both directions, faster starts and stops)")
+            "more motion (wider angle range, both directions, faster starts and stops)"
+        )
     # covariance of θ: (Aᵀ W² A)⁻¹ with W = 1/σ per row kind (residuals normalized to 1)
     cov_n = (Vt.T / S**2) @ Vt
     cov = cov_n / np.outer(norms, norms) * inflation
     return Solution(theta, p.names, cov, cond, (sig[0], sig[1]), r)
 
 
-def check_excitation(samples: list[Samples], *, need_accel: bool, need_speed: bool,
-                     min_span: float = 0.15, min_accel: float = 0.02,
-                     min_speed: float = 0.02) -> None:
+def check_excitation(
+    samples: list[Samples],
+    *,
+    need_accel: bool,
+    need_speed: bool,
+    min_span: float = 0.15,
+    min_accel: float = 0.02,
+    min_speed: float = 0.02,
+) -> None:
     """Refuse calibration data that cannot identify the unknowns, saying which joint needs
     more motion.
 
@@ -254,13 +294,15 @@ def check_excitation(samples: list[Samples], *, need_accel: bool, need_speed: bo
         if hi - lo < min_span:
             raise CalibrationError(
                 f"the {joint} needs more motion: {name} spans only {hi - lo:.3f} rad in the "
-                f"calibration log(s) (at least {min_span} rad needed)")
+                f"calibration log(s) (at least {min_span} rad needed)"
+            )
         if need_accel:
-            acc = float(np.sqrt(np.mean((qdd[:, 1:j + 1].sum(axis=1)) ** 2)))
+            acc = float(np.sqrt(np.mean((qdd[:, 1 : j + 1].sum(axis=1)) ** 2)))
             if acc < min_accel:
                 raise CalibrationError(
                     f"the {joint} needs more dynamic motion: its RMS acceleration is "
-                    f"{acc:.4f} rad/s² (at least {min_accel} rad/s² to identify its inertia)")
+                    f"{acc:.4f} rad/s² (at least {min_accel} rad/s² to identify its inertia)"
+                )
         if need_speed:
             up = np.mean(qd[:, j] > min_speed)
             down = np.mean(qd[:, j] < -min_speed)
@@ -268,7 +310,8 @@ def check_excitation(samples: list[Samples], *, need_accel: bool, need_speed: bo
                 raise CalibrationError(
                     f"the {joint} needs motion in both directions at speed: {name} moves faster "
                     f"than {min_speed} rad/s on {100 * up:.1f} % of the samples up and "
-                    f"{100 * down:.1f} % down (5 % each needed to identify its damping)")
+                    f"{100 * down:.1f} % down (5 % each needed to identify its damping)"
+                )
 
 
 def fit_residual_variance(e23: F64, w23: F64, r34: F64) -> tuple[float, float, float]:
@@ -281,9 +324,17 @@ def fit_residual_variance(e23: F64, w23: F64, r34: F64) -> tuple[float, float, f
     return float(s[0]), float(s[1]), float(s[2])
 
 
-def fit_against_ideal(samples: list[Samples], pi_nominal: F64, *, a2: float, a3: float,
-                      g: float, px: float, pz: float, terms: tuple[str, ...]
-                      ) -> tuple[tuple[float, ...], tuple[float, ...], dict[str, float]]:
+def fit_against_ideal(
+    samples: list[Samples],
+    pi_nominal: F64,
+    *,
+    a2: float,
+    a3: float,
+    g: float,
+    px: float,
+    pz: float,
+    terms: tuple[str, ...],
+) -> tuple[tuple[float, ...], tuple[float, ...], dict[str, float]]:
     """The paper's damping calibration (2025 paper §3.1, eq. 14-15): per cylinder, the
     friction coefficients that best match the measured joint torque to the *ideal* torque a
     rigid multibody model gives along the measured joint states with the known payload.
@@ -308,8 +359,10 @@ def fit_against_ideal(samples: list[Samples], pi_nominal: F64, *, a2: float, a3:
         X4.append(np.stack([s.J4 * f for f in friction_features(VECTOR, s.v4, terms, s.pi)], -1))
     out = []
     info: dict[str, float] = {}
-    for name, X, r in (("arm", np.concatenate(X3), np.concatenate(r3)),
-                       ("imp", np.concatenate(X4), np.concatenate(r4))):
+    for name, X, r in (
+        ("arm", np.concatenate(X3), np.concatenate(r3)),
+        ("imp", np.concatenate(X4), np.concatenate(r4)),
+    ):
         coef, *_ = np.linalg.lstsq(X, r, rcond=None)
         info[f"ideal_mismatch_{name}_before"] = float(np.sqrt(np.mean(r * r)))
         info[f"ideal_mismatch_{name}_after"] = float(np.sqrt(np.mean((r - X @ coef) ** 2)))

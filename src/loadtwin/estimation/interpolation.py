@@ -51,19 +51,47 @@ class InterpolationEstimator(LiftEstimator):
 
     method = "interpolation"
     learned_names: ClassVar[tuple[str, ...]] = (
-        "dt_", "delays_", "eta_", "loads_", "coefs_", "window_", "fit_rms_", "sigma_cal_")
+        "dt_",
+        "delays_",
+        "eta_",
+        "loads_",
+        "coefs_",
+        "window_",
+        "fit_rms_",
+        "sigma_cal_",
+    )
     sum_names = ("m", "m2")
 
-    def __init__(self, machine: Machine | str | Path = "reference", *,
-                 angle_window: Sequence[float] | None = None, degree: int = 2,
-                 lift_speed_on: float = 0.03, lift_speed_off: float = 0.01,
-                 min_lift_span: float = 0.15, min_lift_samples: int = 50,
-                 cutoff_hz: float = 1.5, zeta: float = 1.0, filter_order: int = 4,
-                 window_s: float = 10.0, median: bool = False, settle_s: float | None = None,
-                 eta: str | Sequence[float] = "machine", latency: str = "none") -> None:
-        super().__init__(machine, cutoff_hz=cutoff_hz, zeta=zeta, filter_order=filter_order,
-                         window_s=window_s, median=median, settle_s=settle_s, eta=eta,
-                         latency=latency)
+    def __init__(
+        self,
+        machine: Machine | str | Path = "reference",
+        *,
+        angle_window: Sequence[float] | None = None,
+        degree: int = 2,
+        lift_speed_on: float = 0.03,
+        lift_speed_off: float = 0.01,
+        min_lift_span: float = 0.15,
+        min_lift_samples: int = 50,
+        cutoff_hz: float = 1.5,
+        zeta: float = 1.0,
+        filter_order: int = 4,
+        window_s: float = 10.0,
+        median: bool = False,
+        settle_s: float | None = None,
+        eta: str | Sequence[float] = "machine",
+        latency: str = "none",
+    ) -> None:
+        super().__init__(
+            machine,
+            cutoff_hz=cutoff_hz,
+            zeta=zeta,
+            filter_order=filter_order,
+            window_s=window_s,
+            median=median,
+            settle_s=settle_s,
+            eta=eta,
+            latency=latency,
+        )
         self.angle_window = angle_window
         self.degree = degree
         self.lift_speed_on = lift_speed_on
@@ -76,7 +104,8 @@ class InterpolationEstimator(LiftEstimator):
         if len(cols) < 2 or any(p is None for p in payloads):
             raise CalibrationError(
                 "interpolation needs at least two calibration logs, each with its known payload "
-                "(e.g. an empty and a loaded implement lifted through the angle window)")
+                "(e.g. an empty and a loaded implement lifted through the angle window)"
+            )
         loads = [float(p) for p in payloads]  # type: ignore[arg-type]
         if len(set(loads)) != len(loads):
             raise CalibrationError(f"the known payloads must differ, got {loads}")
@@ -91,7 +120,8 @@ class InterpolationEstimator(LiftEstimator):
             if sel.sum() < self.min_lift_samples:
                 raise CalibrationError(
                     f"the {load:g} kg log has no lifting motion (arm rate above "
-                    f"{self.lift_speed_on} rad/s): lift the arm through the angle window")
+                    f"{self.lift_speed_on} rad/s): lift the arm through the angle window"
+                )
             data.append((load, phi[sel], o.fa[sel]))
         lo, hi = self._calibration_window([p for _, p, _ in data])
         order = np.argsort(loads)
@@ -100,8 +130,10 @@ class InterpolationEstimator(LiftEstimator):
             _load, phi, f = data[int(j)]
             w = (phi >= lo) & (phi <= hi)
             if w.sum() <= self.degree + 1:
-                raise CalibrationError(f"too few lifting samples of the {_load:g} kg log in the "
-                                       f"window [{lo:.3f}, {hi:.3f}] rad")
+                raise CalibrationError(
+                    f"too few lifting samples of the {_load:g} kg log in the "
+                    f"window [{lo:.3f}, {hi:.3f}] rad"
+                )
             cf = np.asarray(np.polyfit(phi[w], f[w], self.degree), dtype=float)
             coefs.append(cf)
             rms.append(float(np.sqrt(np.mean((f[w] - np.polyval(cf, phi[w])) ** 2))))
@@ -110,8 +142,10 @@ class InterpolationEstimator(LiftEstimator):
         sl = np.sort(loads)
         gaps = np.diff(curves, axis=0)
         if np.any(gaps <= 0):
-            raise CalibrationError("the force curves of the calibration loads cross inside the "
-                                   "angle window: the heavier load must need more force")
+            raise CalibrationError(
+                "the force curves of the calibration loads cross inside the "
+                "angle window: the heavier load must need more force"
+            )
         slope = (np.diff(sl)[:, None] / gaps).mean()
         self.loads_ = sl
         self.coefs_ = np.array(coefs)
@@ -125,8 +159,9 @@ class InterpolationEstimator(LiftEstimator):
         return super()._learned_from_json(name, value)
 
     # --- per sample / per lift ---------------------------------------------------------------
-    def _per_sample(self, o: Any, t2: Any, t3: Any, t4: Any, w3: Any, fa: Any,
-                    ok: Any) -> tuple[Any, Any, dict[str, Any], Any]:
+    def _per_sample(
+        self, o: Any, t2: Any, t3: Any, t4: Any, w3: Any, fa: Any, ok: Any
+    ) -> tuple[Any, Any, dict[str, Any], Any]:
         phi = t3 + self.machine.beta
         curves = []
         for c in self.coefs_:
@@ -152,4 +187,3 @@ class InterpolationEstimator(LiftEstimator):
         var = var * (var > 0)
         sc = self.sigma_cal_
         return mean, (var + sc * sc) ** 0.5
-

@@ -68,8 +68,7 @@ class LiftBatch:
     hi: F64
 
 
-def segment(rule: LiftRule, w: F64, ok: B, use: B, angle: F64,
-            terms: dict[str, F64]) -> LiftBatch:
+def segment(rule: LiftRule, w: F64, ok: B, use: B, angle: F64, terms: dict[str, F64]) -> LiftBatch:
     """Lifts of a whole log.
 
     Args:
@@ -97,8 +96,10 @@ def segment(rule: LiftRule, w: F64, ok: B, use: B, angle: F64,
     k = int(start.sum())
     sel = lifting & use
     ids = lift_id[sel]
-    sums: dict[str, F64] = {name: np.bincount(ids, weights=v[sel], minlength=k)[:k].astype(float)
-                            for name, v in terms.items()}
+    sums: dict[str, F64] = {
+        name: np.bincount(ids, weights=v[sel], minlength=k)[:k].astype(float)
+        for name, v in terms.items()
+    }
     count: NDArray[np.int64] = np.bincount(ids, minlength=k)[:k].astype(np.int64)
     lo = np.full(k, math.inf)
     hi = np.full(k, -math.inf)
@@ -107,9 +108,12 @@ def segment(rule: LiftRule, w: F64, ok: B, use: B, angle: F64,
     return LiftBatch(lifting, lift_id, end, end_id, sums, count, lo, hi)
 
 
-def emitted(rule: LiftRule, lb: LiftBatch,
-            value: Callable[[dict[str, F64], NDArray[np.int64]], Sequence[F64]], n_out: int
-            ) -> tuple[list[F64], B, B]:
+def emitted(
+    rule: LiftRule,
+    lb: LiftBatch,
+    value: Callable[[dict[str, F64], NDArray[np.int64]], Sequence[F64]],
+    n_out: int,
+) -> tuple[list[F64], B, B]:
     """Held per-sample outputs from per-lift values.
 
     Args:
@@ -137,8 +141,13 @@ def emitted(rule: LiftRule, lb: LiftBatch,
 class LiftStream:
     """Streaming form of :func:`segment` + :func:`emitted`."""
 
-    def __init__(self, rule: LiftRule, names: Sequence[str],
-                 value: Callable[[dict[str, float], int], Sequence[float]], n_out: int) -> None:
+    def __init__(
+        self,
+        rule: LiftRule,
+        names: Sequence[str],
+        value: Callable[[dict[str, float], int], Sequence[float]],
+        n_out: int,
+    ) -> None:
         self.rule = rule
         self.names = tuple(names)
         self.value = value
@@ -150,8 +159,9 @@ class LiftStream:
         self.held: tuple[float, ...] = (math.nan,) * n_out
         self.has = False
 
-    def step(self, w: float, ok: bool, use: bool, angle: float,
-             terms: dict[str, float]) -> tuple[tuple[float, ...], bool, bool, bool]:
+    def step(
+        self, w: float, ok: bool, use: bool, angle: float, terms: dict[str, float]
+    ) -> tuple[tuple[float, ...], bool, bool, bool]:
         """One sample → (held outputs, has value, emitted now, lifting)."""
         r = self.rule
         was = self.lifting
@@ -201,9 +211,13 @@ class LiftEstimator(PayloadEstimator):
 
     def _rule(self, top: bool = True) -> LiftRule:
         w = getattr(self, "window_", None)
-        return LiftRule(self.lift_speed_on, self.lift_speed_off,  # type: ignore[attr-defined]
-                        self.min_lift_span, self.min_lift_samples,  # type: ignore[attr-defined]
-                        float(w[1]) if (top and w is not None) else None)
+        return LiftRule(
+            self.lift_speed_on,  # type: ignore[attr-defined]
+            self.lift_speed_off,  # type: ignore[attr-defined]
+            self.min_lift_span,  # type: ignore[attr-defined]
+            self.min_lift_samples,  # type: ignore[attr-defined]
+            float(w[1]) if (top and w is not None) else None,
+        )
 
     def _calibration_window(self, phis: list[F64]) -> tuple[float, float]:
         """The angle window: the setting, or the range every calibration log's lifts cover
@@ -219,12 +233,14 @@ class LiftEstimator(PayloadEstimator):
         if not hi - lo >= self.min_lift_span:  # type: ignore[attr-defined]
             raise CalibrationError(
                 f"the calibration lifts share only the arm angles [{lo:.3f}, {hi:.3f}] rad; lift "
-                f"through at least {self.min_lift_span} rad of the same range")  # type: ignore[attr-defined]
+                f"through at least {self.min_lift_span} rad of the same range"  # type: ignore[attr-defined]
+            )
         return lo, hi
 
     @abc.abstractmethod
-    def _per_sample(self, o: object, t2: object, t3: object, t4: object, w3: object,
-                    fa: object, ok: object) -> tuple[object, object, dict[str, object], object]:
+    def _per_sample(
+        self, o: object, t2: object, t3: object, t4: object, w3: object, fa: object, ok: object
+    ) -> tuple[object, object, dict[str, object], object]:
         """``(use, arm angle φ, {sum name: term}, instantaneous payload)``."""
         ...
 
@@ -238,17 +254,29 @@ class LiftEstimator(PayloadEstimator):
         with np.errstate(all="ignore"):
             use, phi, terms, inst = self._per_sample(VECTOR, o.t2, o.t3, o.t4, o.w3, o.fa, o.ok)
         use = np.asarray(use, dtype=bool) & o.ok
-        lb = segment(self._rule(), o.w3, o.ok, use, np.asarray(phi, dtype=float),
-                     {k: np.asarray(v, dtype=float) for k, v in terms.items()})
+        lb = segment(
+            self._rule(),
+            o.w3,
+            o.ok,
+            use,
+            np.asarray(phi, dtype=float),
+            {k: np.asarray(v, dtype=float) for k, v in terms.items()},
+        )
         outs, has, emit = emitted(self._rule(), lb, self._lift_value, 2)  # type: ignore[arg-type]
-        return {"payload_mass": outs[0], "payload_sigma": outs[1], "valid": has,
-                "payload_instant": np.where(lb.lifting & use, np.asarray(inst, dtype=float),
-                                            np.nan),
-                "lifting": lb.lifting, "lift_end": emit}
+        return {
+            "payload_mass": outs[0],
+            "payload_sigma": outs[1],
+            "valid": has,
+            "payload_instant": np.where(lb.lifting & use, np.asarray(inst, dtype=float), np.nan),
+            "lifting": lb.lifting,
+            "lift_end": emit,
+        }
 
     def _stream_init(self) -> object:
-        return (self._frontend().stream(),
-                LiftStream(self._rule(), self.sum_names, self._lift_value, 2))  # type: ignore[arg-type]
+        return (
+            self._frontend().stream(),
+            LiftStream(self._rule(), self.sum_names, self._lift_value, 2),  # type: ignore[arg-type]
+        )
 
     def _stream_step(self, st: Any, raw: list[float]) -> tuple[Any, ...]:
         fe: Any = st[0]

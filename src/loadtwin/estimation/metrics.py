@@ -36,8 +36,13 @@ def _mean(x: np.ndarray) -> float | None:
     return _f(np.mean(x)) if x.size else None
 
 
-def evaluate(est: pd.DataFrame, truth: ArrayLike | float | None = None, *,
-             full_scale: float | None = None, t0: float | None = None) -> dict[str, Any]:
+def evaluate(
+    est: pd.DataFrame,
+    truth: ArrayLike | float | None = None,
+    *,
+    full_scale: float | None = None,
+    t0: float | None = None,
+) -> dict[str, Any]:
     """Summary figures of one estimate (see the module docstring).
 
     Args:
@@ -57,8 +62,11 @@ def evaluate(est: pd.DataFrame, truth: ArrayLike | float | None = None, *,
         "payload_mean": _mean(m[valid]),
         "payload_sigma_mean": _mean(est["payload_sigma"].to_numpy(float)[valid]),
     }
-    series = {"mvrms": "payload_mass_mvrms", "mvmean": "payload_mass_mvmean",
-              "mvmedian": "payload_mass_mvmedian"}
+    series = {
+        "mvrms": "payload_mass_mvrms",
+        "mvmean": "payload_mass_mvmean",
+        "mvmedian": "payload_mass_mvmedian",
+    }
     defined = {}
     for key, col in series.items():
         if col in est.columns:
@@ -67,8 +75,14 @@ def evaluate(est: pd.DataFrame, truth: ArrayLike | float | None = None, *,
             defined[key] = (v, ok)
             out[f"payload_{key}_mean"] = _mean(v[ok])
     if truth is None:  # the same keys, unknown
-        for k in ("true_payload", "abs_error_kg", "bias_kg", "E_percent",
-                  "full_scale_error_percent", "within_2sigma"):
+        for k in (
+            "true_payload",
+            "abs_error_kg",
+            "bias_kg",
+            "E_percent",
+            "full_scale_error_percent",
+            "within_2sigma",
+        ):
             out[k] = None
         for key in defined:
             out[f"abs_error_{key}_kg"] = None
@@ -85,7 +99,8 @@ def evaluate(est: pd.DataFrame, truth: ArrayLike | float | None = None, *,
     out["bias_kg"] = _mean(err[sel])
     out["E_percent"] = _mean(100.0 * np.abs(err[valid & pos]) / tr[valid & pos])
     out["full_scale_error_percent"] = (
-        _mean(100.0 * np.abs(err[sel]) / fs) if fs and fs > 0 else None)
+        _mean(100.0 * np.abs(err[sel]) / fs) if fs and fs > 0 else None
+    )
     for key, (v, ok) in defined.items():
         e = v - tr
         out[f"abs_error_{key}_kg"] = _mean(np.abs(e[ok & known]))

@@ -50,15 +50,28 @@ def _sign_v(v: np.ndarray) -> np.ndarray:
 
 
 SCALAR = SimpleNamespace(
-    cos=math.cos, sin=math.sin, sqrt=math.sqrt, tanh=math.tanh, abs=abs, sign=_sign_s,
-    pos=lambda v: v if v > 0.0 else 0.0, neg=lambda v: v if v < 0.0 else 0.0,
+    cos=math.cos,
+    sin=math.sin,
+    sqrt=math.sqrt,
+    tanh=math.tanh,
+    abs=abs,
+    sign=_sign_s,
+    pos=lambda v: v if v > 0.0 else 0.0,
+    neg=lambda v: v if v < 0.0 else 0.0,
     where=lambda c, a, b: a if c else b,
 )
 """Scalar backend (streaming)."""
 
 VECTOR = SimpleNamespace(
-    cos=np.cos, sin=np.sin, sqrt=np.sqrt, tanh=np.tanh, abs=np.abs, sign=_sign_v,
-    pos=lambda v: np.maximum(v, 0.0), neg=lambda v: np.minimum(v, 0.0), where=np.where,
+    cos=np.cos,
+    sin=np.sin,
+    sqrt=np.sqrt,
+    tanh=np.tanh,
+    abs=np.abs,
+    sign=_sign_v,
+    pos=lambda v: np.maximum(v, 0.0),
+    neg=lambda v: np.minimum(v, 0.0),
+    where=np.where,
 )
 """Vector backend (batch)."""
 
@@ -157,9 +170,23 @@ class KernelParams:
     extra: dict[str, float] = field(default_factory=dict)
 
 
-def payload_kernel(o: Any, P: KernelParams, t2: Any, t3: Any, t4: Any, w2: Any, w3: Any,
-                   w4: Any, e2: Any, e3: Any, e4: Any, fa: Any, fi: Any, pa: Any = 0.0,
-                   pi_: Any = 0.0) -> tuple[Any, ...]:
+def payload_kernel(
+    o: Any,
+    P: KernelParams,
+    t2: Any,
+    t3: Any,
+    t4: Any,
+    w2: Any,
+    w3: Any,
+    w4: Any,
+    e2: Any,
+    e3: Any,
+    e4: Any,
+    fa: Any,
+    fi: Any,
+    pa: Any = 0.0,
+    pi_: Any = 0.0,
+) -> tuple[Any, ...]:
     """The payload per sample (eq. 13 corrected, with eq. 14-15 compensation); ``pa``, ``pi_``
     the mean chamber pressures [Pa] of the arm and implement cylinders.
 
@@ -186,22 +213,40 @@ def payload_kernel(o: Any, P: KernelParams, t2: Any, t3: Any, t4: Any, w2: Any, 
     a2, a3, g = P.a2, P.a3, P.g
     k2 = e2 * c3 + w2s * s3
     pi = P.pi
-    nl34 = (e23 * pi[1]
-            + a3 * (e234 * c4 - w234s * s4) * pi[2]
-            + a3 * (-e234 * s4 - w234s * c4) * pi[3]
-            + (a2 * k2 + g * c23) * pi[4]
-            + (a2 * (-e2 * s3 + w2s * c3) - g * s23) * pi[5])
+    nl34 = (
+        e23 * pi[1]
+        + a3 * (e234 * c4 - w234s * s4) * pi[2]
+        + a3 * (-e234 * s4 - w234s * c4) * pi[3]
+        + (a2 * k2 + g * c23) * pi[4]
+        + (a2 * (-e2 * s3 + w2s * c3) - g * s23) * pi[5]
+    )
     # r·cos(θ4+α) = px·c4 − pz·s4 and r·sin(θ4+α) = px·s4 + pz·c4
-    den = (a3 * a3 * e23 + a2 * a3 * k2
-           + a3 * (e234 * (P.px * c4 - P.pz * s4) - w234s * (P.px * s4 + P.pz * c4))
-           + g * a3 * c23)
+    den = (
+        a3 * a3 * e23
+        + a2 * a3 * k2
+        + a3 * (e234 * (P.px * c4 - P.pz * s4) - w234s * (P.px * s4 + P.pz * c4))
+        + g * a3 * c23
+    )
     d34 = tau34 - nl34
     var34 = P.s_res[0] + P.s_res[1] * e23 * e23 + P.s_res[2] * (w2 + w3) * (w2 + w3)
     return d34 / den, den, d34, var34, v3, v4, tau4
 
 
-def payload_cog_kernel(o: Any, P: KernelParams, t2: Any, t3: Any, t4: Any, w2: Any, w3: Any,
-                       w4: Any, e2: Any, e3: Any, e4: Any, d34: Any, tau4: Any) -> tuple[Any, Any]:
+def payload_cog_kernel(
+    o: Any,
+    P: KernelParams,
+    t2: Any,
+    t3: Any,
+    t4: Any,
+    w2: Any,
+    w3: Any,
+    w4: Any,
+    e2: Any,
+    e3: Any,
+    e4: Any,
+    d34: Any,
+    tau4: Any,
+) -> tuple[Any, Any]:
     """Payload mass and first moment along the implement from both rows (option).
 
     Unknowns ``m`` [kg] and ``u = m·x_p`` [kg·m] (payload COG along the implement's x axis),

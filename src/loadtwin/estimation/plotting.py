@@ -13,8 +13,9 @@ import pandas as pd
 from loadtwin.machine import Machine
 
 
-def plot_estimate(est: pd.DataFrame, log_df: pd.DataFrame, machine: Machine, path: str | Path,
-                  title: str = "") -> Path:
+def plot_estimate(
+    est: pd.DataFrame, log_df: pd.DataFrame, machine: Machine, path: str | Path, title: str = ""
+) -> Path:
     """Draw and save (atomically) the figure; returns the path."""
     import matplotlib
 
@@ -24,24 +25,28 @@ def plot_estimate(est: pd.DataFrame, log_df: pd.DataFrame, machine: Machine, pat
     from loadtwin.kinematics import arm_phi_from_reading, theta4_from_reading
 
     t = est["t"].to_numpy()
-    truth = (log_df["true_payload_mass"].to_numpy(float)
-             if "true_payload_mass" in log_df.columns else None)
+    truth = (
+        log_df["true_payload_mass"].to_numpy(float)
+        if "true_payload_mass" in log_df.columns
+        else None
+    )
     n = 3 if truth is not None and np.nanmax(truth) > 0 else 2
     fig, ax = plt.subplots(n, 1, figsize=(10, 2.6 * n + 0.6), sharex=True)
     phi = arm_phi_from_reading(machine, log_df["arm_angle"].to_numpy(float))
     th4 = theta4_from_reading(machine, log_df["implement_angle"].to_numpy(float))
     ax[0].plot(t, np.degrees(phi), label="arm φ (chord vs chassis)")
     ax[0].plot(t, np.degrees(th4), label="implement θ4")
-    ax[0].plot(t, np.degrees(-log_df["pitch"].to_numpy(float)) * 10, lw=0.8,
-               label="pitch, nose-up ×10")
+    ax[0].plot(
+        t, np.degrees(-log_df["pitch"].to_numpy(float)) * 10, lw=0.8, label="pitch, nose-up ×10"
+    )
     ax[0].set_ylabel("angle [deg]")
     ax[0].legend(loc="upper right", fontsize=8)
     m = np.where(est["valid"].to_numpy(bool), est["payload_mass"].to_numpy(float), np.nan)
     ax[1].plot(t, m, lw=0.6, color="tab:blue", label="estimate M̂ (valid samples)")
-    ax[1].plot(t, est["payload_mass_mvrms"], lw=1.6, color="tab:orange",
-               label="moving RMS M̂_MvRMS")
-    ax[1].plot(t, est["payload_mass_mvmean"], lw=1.2, ls="--", color="tab:green",
-               label="moving mean")
+    ax[1].plot(t, est["payload_mass_mvrms"], lw=1.6, color="tab:orange", label="moving RMS M̂_MvRMS")
+    ax[1].plot(
+        t, est["payload_mass_mvmean"], lw=1.2, ls="--", color="tab:green", label="moving mean"
+    )
     if truth is not None:
         ax[1].plot(t, truth, color="black", lw=1.4, label="true payload M_pl")
     ax[1].set_ylabel("payload [kg]")

@@ -43,8 +43,9 @@ FILLS_ITSELF = frozenset({"work-cycle", "work-cycle-slope-pitch", "work-cycle-sl
 """Scenarios that :func:`twin_source` runs as written (fill at the start, dump at the end)."""
 
 
-def twin_source(seed: int = 0, cache: str | Path | None = None,
-                machine: str = "reference") -> LogSource:
+def twin_source(
+    seed: int = 0, cache: str | Path | None = None, machine: str = "reference"
+) -> LogSource:
     """Logs from the twin, cached as Parquet in ``cache`` (if given). A run with a payload
     starts loaded (the scenario's ``start_loaded``), so that its known payload is in the
     implement from the first sample; except the scenarios in ``FILLS_ITSELF`` (work cycles),
@@ -58,8 +59,11 @@ def twin_source(seed: int = 0, cache: str | Path | None = None,
         if key in memo:
             return memo[key]
         ov = {"start_loaded": True} if payload > 0 and scenario not in FILLS_ITSELF else None
-        p = None if cache is None else Path(cache) / _cache_name(
-            scenario, payload, seed, machine, ov)
+        p = (
+            None
+            if cache is None
+            else Path(cache) / _cache_name(scenario, payload, seed, machine, ov)
+        )
         if p is not None and p.exists():
             lg = read_log(p)
         else:
@@ -73,8 +77,9 @@ def twin_source(seed: int = 0, cache: str | Path | None = None,
     return get
 
 
-def _cache_name(scenario: str, payload: float, seed: int, machine: str,
-                overrides: dict[str, Any] | None) -> str:
+def _cache_name(
+    scenario: str, payload: float, seed: int, machine: str, overrides: dict[str, Any] | None
+) -> str:
     """File name of a cached twin log: the key of :class:`loadtwin.reproduce.data.Run` (the
     machine file's content, the resolved scenario, payload, seed, the twin's code and the
     package version), so that a changed twin or machine never reuses a log."""
@@ -92,12 +97,13 @@ def same_machine(logs: Sequence[Log], names: Sequence[str]) -> None:
     Raises:
         ValueError: naming the logs and their hashes.
     """
-    seen = {n: lg.metadata.get("machine_as_built_hash") for n, lg in zip(names, logs,
-                                                                       strict=True)}
+    seen = {n: lg.metadata.get("machine_as_built_hash") for n, lg in zip(names, logs, strict=True)}
     known = {h for h in seen.values() if h}
     if len(known) > 1:
-        raise ValueError("logs of different machines as built: " + ", ".join(
-            f"{n} ({h})" for n, h in seen.items()))
+        raise ValueError(
+            "logs of different machines as built: "
+            + ", ".join(f"{n} ({h})" for n, h in seen.items())
+        )
 
 
 def synthetic_source(seed: int = 0) -> LogSource:
@@ -115,10 +121,19 @@ def synthetic_source(seed: int = 0) -> LogSource:
     def make(scenario: str, payload: float) -> Log:
         salt = {"calibration": 1, "tuerlinckx2025": 2, "yung2016": 3}.get(scenario, 4)
         if scenario == "yung2016":
-            return synthetic_log(duration=80, payload=payload, seed=100 * salt + int(payload),
-                                 machine_seed=seed, motion="lifts")
-        return synthetic_log(duration=60 if scenario != "calibration" else 120,
-                             payload=payload, seed=100 * salt + int(payload), machine_seed=seed)
+            return synthetic_log(
+                duration=80,
+                payload=payload,
+                seed=100 * salt + int(payload),
+                machine_seed=seed,
+                motion="lifts",
+            )
+        return synthetic_log(
+            duration=60 if scenario != "calibration" else 120,
+            payload=payload,
+            seed=100 * salt + int(payload),
+            machine_seed=seed,
+        )
 
     return get
 
@@ -157,8 +172,11 @@ def _phase_slice(lg: Log, phase: str) -> Log:
     t0 = phases[max(k - 1, 0)]["t_start"]
     t1 = phases[k]["t_end"]
     t = lg.df["t"]
-    return Log(df=lg.df.loc[(t >= t0) & (t <= t1)].reset_index(drop=True),
-               metadata=lg.metadata, path=lg.path)
+    return Log(
+        df=lg.df.loc[(t >= t0) & (t <= t1)].reset_index(drop=True),
+        metadata=lg.metadata,
+        path=lg.path,
+    )
 
 
 def _lift_phases(lg: Log) -> list[dict[str, Any]]:
@@ -168,8 +186,13 @@ def _lift_phases(lg: Log) -> list[dict[str, Any]]:
 PAPER = {"damping": "ideal"}
 """The 2025 paper's method: π from the no-payload log, C_HC against the ideal torque."""
 
-ALL_OPTIONS = {"damping": "ls", "friction": "full", "latency": "identify",
-               "payload_point": "nominal", "median": True}
+ALL_OPTIONS = {
+    "damping": "ls",
+    "friction": "full",
+    "latency": "identify",
+    "payload_point": "nominal",
+    "median": True,
+}
 
 CARRY = {**ALL_OPTIONS, "friction": "full_seal", "eta": "identify"}
 """All options with the pressure-dependent seal friction and identified pressure factors η_P,
@@ -181,13 +204,18 @@ def damping_cases() -> list[Case]:
     cal475 = ("calibration", 475.0)
     test = ("tuerlinckx2025", 475.0)
     return [
-        Case("no compensation (paper's initial model)", "dynamic", {"damping": "none"}, [cal0],
-             test),
+        Case(
+            "no compensation (paper's initial model)", "dynamic", {"damping": "none"}, [cal0], test
+        ),
         Case("C_HC vs ideal torque (paper §3.1)", "dynamic", dict(PAPER), [cal0, cal475], test),
-        Case("π and C_HC by LS, known-payload log alone", "dynamic", {"damping": "ls"},
-             [cal475], test),
-        Case("π and C_HC by LS, no-payload log alone", "dynamic", {"damping": "ls"}, [cal0],
-             test),
+        Case(
+            "π and C_HC by LS, known-payload log alone",
+            "dynamic",
+            {"damping": "ls"},
+            [cal475],
+            test,
+        ),
+        Case("π and C_HC by LS, no-payload log alone", "dynamic", {"damping": "ls"}, [cal0], test),
     ]
 
 
@@ -198,39 +226,80 @@ def option_cases() -> list[Case]:
     base = dict(PAPER)
     rows = [Case("paper's method (baseline)", "dynamic", base, [cal0, cal475], test)]
     opts: list[tuple[str, dict[str, Any], list[tuple[str, float]]]] = [
-        ("+ friction: π, viscous, Coulomb, line loss by one LS (no-payload log alone)",
-         {"damping": "ls", "friction": "full"}, [cal0]),
+        (
+            "+ friction: π, viscous, Coulomb, line loss by one LS (no-payload log alone)",
+            {"damping": "ls", "friction": "full"},
+            [cal0],
+        ),
         ("+ same with tanh Coulomb", {"damping": "ls", "friction": "full_tanh"}, [cal0]),
         ("+ latency alignment from the machine file", {"latency": "machine"}, [cal0, cal475]),
-        ("+ latency identified from the calibration log", {"latency": "identify"},
-         [cal0, cal475]),
-        ("+ payload at the machine file's payload point", {"payload_point": "nominal"},
-         [cal0, cal475]),
-        ("+ payload COG estimated from the implement row", {"payload_point": "estimate"},
-         [cal0, cal475]),
+        ("+ latency identified from the calibration log", {"latency": "identify"}, [cal0, cal475]),
+        (
+            "+ payload at the machine file's payload point",
+            {"payload_point": "nominal"},
+            [cal0, cal475],
+        ),
+        (
+            "+ payload COG estimated from the implement row",
+            {"payload_point": "estimate"},
+            [cal0, cal475],
+        ),
         ("+ acceleration gate 0.3 rad/s²", {"accel_gate": 0.3}, [cal0, cal475]),
         ("+ moving median beside mean and RMS", {"median": True}, [cal0, cal475]),
     ]
     for label, s, cal in opts:
         rows.append(Case(label, "dynamic", {**base, **s}, cal, test))
-    rows.append(Case("all options (LS full friction, identified latency, nominal point, median)",
-                     "dynamic", dict(ALL_OPTIONS), [cal0], test))
-    rows.append(Case("all options, calibrated on calibration + yung2016 steady lifts (0 kg)",
-                     "dynamic", dict(ALL_OPTIONS), [cal0, ("yung2016", 0.0)], test))
+    rows.append(
+        Case(
+            "all options (LS full friction, identified latency, nominal point, median)",
+            "dynamic",
+            dict(ALL_OPTIONS),
+            [cal0],
+            test,
+        )
+    )
+    rows.append(
+        Case(
+            "all options, calibrated on calibration + yung2016 steady lifts (0 kg)",
+            "dynamic",
+            dict(ALL_OPTIONS),
+            [cal0, ("yung2016", 0.0)],
+            test,
+        )
+    )
     carry0, carry1000 = ("calibration-carry", 0.0), ("calibration-carry", 1000.0)
-    rows.append(Case("all options, calibrated on calibration-carry (0 kg)", "dynamic",
-                     dict(ALL_OPTIONS), [carry0], test))
-    rows.append(Case("all options + seal friction + η identified, calibration-carry 0 + 1000 kg",
-                     "dynamic", dict(CARRY), [carry0, carry1000], test))
+    rows.append(
+        Case(
+            "all options, calibrated on calibration-carry (0 kg)",
+            "dynamic",
+            dict(ALL_OPTIONS),
+            [carry0],
+            test,
+        )
+    )
+    rows.append(
+        Case(
+            "all options + seal friction + η identified, calibration-carry 0 + 1000 kg",
+            "dynamic",
+            dict(CARRY),
+            [carry0, carry1000],
+            test,
+        )
+    )
     return rows
 
 
 def payload_cases(settings: dict[str, Any] | None = None) -> list[Case]:
     s = dict(PAPER) if settings is None else settings
-    cal = [("calibration", 0.0), ("calibration", 475.0)] if s.get("damping") == "ideal" else [
-        ("calibration", 0.0)]
-    return [Case(f"{m:g} kg", "dynamic", dict(s), cal, ("tuerlinckx2025", m))
-            for m in (0.0, 100.0, 200.0, 475.0)]
+    cal = (
+        [("calibration", 0.0), ("calibration", 475.0)]
+        if s.get("damping") == "ideal"
+        else [("calibration", 0.0)]
+    )
+    return [
+        Case(f"{m:g} kg", "dynamic", dict(s), cal, ("tuerlinckx2025", m))
+        for m in (0.0, 100.0, 200.0, 475.0)
+    ]
 
 
 def method_cases() -> list[Case]:
@@ -239,13 +308,28 @@ def method_cases() -> list[Case]:
     for m in (0.0, 292.0, 392.0, 1016.0):
         test = ("yung2016", m)
         out += [
-            Case(f"interpolation, {m:g} kg", "interpolation", {},
-                 [("yung2016", 0.0, ph), ("yung2016", 1016.0, ph)], test),
+            Case(
+                f"interpolation, {m:g} kg",
+                "interpolation",
+                {},
+                [("yung2016", 0.0, ph), ("yung2016", 1016.0, ph)],
+                test,
+            ),
             Case(f"static, {m:g} kg", "static", {}, [("yung2016", 1016.0, ph)], test),
-            Case(f"dynamic (paper), {m:g} kg", "dynamic", dict(PAPER),
-                 [("calibration", 0.0), ("calibration", 475.0)], test),
-            Case(f"dynamic (all options), {m:g} kg", "dynamic", dict(ALL_OPTIONS),
-                 [("calibration", 0.0)], test),
+            Case(
+                f"dynamic (paper), {m:g} kg",
+                "dynamic",
+                dict(PAPER),
+                [("calibration", 0.0), ("calibration", 475.0)],
+                test,
+            ),
+            Case(
+                f"dynamic (all options), {m:g} kg",
+                "dynamic",
+                dict(ALL_OPTIONS),
+                [("calibration", 0.0)],
+                test,
+            ),
         ]
     return out
 
@@ -267,22 +351,30 @@ def work_cycle_cases() -> list[Case]:
     cal_all = [("calibration", 0.0)]
     cal_carry = [("calibration-carry", 0.0), ("calibration-carry", 1000.0)]
     out = []
-    for label, s, cal in (("paper", PAPER, cal_paper), ("all options", ALL_OPTIONS, cal_all),
-                          ("all options, carry calibration 0 kg", ALL_OPTIONS, cal_carry[:1]),
-                          ("carry calibration, seal friction, η identified", CARRY, cal_carry)):
+    for label, s, cal in (
+        ("paper", PAPER, cal_paper),
+        ("all options", ALL_OPTIONS, cal_all),
+        ("all options, carry calibration 0 kg", ALL_OPTIONS, cal_carry[:1]),
+        ("carry calibration, seal friction, η identified", CARRY, cal_carry),
+    ):
         for m in (0.0, 500.0, 1000.0, 1500.0):
-            out.append(Case(f"{label}, {m:g} kg", "dynamic", dict(s), cal, ("work-cycle", m),
-                            judge="loaded"))
+            out.append(
+                Case(
+                    f"{label}, {m:g} kg", "dynamic", dict(s), cal, ("work-cycle", m), judge="loaded"
+                )
+            )
     return out
 
 
 def _phase_times(lg: Log) -> dict[str, tuple[float, float]]:
-    return {p["name"]: (float(p["t_start"]), float(p["t_end"]))
-            for p in lg.metadata.get("phases") or []}
+    return {
+        p["name"]: (float(p["t_start"]), float(p["t_end"])) for p in lg.metadata.get("phases") or []
+    }
 
 
-def loaded_figures(out: Any, test: Log, window_s: float, full_scale: float,
-                   delay: float = 0.0) -> dict[str, Any]:
+def loaded_figures(
+    out: Any, test: Log, window_s: float, full_scale: float, delay: float = 0.0
+) -> dict[str, Any]:
     """Figures of a work cycle, judged only while the payload is in the bucket.
 
     ``evaluate`` compares sample by sample with a per-sample truth, and would count the moving
@@ -336,8 +428,7 @@ def loaded_figures(out: Any, test: Log, window_s: float, full_scale: float,
         e = np.abs(v[ok] - tr[ok])
         res[f"payload_{key}_mean"] = float(np.mean(v[ok]))
         res[f"abs_error_{key}_kg"] = float(np.mean(e))
-        res[f"E_{key}_percent"] = (float(np.mean(100.0 * e / tr[ok])) if (tr[ok] > 0).all()
-                                   else None)
+        res[f"E_{key}_percent"] = float(np.mean(100.0 * e / tr[ok])) if (tr[ok] > 0).all() else None
         fs = 100.0 * e / full_scale
         res[f"fs_error_{key}_percent"] = float(np.mean(fs))
         res[f"max_fs_error_{key}_percent"] = float(np.max(fs))
@@ -346,13 +437,15 @@ def loaded_figures(out: Any, test: Log, window_s: float, full_scale: float,
         else:  # 0 kg judged in kg
             met = res[f"abs_error_{key}_kg"] <= GOAL_FS_PERCENT / 100.0 * full_scale
         res[f"goal_{key}"] = "yes" if met else "no"
-        res[f"max_goal_{key}"] = "yes" if res[f"max_fs_error_{key}_percent"] <= (
-            GOAL_FS_PERCENT) else "no"
+        res[f"max_goal_{key}"] = (
+            "yes" if res[f"max_fs_error_{key}_percent"] <= (GOAL_FS_PERCENT) else "no"
+        )
     return res
 
 
-def run_case(case: Case, source: LogSource, machine: str = "reference",
-             full_scale: float | None = None) -> dict[str, Any]:
+def run_case(
+    case: Case, source: LogSource, machine: str = "reference", full_scale: float | None = None
+) -> dict[str, Any]:
     """Calibrate, estimate, evaluate one case (fills ``case.result``)."""
     t0 = time.perf_counter()
     est = make_estimator(case.method, machine, **case.settings)
@@ -361,17 +454,23 @@ def run_case(case: Case, source: LogSource, machine: str = "reference",
         lg = source(entry[0], entry[1])
         logs.append(_phase_slice(lg, entry[2]) if len(entry) > 2 else lg)
     test = source(*case.test)
-    same_machine([*logs, test], [f"{e[0]} {e[1]:g} kg" for e in case.calibration]
-                 + [f"{case.test[0]} {case.test[1]:g} kg (test)"])
+    same_machine(
+        [*logs, test],
+        [f"{e[0]} {e[1]:g} kg" for e in case.calibration]
+        + [f"{case.test[0]} {case.test[1]:g} kg (test)"],
+    )
     est.calibrate(logs, [float(e[1]) for e in case.calibration])
     out = est.estimate(test)
     if case.judge == "loaded":
-        res = loaded_figures(out, test, float(est.window_s),
-                             full_scale if full_scale is not None else WORK_CYCLE_FULL_SCALE,
-                             delay=float(getattr(est, "filter_delay", 0.0) or 0.0))
+        res = loaded_figures(
+            out,
+            test,
+            float(est.window_s),
+            full_scale if full_scale is not None else WORK_CYCLE_FULL_SCALE,
+            delay=float(getattr(est, "filter_delay", 0.0) or 0.0),
+        )
     else:
-        res = evaluate(out, test.df["true_payload_mass"].to_numpy(float),
-                       full_scale=full_scale)
+        res = evaluate(out, test.df["true_payload_mass"].to_numpy(float), full_scale=full_scale)
     lifts = _lift_phases(test) if case.judge == "all" else []
     if lifts:  # one value per lift phase: the lift's emitted value, or the dynamic mean
         vals = []
@@ -383,8 +482,7 @@ def run_case(case: Case, source: LogSource, machine: str = "reference",
                 v = float(out["payload_mass"].to_numpy()[e][0]) if e.any() else float("nan")
             else:
                 sel = inside & (t <= p["t_end"]) & out["valid"].to_numpy()
-                v = float(out["payload_mass"].to_numpy()[sel].mean()) if sel.any() else float(
-                    "nan")
+                v = float(out["payload_mass"].to_numpy()[sel].mean()) if sel.any() else float("nan")
             vals.append(v)
         truth = float(test.df["true_payload_mass"].iloc[-1])
         res["lift_values"] = ", ".join("—" if v != v else f"{v:.0f}" for v in vals)
@@ -397,16 +495,23 @@ def run_case(case: Case, source: LogSource, machine: str = "reference",
     return res
 
 
-COLUMNS = [("label", "configuration", ""), ("payload_mean", "M̄ [kg]", ".1f"),
-           ("E_percent", "Ē [%]", ".2f"), ("payload_mvrms_mean", "M̄_MvRMS [kg]", ".1f"),
-           ("E_mvrms_percent", "Ē_MvRMS [%]", ".2f"), ("E_mvmean_percent", "Ē_MvMean [%]", ".2f"),
-           ("E_mvmedian_percent", "Ē_MvMedian [%]", ".2f"),
-           ("abs_error_kg", "mean abs err [kg]", ".1f"), ("valid_fraction", "valid", ".3f"),
-           ("within_2sigma", "|err|≤2σ", ".2f")]
+COLUMNS = [
+    ("label", "configuration", ""),
+    ("payload_mean", "M̄ [kg]", ".1f"),
+    ("E_percent", "Ē [%]", ".2f"),
+    ("payload_mvrms_mean", "M̄_MvRMS [kg]", ".1f"),
+    ("E_mvrms_percent", "Ē_MvRMS [%]", ".2f"),
+    ("E_mvmean_percent", "Ē_MvMean [%]", ".2f"),
+    ("E_mvmedian_percent", "Ē_MvMedian [%]", ".2f"),
+    ("abs_error_kg", "mean abs err [kg]", ".1f"),
+    ("valid_fraction", "valid", ".3f"),
+    ("within_2sigma", "|err|≤2σ", ".2f"),
+]
 
 WORK_CYCLE_COLUMNS = [
     ("label", "estimator, payload", ""),
-    ("payload_mvrms_mean", "M̄_MvRMS [kg]", ".1f"), ("payload_mvmean_mean", "M̄_MvMean [kg]", ".1f"),
+    ("payload_mvrms_mean", "M̄_MvRMS [kg]", ".1f"),
+    ("payload_mvmean_mean", "M̄_MvMean [kg]", ".1f"),
     ("abs_error_mvrms_kg", "mean abs err MvRMS [kg]", ".1f"),
     ("abs_error_mvmean_kg", "mean abs err MvMean [kg]", ".1f"),
     ("fs_error_mvrms_percent", "FS err MvRMS [%]", ".2f"),
@@ -414,17 +519,25 @@ WORK_CYCLE_COLUMNS = [
     ("max_fs_error_mvrms_percent", "max FS err MvRMS [%]", ".2f"),
     ("max_fs_error_mvmean_percent", "max FS err MvMean [%]", ".2f"),
     ("full_scale_error_percent", "FS err of M̂ [%]", ".2f"),
-    ("goal_mvmean", "1 % goal, MvMean mean", ""), ("max_goal_mvmean", "1 % goal, MvMean max", ""),
+    ("goal_mvmean", "1 % goal, MvMean mean", ""),
+    ("max_goal_mvmean", "1 % goal, MvMean max", ""),
 ]
 
 
-def build_report(source: LogSource, sections: Sequence[str] = ("damping", "options",
-                                                               "payloads", "methods",
-                                                               "work-cycles"),
-                 machine: str = "reference", progress: bool = False) -> dict[str, list[Case]]:
+def build_report(
+    source: LogSource,
+    sections: Sequence[str] = ("damping", "options", "payloads", "methods", "work-cycles"),
+    machine: str = "reference",
+    progress: bool = False,
+) -> dict[str, list[Case]]:
     """Run every case of the asked sections."""
-    makers = {"damping": damping_cases, "options": option_cases, "payloads": payload_cases,
-              "methods": method_cases, "work-cycles": work_cycle_cases}
+    makers = {
+        "damping": damping_cases,
+        "options": option_cases,
+        "payloads": payload_cases,
+        "methods": method_cases,
+        "work-cycles": work_cycle_cases,
+    }
     out: dict[str, list[Case]] = {}
     for sec in sections:
         cases = makers[sec]()
@@ -445,23 +558,23 @@ def format_report(rep: dict[str, list[Case]], source_name: str) -> str:
     parts = [f"# Payload estimators: accuracy on {source_name} logs", ""]
     titles = {
         "damping": "## 1. Damping compensation, dynamic at 475 kg (tuerlinckx2025 scenario)\n\n"
-                   "Paper: Ē 16.1 % → 5.9 %, Ē_MvRMS 12.8 % → 2.9 %.",
+        "Paper: Ē 16.1 % → 5.9 %, Ē_MvRMS 12.8 % → 2.9 %.",
         "options": "## 2. Beyond the paper: options of dynamic, 475 kg",
         "payloads": "## 3. Payloads (paper's Table 2), paper's method",
         "methods": "## 4. Methods on Yung et al.'s lifts (yung2016 scenario), full scale "
-                   "1016 kg\n\nLift methods calibrated on the high-speed mid-angle lift (as Yung "
-                   "et al.); dynamic on the calibration scenario. Yung et al.: proposed ≤ 5 %, "
-                   "interpolation ≤ 10 % (real machine).",
+        "1016 kg\n\nLift methods calibrated on the high-speed mid-angle lift (as Yung "
+        "et al.); dynamic on the calibration scenario. Yung et al.: proposed ≤ 5 %, "
+        "interpolation ≤ 10 % (real machine).",
         "work-cycles": "## 5. Work cycles (work-cycle scenario), full scale 1500 kg\n\n"
-                       "dynamic, never calibrated on work cycles (paper: calibration 0 + 475 kg;"
-                       " all options: calibration 0 kg; carry: calibration-carry 0 + 1000 kg). "
-                       "Judged while the payload is in the "
-                       "bucket (end of fill + the filter delay → start of dump): M̂ over that "
-                       "part, the 10 s window statistics where the whole window is loaded "
-                       "(start of fill + 10 s + the filter delay → start of dump). "
-                       "FS err = 100·mean|M̂ − M|/1500. Goal: FS err "
-                       "within 1 % (0 kg judged in kg: mean abs err ≤ 15 kg); 'max' asks it of "
-                       "every judged sample.",
+        "dynamic, never calibrated on work cycles (paper: calibration 0 + 475 kg;"
+        " all options: calibration 0 kg; carry: calibration-carry 0 + 1000 kg). "
+        "Judged while the payload is in the "
+        "bucket (end of fill + the filter delay → start of dump): M̂ over that "
+        "part, the 10 s window statistics where the whole window is loaded "
+        "(start of fill + 10 s + the filter delay → start of dump). "
+        "FS err = 100·mean|M̂ − M|/1500. Goal: FS err "
+        "within 1 % (0 kg judged in kg: mean abs err ≤ 15 kg); 'max' asks it of "
+        "every judged sample.",
     }
     for sec, cases in rep.items():
         parts += [titles.get(sec, sec), ""]
@@ -470,16 +583,21 @@ def format_report(rep: dict[str, list[Case]], source_name: str) -> str:
         if sec == "work-cycles":
             cols = list(WORK_CYCLE_COLUMNS)
         if sec == "methods":
-            cols = [("label", "configuration", ""),
-                    ("lift_values", "per lift: low/max, high/max, low/mid, high/mid [kg]", ""),
-                    ("max_lift_fs_error_percent", "max full-scale err of a lift [%]", ".2f"),
-                    ("full_scale_error_percent", "per-sample full-scale err [%]", ".2f")]
+            cols = [
+                ("label", "configuration", ""),
+                ("lift_values", "per lift: low/max, high/max, low/mid, high/mid [kg]", ""),
+                ("max_lift_fs_error_percent", "max full-scale err of a lift [%]", ".2f"),
+                ("full_scale_error_percent", "per-sample full-scale err [%]", ".2f"),
+            ]
         parts += [table(rows, cols), ""]
         if sec == "damping" and len(rows) >= 2:
             a, b = rows[0].get("E_mvrms_percent"), rows[1].get("E_mvrms_percent")
             if a and b:
-                parts += [f"Compensation (paper's way) lowers Ē_MvRMS {a / b:.1f}-fold "
-                          f"({a:.2f} % → {b:.2f} %).", ""]
+                parts += [
+                    f"Compensation (paper's way) lowers Ē_MvRMS {a / b:.1f}-fold "
+                    f"({a:.2f} % → {b:.2f} %).",
+                    "",
+                ]
         if sec == "options" and rows:
             b = rows[0].get("E_mvrms_percent")
             lines = []
@@ -490,16 +608,19 @@ def format_report(rep: dict[str, list[Case]], source_name: str) -> str:
                     med = r.get("E_mvmedian_percent")
                     if med is not None:
                         extra = f"; its moving median: {med:.2f} %"
-                    lines.append(f"- {r['label']}: Ē_MvRMS {b:.2f} % → {e:.2f} % "
-                                 f"({'better' if e < b else 'worse'} by {abs(b - e):.2f} "
-                                 f"points{extra})")
+                    lines.append(
+                        f"- {r['label']}: Ē_MvRMS {b:.2f} % → {e:.2f} % "
+                        f"({'better' if e < b else 'worse'} by {abs(b - e):.2f} "
+                        f"points{extra})"
+                    )
             parts += [*lines, ""]
     return "\n".join(parts)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m loadtwin.estimation.report",
-                                description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m loadtwin.estimation.report", description=__doc__.split("\n\n")[0]
+    )
     p.add_argument("--source", choices=("twin", "synthetic"), default="twin")
     p.add_argument("--seed", type=int, default=0, help="machine-as-built seed of every run")
     p.add_argument("--cache", default=None, metavar="DIR", help="cache twin logs here")

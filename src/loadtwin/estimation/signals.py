@@ -52,12 +52,15 @@ class Biquad:
     def from_ba(cls, b: Sequence[float], a: Sequence[float]) -> Biquad:
         """Normalize and pad a 2nd-order (b, a) pair."""
         bb = np.zeros(3)
-        bb[3 - len(b):] = b  # bilinear returns right-aligned numerators
+        bb[3 - len(b) :] = b  # bilinear returns right-aligned numerators
         aa = np.asarray(a, dtype=float)
         bb, aa = bb / aa[0], aa / aa[0]
         zi = signal.lfilter_zi(bb, aa)
-        return cls((float(bb[0]), float(bb[1]), float(bb[2])),
-                   (1.0, float(aa[1]), float(aa[2])), (float(zi[0]), float(zi[1])))
+        return cls(
+            (float(bb[0]), float(bb[1]), float(bb[2])),
+            (1.0, float(aa[1]), float(aa[2])),
+            (float(zi[0]), float(zi[1])),
+        )
 
     def batch(self, x: F64, x0: float | None = None) -> F64:
         """Filter a whole signal, starting at steady state for the constant input ``x0``

@@ -56,20 +56,48 @@ class StaticEstimator(LiftEstimator):
 
     method = "static"
     learned_names: ClassVar[tuple[str, ...]] = (
-        "dt_", "delays_", "eta_", "r3_", "alpha3_", "fit_rms_", "cog_shift_", "window_")
+        "dt_",
+        "delays_",
+        "eta_",
+        "r3_",
+        "alpha3_",
+        "fit_rms_",
+        "cog_shift_",
+        "window_",
+    )
     sum_names = ("lt", "ll", "tt")
 
-    def __init__(self, machine: Machine | str | Path = "reference", *,
-                 payload_point: str = "implement", loss: str = "linear",
-                 angle_window: Sequence[float] | None = None,
-                 lift_speed_on: float = 0.03, lift_speed_off: float = 0.01,
-                 min_lift_span: float = 0.15, min_lift_samples: int = 50,
-                 cutoff_hz: float = 1.5, zeta: float = 1.0, filter_order: int = 4,
-                 window_s: float = 10.0, median: bool = False, settle_s: float | None = None,
-                 eta: str | Sequence[float] = "machine", latency: str = "none") -> None:
-        super().__init__(machine, cutoff_hz=cutoff_hz, zeta=zeta, filter_order=filter_order,
-                         window_s=window_s, median=median, settle_s=settle_s, eta=eta,
-                         latency=latency)
+    def __init__(
+        self,
+        machine: Machine | str | Path = "reference",
+        *,
+        payload_point: str = "implement",
+        loss: str = "linear",
+        angle_window: Sequence[float] | None = None,
+        lift_speed_on: float = 0.03,
+        lift_speed_off: float = 0.01,
+        min_lift_span: float = 0.15,
+        min_lift_samples: int = 50,
+        cutoff_hz: float = 1.5,
+        zeta: float = 1.0,
+        filter_order: int = 4,
+        window_s: float = 10.0,
+        median: bool = False,
+        settle_s: float | None = None,
+        eta: str | Sequence[float] = "machine",
+        latency: str = "none",
+    ) -> None:
+        super().__init__(
+            machine,
+            cutoff_hz=cutoff_hz,
+            zeta=zeta,
+            filter_order=filter_order,
+            window_s=window_s,
+            median=median,
+            settle_s=settle_s,
+            eta=eta,
+            latency=latency,
+        )
         self.payload_point = payload_point
         self.loss = loss
         self.angle_window = angle_window
@@ -84,11 +112,11 @@ class StaticEstimator(LiftEstimator):
             return imp.r * math.cos(imp.alpha), imp.r * math.sin(imp.alpha)
         if self.payload_point == "nominal":
             return float(imp.payload_point[0]), float(imp.payload_point[1])
-        raise ValueError(f"payload_point must be 'implement' or 'nominal', not "
-                         f"{self.payload_point!r}")
+        raise ValueError(
+            f"payload_point must be 'implement' or 'nominal', not {self.payload_point!r}"
+        )
 
-    def _gravity(self, o: Any, t2: Any, t3: Any, t4: Any, r3: float, a3: float
-                 ) -> tuple[Any, Any]:
+    def _gravity(self, o: Any, t2: Any, t3: Any, t4: Any, r3: float, a3: float) -> tuple[Any, Any]:
         """(τ3 at M = 0, payload lever ℓ) [N·m, N·m/kg]."""
         m = self.machine
         ld = m.spec.loader
@@ -98,12 +126,16 @@ class StaticEstimator(LiftEstimator):
         c23 = o.cos(t23)
         c234, s234 = o.cos(t234), o.sin(t234)
         s23 = o.sin(t23)
-        ix, iz = ld.implement.r * math.cos(ld.implement.alpha), ld.implement.r * math.sin(
-            ld.implement.alpha)
+        ix, iz = (
+            ld.implement.r * math.cos(ld.implement.alpha),
+            ld.implement.r * math.sin(ld.implement.alpha),
+        )
         px, pz = self._point()
         ax, az = r3 * math.cos(a3), r3 * math.sin(a3)
-        tau0 = g * (ld.arm.mass * (ax * c23 - az * s23)
-                    + ld.implement.mass * (m.a3 * c23 + ix * c234 - iz * s234))
+        tau0 = g * (
+            ld.arm.mass * (ax * c23 - az * s23)
+            + ld.implement.mass * (m.a3 * c23 + ix * c234 - iz * s234)
+        )
         lever = g * (m.a3 * c23 + px * c234 - pz * s234)
         return tau0, lever
 
@@ -124,7 +156,8 @@ class StaticEstimator(LiftEstimator):
             if sel.sum() < self.min_lift_samples:
                 raise CalibrationError(
                     f"the {load:g} kg log has no lifting motion (arm rate above "
-                    f"{self.lift_speed_on} rad/s): lift the arm with the known payload")
+                    f"{self.lift_speed_on} rad/s): lift the arm with the known payload"
+                )
             outs.append((o, sel, load))
             phis.append(o.t3[sel] + beta)
         lo, hi = self._calibration_window(phis)
@@ -141,8 +174,10 @@ class StaticEstimator(LiftEstimator):
         tau = np.concatenate(taus)
         mass = np.concatenate(masses)
         if np.ptp(t3) < self.min_lift_span:
-            raise CalibrationError(f"the calibration lifts span {np.ptp(t3):.3f} rad of arm "
-                                   f"angle; at least {self.min_lift_span} rad needed")
+            raise CalibrationError(
+                f"the calibration lifts span {np.ptp(t3):.3f} rad of arm "
+                f"angle; at least {self.min_lift_span} rad needed"
+            )
 
         def resid(x: F64) -> F64:
             tau0, lever = self._gravity(VECTOR, t2, t3, t4, float(x[0]), float(x[1]))
@@ -150,8 +185,13 @@ class StaticEstimator(LiftEstimator):
 
         arm_b = self.machine.spec.loader.arm
         x0 = np.array([arm_b.r, arm_b.alpha])
-        sol = least_squares(resid, x0, loss=self.loss, x_scale=[0.1, 0.05],
-                            bounds=([0.0, -math.pi], [3.0 * self.machine.a3, math.pi]))
+        sol = least_squares(
+            resid,
+            x0,
+            loss=self.loss,
+            x_scale=[0.1, 0.05],
+            bounds=([0.0, -math.pi], [3.0 * self.machine.a3, math.pi]),
+        )
         if not sol.success:
             raise CalibrationError(f"the boom COG fit did not converge: {sol.message}")
         self.r3_ = float(sol.x[0])
@@ -162,8 +202,9 @@ class StaticEstimator(LiftEstimator):
         self.cog_shift_ = (new - nom).tolist()
 
     # --- per sample / per lift ---------------------------------------------------------------
-    def _per_sample(self, o: Any, t2: Any, t3: Any, t4: Any, w3: Any, fa: Any,
-                    ok: Any) -> tuple[Any, Any, dict[str, Any], Any]:
+    def _per_sample(
+        self, o: Any, t2: Any, t3: Any, t4: Any, w3: Any, fa: Any, ok: Any
+    ) -> tuple[Any, Any, dict[str, Any], Any]:
         arm = getattr(self, "_arm_cyl", None)
         if arm is None:
             arm = self._arm_cyl = Cyl.of(cylinder_geometry(self.machine, "arm"))

@@ -101,8 +101,15 @@ class _MinJerk:
         return p, v, a
 
 
-def _waypoints(rng: np.random.Generator, lo: float, hi: float, duration: float, wmax: float,
-               start: float, hold: tuple[float, float]) -> _MinJerk:
+def _waypoints(
+    rng: np.random.Generator,
+    lo: float,
+    hi: float,
+    duration: float,
+    wmax: float,
+    start: float,
+    hold: tuple[float, float],
+) -> _MinJerk:
     T, X = [0.0], [start]
     while T[-1] < duration + 5.0:
         if rng.random() < 0.35:
@@ -132,15 +139,21 @@ def _perturbed(machine: Machine, rng: np.random.Generator, on: bool) -> LoaderPa
     tol = machine.spec.tolerances
     n = rng.standard_normal(8)
     return LoaderParameters(
-        m_arm=p.m_arm * (1 + tol.mass * n[0]), r3=p.r3 + tol.cog * n[1],
-        alpha3=p.alpha3 + tol.cog * n[2] / p.r3, i_arm=p.i_arm * (1 + tol.inertia * n[3]),
-        m_imp=p.m_imp * (1 + tol.mass * n[4]), r4=p.r4 + tol.cog * n[5],
-        alpha4=p.alpha4 + tol.cog * n[6] / p.r4, i_imp=p.i_imp * (1 + tol.inertia * n[7]),
-        a3=p.a3)
+        m_arm=p.m_arm * (1 + tol.mass * n[0]),
+        r3=p.r3 + tol.cog * n[1],
+        alpha3=p.alpha3 + tol.cog * n[2] / p.r3,
+        i_arm=p.i_arm * (1 + tol.inertia * n[3]),
+        m_imp=p.m_imp * (1 + tol.mass * n[4]),
+        r4=p.r4 + tol.cog * n[5],
+        alpha4=p.alpha4 + tol.cog * n[6] / p.r4,
+        i_imp=p.i_imp * (1 + tol.inertia * n[7]),
+        a3=p.a3,
+    )
 
 
-def synthetic_log(spec: SyntheticSpec | None = None, machine: Machine | str = "reference",
-                  **overrides: object) -> Log:
+def synthetic_log(
+    spec: SyntheticSpec | None = None, machine: Machine | str = "reference", **overrides: object
+) -> Log:
     """Make one synthetic log (see the module docstring). ``overrides`` replace spec fields."""
     spec = spec or SyntheticSpec()
     if overrides:
@@ -155,8 +168,9 @@ def synthetic_log(spec: SyntheticSpec | None = None, machine: Machine | str = "r
     w3 = 0.2 * spec.speed
     w4 = 0.35 * spec.speed
     if spec.motion == "excite":
-        tr3 = _waypoints(rng, r3lo + m3, r3hi - m3, spec.duration, w3, 0.5 * (r3lo + r3hi),
-                         (0.5, 3.0))
+        tr3 = _waypoints(
+            rng, r3lo + m3, r3hi - m3, spec.duration, w3, 0.5 * (r3lo + r3hi), (0.5, 3.0)
+        )
         tr4 = _waypoints(rng, r4lo + m4, r4hi - m4, spec.duration, w4, 0.0, (0.5, 3.0))
     elif spec.motion == "lifts":
         tr3 = _lifts(r3lo + m3, r3hi - m3, spec.duration, w3)
@@ -173,7 +187,8 @@ def synthetic_log(spec: SyntheticSpec | None = None, machine: Machine | str = "r
     pp = m.spec.loader.implement.payload_point if spec.payload_point is None else spec.payload_point
     px, pz = float(pp[0]), float(pp[1])
     pi_true = true.pi() + spec.payload * np.array(
-        [px * px + pz * pz, true.a3**2, px, pz, true.a3, 0.0])
+        [px * px + pz * pz, true.a3**2, px, pz, true.a3, 0.0]
+    )
     ph = rng.uniform(0, 2 * math.pi)
     wp = 2 * math.pi * 0.13
     ac, ar = chamber_areas(m.arm_cylinder)
@@ -194,11 +209,20 @@ def synthetic_log(spec: SyntheticSpec | None = None, machine: Machine | str = "r
         J3, J4 = ga.jacobian(q3), gi.jacobian(q4)
         f_arm = (tau[:, 0] + tau[:, 1]) / J3
         f_imp = tau[:, 0] / J4
-        out = {"q": q, "qd": qd, "tau3": tau[:, 0] + tau[:, 1], "tau4": tau[:, 0],
-               "f_arm": f_arm, "f_imp": f_imp, "pitch": pitch, "dpitch": dp}
+        out = {
+            "q": q,
+            "qd": qd,
+            "tau3": tau[:, 0] + tau[:, 1],
+            "tau4": tau[:, 0],
+            "f_arm": f_arm,
+            "f_imp": f_imp,
+            "pitch": pitch,
+            "dpitch": dp,
+        }
         for name, F, J, v, (a_c, a_r), C in (
-                ("arm", f_arm, J3, v3, (ac, ar), m.arm_cylinder.damping),
-                ("imp", f_imp, J4, v4, (ic, ir), m.implement_cylinder.damping)):
+            ("arm", f_arm, J3, v3, (ac, ar), m.arm_cylinder.damping),
+            ("imp", f_imp, J4, v4, (ic, ir), m.implement_cylinder.damping),
+        ):
             rv = J * v  # rod velocity [m/s]
             Fc = F + spec.damping * C * rv + spec.coulomb * np.tanh(rv / 0.002)
             p_cap = np.where(Fc >= 0, (Fc + a_r * p0) / a_c, p0)
@@ -256,12 +280,22 @@ def synthetic_log(spec: SyntheticSpec | None = None, machine: Machine | str = "r
     ph_t = physics(t)
     truth = {
         "true_payload_mass": np.full(n, float(spec.payload)),
-        "true_theta2": ph_t["q"][:, 0], "true_theta3": ph_t["q"][:, 1],
-        "true_theta4": ph_t["q"][:, 2], "true_pitch": ph_t["pitch"], "true_roll": np.zeros(n),
-        "true_f_arm": ph_t["f_arm"], "true_f_imp": ph_t["f_imp"],
-        "true_tau_arm": ph_t["tau3"], "true_tau_imp": ph_t["tau4"],
+        "true_theta2": ph_t["q"][:, 0],
+        "true_theta3": ph_t["q"][:, 1],
+        "true_theta4": ph_t["q"][:, 2],
+        "true_pitch": ph_t["pitch"],
+        "true_roll": np.zeros(n),
+        "true_f_arm": ph_t["f_arm"],
+        "true_f_imp": ph_t["f_imp"],
+        "true_tau_arm": ph_t["tau3"],
+        "true_tau_imp": ph_t["tau4"],
     }
     df = pd.DataFrame({"t": t, **{c: cols[c] for c in SENSOR_NAMES}, **truth})
-    meta = {"loadtwin_schema": 1, "machine_name": m.name, "machine_hash": m.hash,
-            "source": "synthetic", "synthetic": {**asdict(spec), "payload_point": [px, pz]}}
+    meta = {
+        "loadtwin_schema": 1,
+        "machine_name": m.name,
+        "machine_hash": m.hash,
+        "source": "synthetic",
+        "synthetic": {**asdict(spec), "payload_point": [px, pz]},
+    }
     return Log(df=df, metadata=meta)

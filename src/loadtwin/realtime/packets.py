@@ -352,8 +352,25 @@ def decode_result(data: _Buffer) -> ResultPacket:
         PacketError: ``reason`` in ``{'size', 'magic', 'version', 'nan', 'range'}``.
     """
     _check_head(data, RESULT_MAGIC, RESULT_VERSION, RESULT_SIZE)
-    (_, _, flags, seq, t, mass, mvrms, sigma, margin, allow, cx, cy, cz, status, _, faults,
-     chans) = _RESULT.unpack(data)  # fmt: skip
+    (
+        _,
+        _,
+        flags,
+        seq,
+        t,
+        mass,
+        mvrms,
+        sigma,
+        margin,
+        allow,
+        cx,
+        cy,
+        cz,
+        status,
+        _,
+        faults,
+        chans,
+    ) = _RESULT.unpack(data)
     if not math.isfinite(t):
         raise PacketError("nan", f"t = {t}")
     if status > Status.UNKNOWN:

@@ -186,9 +186,15 @@ def reference_evaluation(
     cog = R @ vc.com
     a = assess(poly, cog)
     aw = allowable_weight(
-        poly, R @ vc.com_no_payload, vc.mass_no_payload, pp, payload_mass, payload_sigma,
-        k_sigma=k_sigma, rule=rule,
-    )  # fmt: skip
+        poly,
+        R @ vc.com_no_payload,
+        vc.mass_no_payload,
+        pp,
+        payload_mass,
+        payload_sigma,
+        k_sigma=k_sigma,
+        rule=rule,
+    )
     return {
         "cog": cog,
         "polygon": np.array(poly.vertices_2d),
@@ -260,9 +266,7 @@ class AssessmentPipeline:
         refresh: ComplianceRefresh | None = None,
     ) -> None:
         if payload not in PAYLOAD_MODES:
-            raise ValueError(
-                f"payload must be one of {', '.join(PAYLOAD_MODES)}, got {payload!r}"
-            )
+            raise ValueError(f"payload must be one of {', '.join(PAYLOAD_MODES)}, got {payload!r}")
         if not hold_s >= 0.0:
             raise ValueError(f"hold_s must be >= 0, got {hold_s}")
         if not (math.isfinite(k_sigma) and k_sigma >= 0.0):
@@ -310,8 +314,13 @@ class AssessmentPipeline:
         roll, pitch, axle_roll = sample["roll"], sample["pitch"], sample["axle_roll"]
         arm, imp = sample["arm_angle"], sample["implement_angle"]
         isfinite = math.isfinite
-        sensor_ok = (isfinite(roll) and isfinite(pitch) and isfinite(axle_roll)
-                     and isfinite(arm) and isfinite(imp))  # fmt: skip
+        sensor_ok = (
+            isfinite(roll)
+            and isfinite(pitch)
+            and isfinite(axle_roll)
+            and isfinite(arm)
+            and isfinite(imp)
+        )
 
         m_use = payload_used(self.payload_mode, mass, mvrms)
         sigma_use = sigma
@@ -328,13 +337,28 @@ class AssessmentPipeline:
             # No usable payload or a sensor fault: unknown, no stability numbers.
             status = self.monitor.update(None, None, False, t=t)
             return PipelineResult(
-                payload_mass=mass, payload_mvrms=mvrms, payload_sigma=sigma, valid=valid,
-                min_margin=_NAN, allowable_kg=_NAN, cog=(_NAN, _NAN, _NAN),  # type: ignore[arg-type]
-                status=str(status), margins={}, arm_angle=arm, implement_angle=imp,
-                pitch=pitch, roll=roll, axle_roll=axle_roll, support_polygon=None,
-                extra={"payload_used": _NAN, "payload_held": False,
-                       "sensor_fault": not sensor_ok, "rule": self.rule.name},
-            )  # fmt: skip
+                payload_mass=mass,
+                payload_mvrms=mvrms,
+                payload_sigma=sigma,
+                valid=valid,
+                min_margin=_NAN,
+                allowable_kg=_NAN,
+                cog=(_NAN, _NAN, _NAN),  # type: ignore[arg-type]
+                status=str(status),
+                margins={},
+                arm_angle=arm,
+                implement_angle=imp,
+                pitch=pitch,
+                roll=roll,
+                axle_roll=axle_roll,
+                support_polygon=None,
+                extra={
+                    "payload_used": _NAN,
+                    "payload_held": False,
+                    "sensor_fault": not sensor_ok,
+                    "rule": self.rule.name,
+                },
+            )
 
         ev = self.stability.evaluate_one(pitch, roll, axle_roll, arm, imp, m_use, sigma_use, t)
         status = self.monitor.update(ev.min_margin, ev.load_ratio, True, t=t)

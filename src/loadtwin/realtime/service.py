@@ -266,11 +266,18 @@ class Service:
         if out is None:
             faults |= Fault.PIPELINE_ERROR
             return ResultPacket(
-                seq=pkt.seq, t=pkt.t, payload_mass=math.nan, payload_mvrms=math.nan,
-                payload_sigma=math.nan, min_margin=math.nan, allowable_kg=math.nan,
-                cog=_NAN3, status=Status.UNKNOWN, faults=faults,
+                seq=pkt.seq,
+                t=pkt.t,
+                payload_mass=math.nan,
+                payload_mvrms=math.nan,
+                payload_sigma=math.nan,
+                min_margin=math.nan,
+                allowable_kg=math.nan,
+                cog=_NAN3,
+                status=Status.UNKNOWN,
+                faults=faults,
                 fault_channels=wd.fault_channels,
-            )  # fmt: skip
+            )
         if not out.valid:
             faults |= Fault.INVALID_ESTIMATE
         status = Status.from_name(out.status) if wd.ok else Status.UNKNOWN

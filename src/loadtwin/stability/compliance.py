@@ -180,9 +180,14 @@ class ComplianceModel:
         return [Np[k] + lam * v[k] for k in range(4)]
 
     def _edges(
-        self, S: Any, p: Any, att: tuple[float, float, float], shifts: Any, pivot_shift: float,
+        self,
+        S: Any,
+        p: Any,
+        att: tuple[float, float, float],
+        shifts: Any,
+        pivot_shift: float,
         normal: tuple[float, ...] = (),
-    ) -> tuple[float, str]:  # fmt: skip
+    ) -> tuple[float, str]:
         """Smallest tipping payload over the edges of the support polygon (projected along
         gravity; the floating-axle triangle, or the quadrilateral on a stop): round tyres on the
         ground of ``normal`` (world), or without it the rigid contacts of
@@ -291,8 +296,13 @@ class ComplianceModel:
             m_tip = m_new
             if done:
                 break
-        readings = {"pitch": att[1], "roll": att[0], "axle_roll": att[2],
-                    "arm_angle": arm_angle, "implement_angle": implement_angle}  # fmt: skip
+        readings = {
+            "pitch": att[1],
+            "roll": att[0],
+            "axle_roll": att[2],
+            "arm_angle": arm_angle,
+            "implement_angle": implement_angle,
+        }
         return CompliantTip(m_tip, rigid, edge, readings, used)
 
 
@@ -313,9 +323,14 @@ def compliant_tipping_mass(
     """
     s = s0
     tip = ComplianceModel(machine, payload_point).solve(
-        s["pitch"], s["roll"], s["axle_roll"], s["arm_angle"], s["implement_angle"], payload0,
+        s["pitch"],
+        s["roll"],
+        s["axle_roll"],
+        s["arm_angle"],
+        s["implement_angle"],
+        payload0,
         iterations,
-    )  # fmt: skip
+    )
     return tip.tipping_mass, tip.readings
 
 
@@ -382,9 +397,16 @@ class CompliantTipping:
         return abs(key[5] - old[5]) > rf.mass_step
 
     def factor(
-        self, t: float | None, pitch: float, roll: float, axle_roll: float, arm_angle: float,
-        implement_angle: float, payload_mass: float, moments: Any = None,
-    ) -> float:  # fmt: skip
+        self,
+        t: float | None,
+        pitch: float,
+        roll: float,
+        axle_roll: float,
+        arm_angle: float,
+        implement_angle: float,
+        payload_mass: float,
+        moments: Any = None,
+    ) -> float:
         """The correction for this sample (refreshed first if :meth:`due`; a sample with a
         non-finite reading or payload leaves the cache as it is). ``moments``:
         :meth:`ComplianceModel.moments` of the sample, or None (computed on a refresh)."""

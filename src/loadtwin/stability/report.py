@@ -476,12 +476,29 @@ def plot_stability(
 _MOVED = {
     "compliance": ("Deflection", "deflection", "static_wheel_loads", "compliant_tipping_mass"),
     "validation": (
-        "ARM_HEIGHTS", "BALLASTS", "GROUNDS", "RELIEF_MARGIN", "SENSOR_WINDOW_S", "TIE",
-        "TIP_WINDOW_S", "RoundTyreStability", "TipCase", "TipResult", "calibrated_estimator",
-        "cog_check", "cog_table", "edge_tipping_masses", "main", "replace_block", "run_tip_case",
-        "tip_cases", "tip_scenario", "tip_table", "validate_tip",
+        "ARM_HEIGHTS",
+        "BALLASTS",
+        "GROUNDS",
+        "RELIEF_MARGIN",
+        "SENSOR_WINDOW_S",
+        "TIE",
+        "TIP_WINDOW_S",
+        "RoundTyreStability",
+        "TipCase",
+        "TipResult",
+        "calibrated_estimator",
+        "cog_check",
+        "cog_table",
+        "edge_tipping_masses",
+        "main",
+        "replace_block",
+        "run_tip_case",
+        "tip_cases",
+        "tip_scenario",
+        "tip_table",
+        "validate_tip",
     ),
-}  # fmt: skip
+}
 
 
 def __getattr__(name: str) -> Any:

@@ -368,9 +368,16 @@ class VehicleStability:
         return out
 
     def _compliance_log(
-        self, df: Any, out: dict[str, Any], idx: Any, att: F64, arm: F64, imp: F64, pm: Any,
+        self,
+        df: Any,
+        out: dict[str, Any],
+        idx: Any,
+        att: F64,
+        arm: F64,
+        imp: F64,
+        pm: Any,
         ps: Any,
-    ) -> None:  # fmt: skip
+    ) -> None:
         """Apply the decimated compliance correction to the rows ``idx`` of ``out`` (in time
         order, by the same rule and cache as :meth:`FastVehicleStability.evaluate_one`)."""
         model = self.compliance_model

@@ -117,8 +117,10 @@ class Weighing(_Model):
     @model_validator(mode="after")
     def _one_kind(self) -> Weighing:
         if (self.wheel_loads is None) == (self.axle_loads is None):
-            raise ValueError("wheel_loads: give exactly one of wheel_loads [fl, fr, rl, rr] "
-                             "and axle_loads [front, rear] [kg]")  # fmt: skip
+            raise ValueError(
+                "wheel_loads: give exactly one of wheel_loads [fl, fr, rl, rr] "
+                "and axle_loads [front, rear] [kg]"
+            )
         loads = self.wheel_loads if self.wheel_loads is not None else self.axle_loads
         name = "wheel_loads" if self.wheel_loads is not None else "axle_loads"
         assert loads is not None

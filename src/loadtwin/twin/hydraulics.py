@@ -197,10 +197,25 @@ class CylinderHydraulics:
     def _pack(self) -> tuple[float, ...]:
         """The constants of :meth:`step_force`, in one tuple (read once per call)."""
         return (
-            self.a_cap, self.a_rod, self.B, self.v0, self.l_min, self.l_max, self.p_t,
-            self.p_s, self.p_relief, self.q_max, self.k_out_cap, self.k_out_rod, self.k_relief,
-            self.k_makeup, self.c, self.f_s0, self.f_sp, self.k_loss,
-        )  # fmt: skip
+            self.a_cap,
+            self.a_rod,
+            self.B,
+            self.v0,
+            self.l_min,
+            self.l_max,
+            self.p_t,
+            self.p_s,
+            self.p_relief,
+            self.q_max,
+            self.k_out_cap,
+            self.k_out_rod,
+            self.k_relief,
+            self.k_makeup,
+            self.c,
+            self.f_s0,
+            self.f_sp,
+            self.k_loss,
+        )
 
     def step_force(self, dt: float, lever: float, l: float, v: float) -> tuple[float, float, float]:
         """:meth:`step`, then the rod force for the next step (at the speed v the next step
@@ -212,9 +227,25 @@ class CylinderHydraulics:
         are only updated by :meth:`force`.
         """
         (
-            a_cap, a_rod, B, v0, l_min, l_max, p_t, p_s, p_rel, q_max, k_out_cap, k_out_rod,
-            k_rel, k_mk, c, f_s0, f_sp, k_loss,
-        ) = self._k  # fmt: skip
+            a_cap,
+            a_rod,
+            B,
+            v0,
+            l_min,
+            l_max,
+            p_t,
+            p_s,
+            p_rel,
+            q_max,
+            k_out_cap,
+            k_out_rod,
+            k_rel,
+            k_mk,
+            c,
+            f_s0,
+            f_sp,
+            k_loss,
+        ) = self._k
         lever = -1.0 if lever < -1.0 else (1.0 if lever > 1.0 else lever)
         if dt != self._lag_dt:
             self._lag_dt = dt

@@ -577,9 +577,11 @@ SENSORS = (
     ("framepos", "imp_pin_imp", 'objtype="site" objname="imp_cyl_pin_imp"'),
     ("jointlimitfrc", "arm_rod_limit", 'joint="arm_cyl_rod"'),
     ("jointlimitfrc", "imp_rod_limit", 'joint="imp_cyl_rod"'),
-    *(("contact", f"contact_{n}", f'geom1="ground" geom2="tyre_{n}" data="force" num="1"')
-      for n in WHEELS),
-)  # fmt: skip
+    *(
+        ("contact", f"contact_{n}", f'geom1="ground" geom2="tyre_{n}" data="force" num="1"')
+        for n in WHEELS
+    ),
+)
 """What the run loop records each step in one copy of ``sensordata`` (all at the step's state
 ``q_k, v_k, a_k``): the IMU; the chassis and axle frame axes (``xmat``: attitude); the chassis
 origin; the loader joint angles; the whole-model COM (``subtree_com`` of the world body); the
