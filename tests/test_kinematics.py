@@ -16,6 +16,7 @@ from loadtwin.kinematics import (
     model_angles,
     sensor_angles,
 )
+from loadtwin.kinematics.cylinders import SCALAR_OPS, VECTOR_OPS
 from loadtwin.machine import load_machine
 
 WHICH = ("arm", "implement")
@@ -42,18 +43,30 @@ def test_length_matches_pin_distance(machine, which):
     )
 
 
+def _jacobian_on(backend: str, geo, ang: np.ndarray) -> np.ndarray:
+    """dl/dθ through the one formula on a backend: NumPy over the array, math per float."""
+    if backend == "vector":
+        return geo.dl_dphi(VECTOR_OPS, ang + geo.phi_offset)
+    return np.array([geo.dl_dphi(SCALAR_OPS, float(a) + geo.phi_offset) for a in ang])
+
+
+@pytest.mark.parametrize("backend", ("vector", "scalar"))
 @pytest.mark.parametrize("which", WHICH)
-def test_jacobian_matches_central_differences(machine, which):
-    """dl/dθ against central differences, h = 1e-6 rad: truncation error ~ h²·l''' ≈ 1e-12 m,
-    rounding ~ 1e-16/h ≈ 1e-10 m/rad, so 1e-8 is a safe bound."""
+def test_jacobian_matches_central_differences(machine, which, backend):
+    """dl/dθ on each backend against central differences, h = 1e-6 rad: truncation error
+    ~ h²·l''' ≈ 1e-12 m, rounding ~ 1e-16/h ≈ 1e-10 m/rad, so 1e-8 is a safe bound."""
     rng = np.random.default_rng(7)
-    lo, hi = cylinder_geometry(machine, which).angle_range()
+    geo = cylinder_geometry(machine, which)
+    lo, hi = geo.angle_range()
     ang = rng.uniform(lo, hi, 500)
     h = 1e-6
     fd = (cylinder_length(machine, which, ang + h) - cylinder_length(machine, which, ang - h)) / (
         2 * h
     )
-    np.testing.assert_allclose(cylinder_jacobian(machine, which, ang), fd, atol=1e-8)
+    jac = _jacobian_on(backend, geo, ang)
+    np.testing.assert_allclose(jac, fd, atol=1e-8)
+    # the public API is this formula, to the bit
+    assert np.array_equal(jac, cylinder_jacobian(machine, which, ang))
     rate = rng.normal(0, 0.5, 500)
     np.testing.assert_allclose(
         cylinder_velocity(machine, which, ang, rate), cylinder_jacobian(machine, which, ang) * rate

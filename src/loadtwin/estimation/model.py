@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from loadtwin.kinematics.cylinders import CylinderGeometry
+from loadtwin.kinematics.cylinders import CylinderGeometry, loop_jacobian
 
 V_EPS = 0.005
 """Velocity scale of the tanh Coulomb model [m/s]."""
@@ -90,9 +90,9 @@ class Cyl:
 
 
 def jacobian(o: Any, c: Cyl, angle: Any) -> Any:
-    """dl/dθ [m/rad] (same formula as :meth:`CylinderGeometry.jacobian`)."""
+    """dl/dθ [m/rad] (:func:`~loadtwin.kinematics.cylinders.loop_jacobian` at θ + off)."""
     x = angle + c.off
-    return -c.K * o.sin(x) / o.sqrt(c.uu + 2.0 * c.K * o.cos(x))
+    return loop_jacobian(o, c.K, c.uu, o.sin(x), o.cos(x))
 
 
 def jacobian_cs(o: Any, c: Cyl, ca: Any, sa: Any) -> Any:
@@ -100,7 +100,7 @@ def jacobian_cs(o: Any, c: Cyl, ca: Any, sa: Any) -> Any:
     co, so = math.cos(c.off), math.sin(c.off)
     sx = sa * co + ca * so
     cx = ca * co - sa * so
-    return -c.K * sx / o.sqrt(c.uu + 2.0 * c.K * cx)
+    return loop_jacobian(o, c.K, c.uu, sx, cx)
 
 
 def friction(o: Any, k: tuple[float, ...], v: Any, pm: Any = 0.0) -> Any:

@@ -12,13 +12,19 @@ on (fixed per cylinder: the one whose mid-stroke angle is nearest zero). For the
 parent is the chassis, the joint the arm pivot and ``φ`` the chord angle relative to the chassis
 (``θ3 = φ − β``); for the implement cylinder the parent is the arm frame, the joint the implement
 pivot ``(a3, 0)`` and ``φ = θ4``. Since β is constant, ``dl/dθ3 = dl/dφ``.
+
+The Jacobian is written once, :func:`loop_jacobian`, over an ops namespace: :data:`VECTOR_OPS`
+(NumPy, batch) or :data:`SCALAR_OPS` (:mod:`math`, the twin's controller and the streaming
+estimators); the two give the same bits for the same inputs. Its callers differ only in how
+they form ``φ − δ`` (or its sine and cosine).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from types import SimpleNamespace
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -28,6 +34,23 @@ from loadtwin.machine.model import Cylinder
 
 F64 = NDArray[np.float64]
 Which = Literal["arm", "implement"]
+
+SCALAR_OPS = SimpleNamespace(sin=math.sin, cos=math.cos, sqrt=math.sqrt)
+"""Scalar backend of :func:`loop_jacobian` (Python floats)."""
+
+VECTOR_OPS = SimpleNamespace(sin=np.sin, cos=np.cos, sqrt=np.sqrt)
+"""Vector backend of :func:`loop_jacobian` (NumPy arrays)."""
+
+
+def loop_jacobian(o: Any, K: float, uu: float, sx: Any, cx: Any) -> Any:
+    """dl/dφ = −K·sin(φ − δ) / l [m/rad], ``l = √(uu + 2K·cos(φ − δ))`` (module docstring).
+
+    Args:
+        o: Ops namespace (:data:`SCALAR_OPS`, :data:`VECTOR_OPS` or a superset of one).
+        K: |u||r| [m²]. uu: |u|² + |r|² [m²].
+        sx, cx: sin(φ − δ) and cos(φ − δ).
+    """
+    return -K * sx / o.sqrt(uu + 2.0 * K * cx)
 
 
 @dataclass(frozen=True)
@@ -58,9 +81,14 @@ class CylinderGeometry:
 
     def jacobian(self, angle: ArrayLike) -> F64:
         """dl/dθ [m/rad] at the model joint angle [rad]."""
-        phi = np.asarray(angle, dtype=float) + self.phi_offset
+        out: F64 = self.dl_dphi(VECTOR_OPS, np.asarray(angle, dtype=float) + self.phi_offset)
+        return out
+
+    def dl_dphi(self, o: Any, phi: Any) -> Any:
+        """dl/dφ [m/rad] at the loop angle φ (arm: chord angle; implement: θ4) [rad], on the
+        backend ``o`` (:data:`SCALAR_OPS` for a float, :data:`VECTOR_OPS` for an array)."""
         x = phi - self.delta
-        return -self.K * np.sin(x) / np.sqrt(self.uu + 2.0 * self.K * np.cos(x))
+        return loop_jacobian(o, self.K, self.uu, o.sin(x), o.cos(x))
 
     def angle(self, length: ArrayLike) -> F64:
         """Model joint angle [rad] from the pin-to-pin length [m] (inverse of :meth:`length`).

@@ -35,6 +35,7 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +47,7 @@ import loadtwin
 from loadtwin.errors import SimulationDivergedError
 from loadtwin.io.logs import write_log
 from loadtwin.io.schema import SCHEMA_VERSION, SENSOR_NAMES, TRUTH_NAMES
-from loadtwin.kinematics.cylinders import cylinder_geometry
+from loadtwin.kinematics.cylinders import SCALAR_OPS, cylinder_geometry
 from loadtwin.machine import Machine, load_machine
 from loadtwin.twin.effects import Effects
 from loadtwin.twin.hydraulics import CylinderHydraulics
@@ -119,18 +120,9 @@ def _with_ballast(machine: Machine, sc: Scenario) -> Machine:
     return Machine.from_dict(d, source=f"{machine.source}+ballast({sc.rear_ballast:g} kg)")
 
 
-class _Geo:
-    """Plain-float cylinder Jacobian dl/dθ for the operator's controller (nominal kinematics)."""
-
-    def __init__(self, machine: Machine, which: str) -> None:
-        g = cylinder_geometry(machine, which)  # type: ignore[arg-type]
-        self.uu, self.K, self.delta = g.uu, g.K, g.delta
-        self.off = g.phi_offset
-
-    def jac_phi(self, phi_like: float) -> float:
-        """dl/dφ at the angle φ (arm: chord angle; implement: θ4) [m/rad]."""
-        x = phi_like - self.delta
-        return -self.K * math.sin(x) / math.sqrt(self.uu + 2.0 * self.K * math.cos(x))
+def _jac_phi(machine: Machine, which: str) -> Callable[[float], float]:
+    """Plain-float dl/dφ [m/rad] at the loop angle φ (arm: chord angle; implement: θ4)."""
+    return partial(cylinder_geometry(machine, which).dl_dphi, SCALAR_OPS)  # type: ignore[arg-type]
 
 
 class Twin:
@@ -233,8 +225,8 @@ class Twin:
         self.sensors = SensorSuite(
             self.nominal, self.dt, self.seed, noise=eff.sensor_noise, timing=eff.sensor_timing
         )
-        self._geo_arm = _Geo(self.nominal, "arm")
-        self._geo_imp = _Geo(self.nominal, "implement")
+        self._geo_arm = _jac_phi(self.nominal, "arm")
+        self._geo_imp = _jac_phi(self.nominal, "implement")
         # fixed geometry of the 3R link 2 in the as-built machine (from MuJoCo's model)
         s = self.machine.spec
         P = s.model.pitch_joint
@@ -378,9 +370,8 @@ class Twin:
         cd.qacc[:] = 0.0
         mujoco.mj_inverse(cm, cd)
         t3, t4 = float(cd.qfrc_inverse[self._c_tau[0]]), float(cd.qfrc_inverse[self._c_tau[1]])
-        ga, gi = _Geo(self.machine, "arm"), _Geo(self.machine, "implement")
-        ja = ga.jac_phi(float(d.qpos[self.q_arm]))
-        ji = gi.jac_phi(float(d.qpos[self.q_imp]))
+        ja = _jac_phi(self.machine, "arm")(float(d.qpos[self.q_arm]))
+        ji = _jac_phi(self.machine, "implement")(float(d.qpos[self.q_imp]))
         return t3 / ja, t4 / ji
 
     def start(self) -> None:
@@ -974,8 +965,8 @@ class _Runner:
             rate = max(-speed, min(speed, rate))
         else:
             return 0.0
-        geo = self.tw._geo_arm if j == 0 else self.tw._geo_imp
-        v = geo.jac_phi(angle) * rate
+        jac = self.tw._geo_arm if j == 0 else self.tw._geo_imp
+        v = jac(angle) * rate
         u = v / self.v_ext[j] if v >= 0.0 else v / self.v_ret[j]
         return max(-1.0, min(1.0, u))
 
