@@ -30,6 +30,7 @@ from loadtwin.twin import (
     perturb_with_deltas,
     simulate,
 )
+from loadtwin.twin import hydraulics as hyd
 from loadtwin.twin.breakdown import eq13_payload, payload_error
 from loadtwin.twin.hydraulics import CylinderHydraulics
 from loadtwin.twin.mjcf import WHEELS
@@ -406,8 +407,53 @@ def test_line_loss_raises_inflow_reading_lowers_outflow_zero_at_rest(nominal: Ma
     assert 1e5 < pc - h.p_cap < 10e5  # several bar at (nearly) full flow
 
 
+# The valve model of loadtwin.twin.hydraulics with each flow term as its own function: the oracle
+# of the inlined CylinderHydraulics.step_force (the run loop's).
+def _oracle_comp(dp: float) -> tuple[float, float]:
+    """Compensated meter-in characteristic φ(Δp) in [0, 1] and dφ/dΔp."""
+    if dp <= 0.0:
+        return 0.0, 0.0
+    if dp >= hyd.COMP_MARGIN:
+        return 1.0, 0.0
+    r, dr = hyd._root(dp)
+    k = 1.0 / hyd._root(hyd.COMP_MARGIN)[0]
+    return min(r * k, 1.0), dr * k
+
+
+def _oracle_pilot(au: float) -> float:
+    """Opening of the load-holding valve (0..1) at spool opening |u| (smoothstep)."""
+    x = (au - hyd.PILOT_CRACK) / hyd.PILOT_SPAN
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    return x * x * (3.0 - 2.0 * x)
+
+
+def _oracle_flows(
+    h: CylinderHydraulics, p: float, inflow: bool, k_out: float, au: float
+) -> tuple[float, float]:
+    """Flow into a chamber [m³/s] and its derivative wrt the chamber pressure."""
+    if inflow:
+        phi, dphi = _oracle_comp(h.p_s - p)
+        q = au * h.q_max * phi
+        dq = -au * h.q_max * dphi
+    else:
+        r, dr = hyd._root(p - h.p_t)
+        q = -au * k_out * _oracle_pilot(au) * r
+        dq = -au * k_out * _oracle_pilot(au) * dr
+    if p > h.p_relief:
+        q -= h.k_relief * (p - h.p_relief)
+        dq -= h.k_relief
+    if p < h.p_t:
+        q += h.k_makeup * (h.p_t - p)
+        dq -= h.k_makeup
+    return q, dq
+
+
 def test_inlined_hydraulics_step_is_the_flow_model(nominal: Machine) -> None:
-    """step_force (the run loop's, inlined) = the step written with _flows, then force(v)."""
+    """step_force (the run loop's, inlined) = the step written with the oracle's flows, then
+    force(v)."""
     rng = np.random.default_rng(0)
     for cyl in (nominal.arm_cylinder, nominal.implement_cylinder):
         a = CylinderHydraulics(cyl, nominal.spec.hydraulics)
@@ -419,14 +465,14 @@ def test_inlined_hydraulics_step_is_the_flow_model(nominal: Machine) -> None:
             length = cyl.l_min + (cyl.l_max - cyl.l_min) * (0.5 + 0.45 * np.sin(i / 500.0))
             v = float(rng.normal(0.0, 0.05))
             f, pc, pr = a.step_force(1e-3, lever, length, v)
-            # the reference: the model as written in _flows
+            # the reference: the model as written in the oracle
             ref.u += (lever - ref.u) * (1.0 - math.exp(-1e-3 / 0.05))
             au = abs(ref.u)
             x, xr = max(length - ref.l_min, 0.0), max(ref.l_max - length, 0.0)
             bc, br = ref.B / (ref.v0 + ref.a_cap * x), ref.B / (ref.v0 + ref.a_rod * xr)
             p0c, p0r = ref.p_cap, ref.p_rod
-            qc, dqc = ref._flows(p0c, p0r, ref.u >= 0.0, ref.k_out_cap, au)
-            qr, dqr = ref._flows(p0r, p0c, ref.u < 0.0, ref.k_out_rod, au)
+            qc, dqc = _oracle_flows(ref, p0c, ref.u >= 0.0, ref.k_out_cap, au)
+            qr, dqr = _oracle_flows(ref, p0r, ref.u < 0.0, ref.k_out_rod, au)
             ref.p_cap = p0c + 1e-3 * bc * (qc - ref.a_cap * v) / (1.0 - 1e-3 * bc * dqc)
             ref.p_rod = p0r + 1e-3 * br * (qr + ref.a_rod * v) / (1.0 - 1e-3 * br * dqr)
             ref.q_cap = qc + dqc * (ref.p_cap - p0c)

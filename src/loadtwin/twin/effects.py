@@ -42,11 +42,6 @@ class Effects:
     cylinder_mass: bool = True
 
     @classmethod
-    def realistic(cls) -> Effects:
-        """Every effect on (the default)."""
-        return cls()
-
-    @classmethod
     def ideal(cls) -> Effects:
         """The 3R model's assumptions: every effect off."""
         return cls(**{f.name: False for f in fields(cls)})

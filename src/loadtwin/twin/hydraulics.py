@@ -38,7 +38,6 @@ Per function (arm, implement):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 from loadtwin.machine.model import Cylinder, Hydraulics
 
@@ -62,39 +61,7 @@ def _root(x: float) -> tuple[float, float]:
     return x / s, (x + 2.0 * P_LAM) / (2.0 * s * s * s)
 
 
-def _comp(dp: float) -> tuple[float, float]:
-    """Compensated meter-in characteristic φ(Δp) in [0, 1] and dφ/dΔp."""
-    if dp <= 0.0:
-        return 0.0, 0.0
-    if dp >= COMP_MARGIN:
-        return 1.0, 0.0
-    r, dr = _root(dp)
-    k = 1.0 / _root(COMP_MARGIN)[0]
-    return min(r * k, 1.0), dr * k
-
-
 _K_COMP = 1.0 / _root(COMP_MARGIN)[0]
-
-
-def _pilot(au: float) -> float:
-    """Opening of the load-holding valve (0..1) at spool opening |u| (smoothstep)."""
-    x = (au - PILOT_CRACK) / PILOT_SPAN
-    if x <= 0.0:
-        return 0.0
-    if x >= 1.0:
-        return 1.0
-    return x * x * (3.0 - 2.0 * x)
-
-
-@dataclass
-class CylinderState:
-    """Pressures and flows of one function after a step (SI)."""
-
-    p_cap: float
-    p_rod: float
-    q_cap: float
-    q_rod: float
-    spool: float
 
 
 class CylinderHydraulics:
@@ -169,27 +136,6 @@ class CylinderHydraulics:
         self.f_net = f
         return f
 
-    def _flows(
-        self, p: float, p_pilot: float, inflow: bool, k_out: float, au: float
-    ) -> tuple[float, float]:
-        """Flow into a chamber [m³/s] and its derivative wrt the chamber pressure."""
-        if inflow:
-            phi, dphi = _comp(self.p_s - p)
-            q = au * self.q_max * phi
-            dq = -au * self.q_max * dphi
-        else:
-            h = _pilot(au)
-            r, dr = _root(p - self.p_t)
-            q = -au * k_out * h * r
-            dq = -au * k_out * h * dr
-        if p > self.p_relief:
-            q -= self.k_relief * (p - self.p_relief)
-            dq -= self.k_relief
-        if p < self.p_t:
-            q += self.k_makeup * (self.p_t - p)
-            dq -= self.k_makeup
-        return q, dq
-
     def step(self, dt: float, lever: float, l: float, v: float) -> None:
         """Advance spool and pressures by dt [s] at length l [m] and speed v [m/s]."""
         self.step_force(dt, lever, l, v)
@@ -221,8 +167,10 @@ class CylinderHydraulics:
         """:meth:`step`, then the rod force for the next step (at the speed v the next step
         starts with) and the new sensor-port pressures: ``(force, p_port_cap, p_port_rod)``.
 
-        The arithmetic of ``step(); force(v); port_pressures()``, in one call with
-        :meth:`_flows` of both chambers inlined: this runs twice per step of the twin.
+        The arithmetic of ``step(); force(v); port_pressures()`` in one call, both chambers'
+        flows written out (the module docstring's valve model; ``tests/test_twin.py`` checks it
+        against an oracle that writes each flow term as its own function): this runs twice per
+        step of the twin.
         The machine constants are taken as they were at construction; ``f_hyd``, ``f_net``
         are only updated by :meth:`force`.
         """
@@ -335,7 +283,3 @@ class CylinderHydraulics:
             self.p_cap + k * self.q_cap * abs(self.q_cap),
             self.p_rod + k * self.q_rod * abs(self.q_rod),
         )
-
-    def state(self) -> CylinderState:
-        """A snapshot."""
-        return CylinderState(self.p_cap, self.p_rod, self.q_cap, self.q_rod, self.u)

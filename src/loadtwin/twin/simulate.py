@@ -34,7 +34,7 @@ import copy
 import math
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -101,7 +101,6 @@ class SimResult:
     df: pd.DataFrame
     metadata: dict[str, Any]
     path: Path | None = None
-    extras: dict[str, Any] = field(default_factory=dict)
 
     def write(self, path: str | Path, csv: bool | None = None) -> Path:
         """Write the log (atomically; Parquet unless ``csv`` or a ``.csv`` suffix)."""
