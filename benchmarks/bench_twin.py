@@ -87,7 +87,7 @@ def _breakdown(duration: float, scenario: str) -> tuple[float, float, float]:
     def fresh() -> Twin:
         tw = Twin("reference", scenario, seed=0)
         tw.start()
-        for _ in tw._blocks(0.3 * duration, 1000):
+        for _ in tw.samples(0.3 * duration):
             pass
         return tw
 
@@ -105,13 +105,14 @@ def _breakdown(duration: float, scenario: str) -> tuple[float, float, float]:
         best[0] = min(best[0], (time.process_time() - t0) / n)
         t0 = time.process_time()
         for _ in range(n // STREAM_BLOCK):
-            a._simulate(STREAM_BLOCK)
+            a.stepper.simulate(STREAM_BLOCK, a.controller)
         best[1] = min(best[1], (time.process_time() - t0) / n)
         t0 = time.process_time()
+        sb = b.stepper
         for _ in range(n // STREAM_BLOCK):
-            k0 = b._k_next
-            done, fail = b._simulate(STREAM_BLOCK)
-            b._rows(k0, done, fail)
+            k0 = sb.k_next
+            done, fail = sb.simulate(STREAM_BLOCK, b.controller)
+            b.truth.rows(k0, done, fail, sb.record, sb.payload_events)
         best[2] = min(best[2], (time.process_time() - t0) / n)
     return best[0], best[1], best[2] - best[1]
 

@@ -102,10 +102,14 @@ def test_at_rest_wheel_loads_sum_to_weight_and_cog_matches_vehicle_com(
     # oscillation), the contact forces themselves are exact to the solver tolerance
     assert abs(fz - weight) / weight < 1e-3
     d = tw.data
-    R = d.xmat[tw.b_ch].reshape(3, 3)
-    com_c = R.T @ (d.subtree_com[0] - d.xpos[tw.b_ch])
+    R = d.xmat[tw.layout.body_chassis].reshape(3, 3)
+    com_c = R.T @ (d.subtree_com[0] - d.xpos[tw.layout.body_chassis])
     vc = vehicle_com(
-        tw.machine, float(d.qpos[tw.q_arm]), float(d.qpos[tw.q_imp]), payload, tw.payload_point
+        tw.machine,
+        float(d.qpos[tw.layout.qpos_arm]),
+        float(d.qpos[tw.layout.qpos_implement]),
+        payload,
+        tw.payload_point,
     )
     # 1 mm (the bound): the two agree to ~1 µm, since the springs are set so that the
     # drawing pose is the equilibrium (the wheel bodies hardly move relative to the chassis)
@@ -288,11 +292,13 @@ def test_rod_force_is_the_connect_constraint_force() -> None:
     last = tw.run(3.0).df.iloc[-1]
     d = tw.data
     ef = d.efc_force[:6]
-    axis_a = d.xmat[tw.b_bar_a].reshape(3, 3)[:, 0]
-    axis_i = d.xmat[tw.b_bar_i].reshape(3, 3)[:, 0]
+    axis_a = d.xmat[tw.layout.body_arm_barrel].reshape(3, 3)[:, 0]
+    axis_i = d.xmat[tw.layout.body_imp_barrel].reshape(3, 3)[:, 0]
     assert last["true_f_arm"] == pytest.approx(-(ef[:3] @ axis_a), rel=1e-9)
     assert last["true_f_imp"] == pytest.approx(-(ef[3:6] @ axis_i), rel=1e-9)
-    assert last["true_chassis_x"] == d.xpos[tw.b_ch][0]  # logged chassis origin, world frame
+    assert (
+        last["true_chassis_x"] == d.xpos[tw.layout.body_chassis][0]
+    )  # logged chassis origin, world frame
 
 
 # --- tyres: contact, wheels, position --------------------------------------------------------
@@ -322,7 +328,7 @@ def test_tip_test_arm_lock_is_a_scenario_parameter() -> None:
     for lock in (True, False):
         tw = Twin("reference", "tip-test", seed=0, overrides={"lock": lock})
         tw.run(6.2)  # into the settle phase, locked like the growth that follows
-        assert tw.data.eq_active[tw.eq_lock] == lock
+        assert tw.data.eq_active[tw.layout.eq_arm_lock] == lock
 
 
 def test_free_front_wheels_roll() -> None:
