@@ -202,7 +202,7 @@ class Twin:
             self.layout,
             self.sensors,
             self.companion,
-            self.tm.companion_xml,
+            self.tm,
             self.checks,
             self.dt,
             self.beta_true,

@@ -11,7 +11,6 @@ model had at that sample; :class:`Companion`, :class:`BatchedCompanion`).
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Sequence
 
 import mujoco
@@ -21,7 +20,7 @@ from loadtwin.errors import SimulationDivergedError
 from loadtwin.io.schema import SENSOR_NAMES
 from loadtwin.twin.divergence import DivergenceChecks
 from loadtwin.twin.layout import COLUMN, COLUMNS, Layout, ancestors
-from loadtwin.twin.mjcf import batched_companion
+from loadtwin.twin.mjcf import TwinModel, batched_companion
 from loadtwin.twin.sensors import SensorSuite
 from loadtwin.twin.stepper import Record
 
@@ -32,7 +31,7 @@ COMPANION_MIN_BATCH = 16
 
 
 class Companion:
-    """The open-chain companion (:func:`~loadtwin.twin.mjcf.companion_xml`), per sample.
+    """The open-chain companion (:func:`~loadtwin.twin.loader_spec.companion_spec`), per sample.
 
     Args:
         model: The compiled companion.
@@ -88,27 +87,14 @@ class Companion:
             tau[i] = cinv
 
 
-_BATCHED: dict[tuple[str, int], mujoco.MjModel] = {}
-
-
-def _batched_model(companion_xml: str, n: int) -> mujoco.MjModel:
-    """A fresh copy of the compiled batched companion (compiled once per companion)."""
-    key = (companion_xml, n)
-    if key not in _BATCHED:
-        if len(_BATCHED) >= 8:
-            _BATCHED.pop(next(iter(_BATCHED)))
-        _BATCHED[key] = mujoco.MjModel.from_xml_string(batched_companion(companion_xml, n))
-    return copy.copy(_BATCHED[key])
-
-
 class BatchedCompanion:
     """:data:`COMPANION_BATCH` copies of the companion in one model (see
     :func:`loadtwin.twin.mjcf.batched_companion`), each with its own payload."""
 
-    def __init__(self, companion_xml: str, companion: Companion) -> None:
+    def __init__(self, tm: TwinModel, companion: Companion) -> None:
         n = COMPANION_BATCH
         cm = companion.model
-        self.m = _batched_model(companion_xml, n)
+        self.m = batched_companion(tm, n)
         self.d = mujoco.MjData(self.m)
         m = self.m
         self.nq, self.nv = cm.nq, cm.nv
@@ -151,7 +137,7 @@ class TruthChannels:
         layout: The twin's indices.
         sensors: The sensor models.
         companion: The single companion.
-        companion_xml: Its MJCF (for the batched companion, built on first use).
+        tm: The compiled twin (for the batched companion, built on first use).
         checks: The divergence checks (run on the record first).
         dt: Time step [s].
         beta: The as-built angle of the 3R link 2 (pitch joint to arm pivot) [rad].
@@ -162,7 +148,7 @@ class TruthChannels:
         layout: Layout,
         sensors: SensorSuite,
         companion: Companion,
-        companion_xml: str,
+        tm: TwinModel,
         checks: DivergenceChecks,
         dt: float,
         beta: float,
@@ -170,7 +156,7 @@ class TruthChannels:
         self.layout = layout
         self.sensors = sensors
         self.companion = companion
-        self.companion_xml = companion_xml
+        self.tm = tm
         self.checks = checks
         self.dt = dt
         self.beta = beta
@@ -180,7 +166,7 @@ class TruthChannels:
     def batch(self) -> BatchedCompanion:
         """The batched companion (built once)."""
         if self.batched is None:
-            self.batched = BatchedCompanion(self.companion_xml, self.companion)
+            self.batched = BatchedCompanion(self.tm, self.companion)
         return self.batched
 
     def rows(
