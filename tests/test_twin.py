@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -78,6 +79,28 @@ def test_model_is_generated_from_the_machine_file(nominal: Machine) -> None:
     jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "arm")
     assert list(m.jnt_axis[jid]) == [0.0, -1.0, 0.0]
     assert tw.metadata()["machine_hash"] == longer.hash
+
+
+def test_rigid_front_axle_has_no_roll_joint(nominal: Machine) -> None:
+    """``front_axle.type = "rigid"`` (where the machine schema has the field): the builder adds
+    no axle roll joint; the default (no field, or "oscillating") keeps it."""
+    import mujoco
+
+    from loadtwin.twin.effects import Effects
+    from loadtwin.twin.mjcf import InitialState, build_model
+
+    ini = InitialState(0.0, 0.0, 0.0, (1.0, 0.3), (0.1, 0.1, 0.1))
+    spec = nominal.spec
+    rigid = spec.model_copy(
+        update={"front_axle": spec.front_axle.model_copy(update={"type": "rigid"})}
+    )
+    J = mujoco.mjtObj.mjOBJ_JOINT
+    for s, has_roll in ((spec, True), (rigid, False)):
+        machine = SimpleNamespace(spec=s, name=nominal.name, hash=nominal.hash)
+        tm = build_model(machine, Effects(), ini)  # type: ignore[arg-type]
+        assert (mujoco.mj_name2id(tm.model, J, "axle_roll") >= 0) == has_roll
+        assert ("axle_roll" in tm.qadr) == has_roll
+        assert mujoco.mj_name2id(tm.model, J, "suspension") >= 0
 
 
 # --- statics: wheel loads and COG ----------------------------------------------------------

@@ -170,6 +170,9 @@ def build_model(
             f"front_wheels must be one of {FRONT_WHEELS}, not {initial.front_wheels!r}"
         )
     spin_front = free and initial.front_wheels == "free"
+    # a rigid front axle (machine file ``front_axle.type``, where the schema has it) has no roll
+    # joint: the axle body is then fixed to its carrier
+    roll = free and getattr(fa, "type", "oscillating") != "rigid"
     wheel_parts: dict[str, tuple[float, F64, F64]] = {}
     for n in WHEELS:
         wh = getattr(s.wheels, n)
@@ -271,7 +274,7 @@ def build_model(
     axle = body(
         carrier, "axle", [0, 0, 0], ipos=fa_c - P, mass=fa_m, fullinertia=full_inertia(fa_I2)
     )
-    if free:
+    if roll:
         joint(axle, "axle_roll", HINGE, (1, 0, 0), range_=[-fa.roll_stop, fa.roll_stop])
     visual(axle, BOX, (0.3, 0.3, 0.3, 1), pos=np.array(fa.cog) - P, size=[0.15, 0.8, 0.1])
     site(axle, "imu_axle", 0.05, np.array(s.sensors.imu_axle.position) - P)
@@ -351,7 +354,7 @@ def build_model(
         tm.ids["geom_" + n] = name(G_, "tyre_" + n)
     joints = ["arm", "implement", "arm_cyl_barrel", "arm_cyl_rod", "imp_cyl_barrel", "imp_cyl_rod"]
     joints += (
-        ["chassis", "suspension", "axle_roll", *(f"tyre_{n}" for n in WHEELS)]
+        ["chassis", "suspension", *(["axle_roll"] if roll else []), *(f"tyre_{n}" for n in WHEELS)]
         if free
         else ["pitch"]
     )
