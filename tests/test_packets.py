@@ -15,10 +15,13 @@ import loadtwin.realtime.packets as pk
 from loadtwin.errors import LoadtwinError, PacketError
 from loadtwin.io.schema import SENSOR_CHANNELS, SENSOR_NAMES
 from loadtwin.realtime.packets import (
+    RESULT_COUNTERS,
     RESULT_FLAG_TICK,
     RESULT_SIZE,
+    RESULT_V1_SIZE,
     SENSOR_SIZE,
     Fault,
+    ResultFlag,
     ResultPacket,
     SensorPacket,
     Status,
@@ -47,7 +50,8 @@ def _table(title: str) -> list[tuple[int, int, str, str]]:
 
 def test_sizes() -> None:
     assert SENSOR_SIZE == 20 + 8 * len(SENSOR_NAMES) == 140
-    assert RESULT_SIZE == 92
+    assert RESULT_V1_SIZE == 92
+    assert RESULT_SIZE == 100 + 4 * len(RESULT_COUNTERS) == 204
 
 
 def test_sensor_docstring_table_matches_layout_and_schema() -> None:
@@ -156,6 +160,8 @@ def _result(**kw: object) -> ResultPacket:
         faults=Fault.FROZEN | Fault.INVALID_ESTIMATE,
         fault_channels=0b101,
         flags=0,
+        age=0.0125,
+        counters=tuple(range(len(RESULT_COUNTERS))),
     )
     base.update(kw)
     return ResultPacket(**base)  # type: ignore[arg-type]
@@ -235,3 +241,44 @@ def test_result_round_trip_property(
     )
     data = encode_result(r)
     assert encode_result(decode_result(data)) == data
+
+
+def test_result_v2_carries_flags_age_event_counters() -> None:
+    flags = int(ResultFlag.LAGGING | ResultFlag.BRIDGED | ResultFlag.STEADY | ResultFlag.EVENT)
+    r = _result(flags=flags, event=3, counters=tuple(7 * k for k in range(len(RESULT_COUNTERS))))
+    back = decode_result(encode_result(r))
+    assert back == r and back.version == 2
+    assert back.lagging and back.bridged and back.event == 3 and back.age == 0.0125
+    assert back.counter("lost") == 7 * RESULT_COUNTERS.index("lost")
+    assert back.as_dict()["flags"] == ["lagging", "bridged", "steady", "event"]
+    # saturating, not wrapping
+    big = decode_result(encode_result(_result(counters=(2**40,) * len(RESULT_COUNTERS))))
+    assert set(big.counters) == {2**32 - 1}
+
+
+def test_result_v1_still_decoded_and_encoded_on_request() -> None:
+    r = _result()
+    v1 = encode_result(r, version=1)
+    assert len(v1) == RESULT_V1_SIZE
+    back = decode_result(v1)
+    assert back.version == 1 and math.isnan(back.age) and set(back.counters) == {0}
+    assert (back.seq, back.t, back.payload_mass, back.status, back.faults) == (
+        r.seq,
+        r.t,
+        r.payload_mass,
+        r.status,
+        r.faults,
+    )
+    # a v2-sized buffer labelled v1 (or the reverse) is a size error naming the version
+    with pytest.raises(PacketError, match="for version 1") as ei:
+        decode_result(v1[:4] + struct.pack("<H", 1) + encode_result(r)[6:])
+    assert ei.value.reason == "size"
+
+
+def test_result_unknown_version_names_the_known_ones() -> None:
+    data = encode_result(_result())
+    with pytest.raises(PacketError, match=r"version 3; this loadtwin reads versions 1, 2") as ei:
+        decode_result(data[:4] + struct.pack("<H", 3) + data[6:])
+    assert ei.value.reason == "version"
+    with pytest.raises(ValueError, match="version 9"):
+        encode_result(_result(), version=9)

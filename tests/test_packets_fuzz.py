@@ -18,7 +18,13 @@ from hypothesis import strategies as st
 
 from loadtwin.errors import PacketError
 from loadtwin.io.schema import SENSOR_CHANNELS
-from loadtwin.realtime.packets import RESULT_SIZE, decode_result, decode_sensor, encode_sensor
+from loadtwin.realtime.packets import (
+    RESULT_SIZE,
+    RESULT_V1_SIZE,
+    decode_result,
+    decode_sensor,
+    encode_sensor,
+)
 from loadtwin.realtime.service import Service
 from loadtwin.realtime.stream import MALFORMED_REASONS, SensorWatchdog, SequenceTracker
 from loadtwin.realtime.testing import DummyPipeline
@@ -179,7 +185,7 @@ def test_fuzz_result_decoder(data: bytes) -> None:
     except PacketError as e:
         assert e.reason in MALFORMED_REASONS
     else:
-        assert len(data) == RESULT_SIZE and math.isfinite(r.t)
+        assert len(data) in (RESULT_V1_SIZE, RESULT_SIZE) and math.isfinite(r.t)
 
 
 def test_seeded_batch_of_20000_mutations_through_service() -> None:

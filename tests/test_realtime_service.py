@@ -76,11 +76,17 @@ def test_malformed_late_duplicate_dropped_and_counted() -> None:
     assert svc.handle(pkt(5)[:-3], 0.0) is None
     assert svc.handle(pkt(3), 0.0) is None  # late
     assert svc.handle(pkt(5), 0.0) is None  # duplicate
-    assert svc.handle(pkt(9), 0.0) is not None
+    # 6..8 missing: 9 is held in the reordering window until its timeout, then released
+    # with the three missing samples bridged
+    assert svc.handle(pkt(9), 0.0) is None
+    assert svc.tick(0.001) is None
+    res = svc.tick(0.006)
+    assert res is not None and res.seq == 9 and not res.bridged
     c = svc.counters()
     assert c.received == 6 and c.accepted == 2 and c.late == 1 and c.duplicate == 1
     assert c.lost == 3 and c.malformed["magic"] == 1 and c.malformed["size"] == 1
-    assert c.published == 2
+    assert c.published == 5 and c.bridged == 3
+    assert [u.result.seq for u in svc.drain()] == [5, 6, 7, 8, 9]
 
 
 @pytest.mark.parametrize("status", ["warning", "danger", "unknown", "weird"])

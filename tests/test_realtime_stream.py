@@ -20,7 +20,7 @@ from loadtwin.realtime.stream import (
 )
 from loadtwin.realtime.testing import plausible_samples
 
-A, L, D = SeqVerdict.ACCEPTED, SeqVerdict.LATE, SeqVerdict.DUPLICATE
+A, L, D, J = SeqVerdict.ACCEPTED, SeqVerdict.LATE, SeqVerdict.DUPLICATE, SeqVerdict.JUMP
 M32 = 2**32
 
 
@@ -52,22 +52,33 @@ def test_late_beyond_duplicate_window_is_late() -> None:
 
 def test_forward_jump_beyond_dropout_is_a_resync_not_a_loss() -> None:
     tr = SequenceTracker(max_dropout=100)
-    feed(tr, [0, 1, 2, 50, 10_000, 10_001])
-    assert tr.lost == 47 and tr.resyncs == 1 and tr.accepted == 6
+    assert feed(tr, [0, 1, 2, 50, 10_000, 10_001, 10_002]) == [A, A, A, A, J, J, A]
+    assert tr.lost == 47 and tr.resyncs == 1 and tr.accepted == 5 and tr.rejected_jumps == 2
 
 
-def test_sender_restart_resyncs_after_two_packets() -> None:
+def test_sender_restart_resyncs_after_three_packets() -> None:
     tr = SequenceTracker(max_misorder=100)
     feed(tr, list(range(5000, 5100)))
-    # a replay restarted at 0: the first packet is dropped as late, the second confirms it
-    assert feed(tr, [0, 1, 2, 3]) == [L, A, A, A]
-    assert tr.resyncs == 1 and tr.newest == 3
+    # a replay restarted at 0: two packets are dropped, the third confirms the jump
+    assert feed(tr, [0, 1, 2, 3]) == [J, J, A, A]
+    assert tr.resyncs == 1 and tr.newest == 3 and tr.rejected_jumps == 2
+
+
+def test_far_forward_jump_needs_confirmation() -> None:
+    # one stray packet far ahead (a spoof) neither moves the reference nor drops the stream
+    tr = SequenceTracker()
+    feed(tr, list(range(100)))
+    assert feed(tr, [100 + 900, 100, 101, 102]) == [J, A, A, A]
+    assert (tr.newest, tr.late, tr.lost, tr.resyncs) == (102, 0, 0, 0)
+    # a consistent run ahead without the old stream going on is followed after `confirm`
+    assert feed(tr, [5000, 5001, 5002, 5003]) == [J, J, A, A]
+    assert tr.resyncs == 1 and tr.lost == 5000 - 103  # 103..4999; 5000, 5001 rejected
 
 
 def test_lone_stray_packet_does_not_resync() -> None:
     tr = SequenceTracker(max_misorder=100)
     feed(tr, list(range(5000, 5010)))
-    assert feed(tr, [7, 5010, 8, 5011]) == [L, A, L, A]
+    assert feed(tr, [7, 5010, 8, 5011, 9, 5012]) == [J, A, J, A, J, A]
     assert tr.resyncs == 0
 
 
@@ -85,7 +96,7 @@ def test_property_accepted_strictly_increase_mod_2_32(start: int, steps: list[in
             if last is not None:
                 assert 0 < (seq - last) % M32 < M32 // 2
             last = seq
-    assert tr.accepted + tr.late + tr.duplicate == len(steps)
+    assert tr.accepted + tr.late + tr.duplicate + tr.rejected_jumps == len(steps)
 
 
 def test_accepted_plus_lost_is_the_span() -> None:
@@ -211,5 +222,19 @@ def test_counters_defaults() -> None:
         "version",
         "nan",
         "range",
+        "auth",
     }
     assert c.as_dict()["malformed"] == dict(c.malformed)
+
+
+def test_counters_in_packet_order() -> None:
+    from loadtwin.realtime.packets import RESULT_COUNTERS
+
+    fields = {k: 0 for k in Counters.__dataclass_fields__ if k != "malformed"}
+    vals = {k: i + 1 for i, k in enumerate(sorted(fields))}
+    c = Counters(**vals, malformed={"size": 101, "auth": 106})  # type: ignore[arg-type]
+    got = dict(zip(RESULT_COUNTERS, c.packet_counters(), strict=True))
+    assert got["malformed_size"] == 101 and got["malformed_auth"] == 106
+    assert got["malformed_nan"] == 0
+    for k, v in vals.items():
+        assert got.get(k, v) == v

@@ -15,6 +15,7 @@ from mcap.reader import make_reader
 
 from loadtwin.errors import PacketError
 from loadtwin.realtime.latency import measure_latency
+from loadtwin.realtime.link import LinkConfig
 from loadtwin.realtime.packets import Fault, ResultPacket, Status, decode_result, encode_sensor
 from loadtwin.realtime.recorder import RESULTS_TOPIC, SENSORS_TOPIC, McapRecorder
 from loadtwin.realtime.service import Service, ServiceUpdate
@@ -61,7 +62,13 @@ def receive(rx: socket.socket, n: int, timeout: float = 5.0) -> list[ResultPacke
 
 
 def make_service() -> Service:
-    return Service(DummyPipeline(), SensorWatchdog(), SequenceTracker())
+    # no shedding: these tests count every packet, on a machine that may be loaded
+    return Service(
+        DummyPipeline(),
+        SensorWatchdog(),
+        SequenceTracker(),
+        link=LinkConfig(lag_s=60, max_age_s=60),
+    )
 
 
 def test_end_to_end_200_packets_with_malformed_interleaved(
@@ -97,7 +104,14 @@ def test_end_to_end_200_packets_with_malformed_interleaved(
     assert results[7].payload_mass == pytest.approx(VALS[7][11] / 1e4)
     c = svc.counters()
     assert c.received == 206 and c.accepted == 200 and c.malformed_total == 6
-    assert dict(c.malformed) == {"size": 2, "magic": 2, "version": 1, "nan": 1, "range": 0}
+    assert dict(c.malformed) == {
+        "size": 2,
+        "magic": 2,
+        "version": 1,
+        "nan": 1,
+        "range": 0,
+        "auth": 0,
+    }
     assert len([u for u in updates if not u.result.is_tick]) == 200
     with open(tmp_path / "e2e.mcap", "rb") as fh:
         counts = {SENSORS_TOPIC: 0, RESULTS_TOPIC: 0}

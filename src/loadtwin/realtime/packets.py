@@ -45,42 +45,60 @@ are known), ``'magic'``, ``'version'``, ``'nan'`` (``t`` or any channel NaN or Â
 ``'range'`` (a channel outside its schema range ``[lo, hi]``, inclusive). The encoder does not
 validate ranges, so tests and replays can send out-of-range data on purpose.
 
-Result packet ``LTRS``, version 1 (92 bytes)
---------------------------------------------
-====== ==== ======== ===================== =====
-offset size type     field                 unit
-====== ==== ======== ===================== =====
-0      4    char[4]  magic ``b"LTRS"``      -
-4      2    uint16   version (= 1)         -
-6      2    uint16   flags                 -
-8      4    uint32   seq                   -
-12     8    float64  t                     s
-20     8    float64  payload_mass          kg
-28     8    float64  payload_mvrms         kg
-36     8    float64  payload_sigma         kg
-44     8    float64  min_margin            m
-52     8    float64  allowable_kg          kg
-60     8    float64  cog_x                 m
-68     8    float64  cog_y                 m
-76     8    float64  cog_z                 m
-84     1    uint8    status                -
-85     1    uint8    reserved (0)          -
-86     2    uint16   faults                -
-88     4    uint32   fault_channels        -
-====== ==== ======== ===================== =====
+Result packet ``LTRS``, version 2 (204 bytes)
+---------------------------------------------
+Version 2 is version 1 (the first 92 bytes, same layout) followed by the data's age, an event
+code and the service's live counters. Version 1 packets (92 bytes) are still decoded (the new
+fields then take their defaults); :func:`encode_result` writes version 2 unless asked for 1.
 
-* ``seq`` and ``t`` are copied from the sensor packet the result answers. A latency benchmark
-  keeps its own send time per ``seq`` and matches results to it (no clock is shared).
-* ``flags`` bit 0 (:data:`RESULT_FLAG_TICK`): the result was emitted by the watchdog tick (the
-  sensor stream fell silent), not in answer to a new sensor packet; ``seq``/``t`` are then those
-  of the last accepted sensor packet and the numbers are the last known ones.
+====== ==== ========== ===================== =====
+offset size type       field                 unit
+====== ==== ========== ===================== =====
+0      4    char[4]    magic ``b"LTRS"``      -
+4      2    uint16     version (= 2)         -
+6      2    uint16     flags                 -
+8      4    uint32     seq                   -
+12     8    float64    t                     s
+20     8    float64    payload_mass          kg
+28     8    float64    payload_mvrms         kg
+36     8    float64    payload_sigma         kg
+44     8    float64    min_margin            m
+52     8    float64    allowable_kg          kg
+60     8    float64    cog_x                 m
+68     8    float64    cog_y                 m
+76     8    float64    cog_z                 m
+84     1    uint8      status                -
+85     1    uint8      event                 -
+86     2    uint16     faults                -
+88     4    uint32     fault_channels        -
+92     8    float64    age                   s
+100    104  uint32[26] counters              -
+====== ==== ========== ===================== =====
+
+* ``seq`` and ``t`` are copied from the sensor packet the result answers (for a bridged
+  result: the missing packet's ``seq`` and its interpolated ``t``). A latency benchmark keeps
+  its own send time per ``seq`` and matches results to it (no clock is shared).
+* ``flags`` (:class:`ResultFlag`): bit 0 ``TICK`` the result was emitted by the watchdog tick
+  (the sensor stream fell silent), ``seq``/``t`` are then those of the last accepted sensor
+  packet and the numbers the last known ones; bit 1 ``LAGGING`` the data was older than the
+  service's lag limit when processed, or packets were shed to catch up within the last
+  second; bit 2 ``BRIDGED`` the sample was missing and was interpolated between its
+  neighbours (its sigma widened); bit 3 ``EXTRAPOLATED`` a value was extrapolated beyond the
+  last sample (set by a pipeline that does so); bit 4 ``STEADY`` the pipeline reports a steady
+  reading; bit 5 ``EVENT`` an event starts at this result, its code in ``event``.
 * ``status``: :class:`Status` (0 ok, 1 warning, 2 danger, 3 unknown).
+* ``event``: an event code of the pipeline (0 none; the codes belong to the pipeline that
+  sets them, e.g. the operator weighing's fill/dump events). Version 1: reserved, 0.
 * ``faults``: :class:`Fault` bitmask (1 stale sensor, 2 frozen sensor, 4 invalid estimate,
-  8 pipeline error).
-* ``fault_channels``: bit ``k`` set when channel ``SENSOR_NAMES[k]`` is stale or frozen.
+  8 pipeline error, 16 stuck sensor, 32 recorder stopped, 64 data too old).
+* ``fault_channels``: bit ``k`` set when channel ``SENSOR_NAMES[k]`` is stale, frozen or stuck.
+* ``age``: receiver time from the datagram's reception (kernel timestamp where available) to
+  the publication of this result [s]; NaN when unknown.
+* ``counters``: the service's counts since start, :data:`RESULT_COUNTERS` in that order
+  (unsigned 32-bit, saturating at 2**32 - 1).
 * Float fields may be NaN ("not available"); ``t`` must be finite. The decoder raises
-  ``PacketError`` with reason ``'size'``, ``'magic'``, ``'version'``, ``'nan'`` (``t``) or
-  ``'range'`` (status code above 3).
+  ``PacketError`` with reason ``'size'``, ``'magic'``, ``'version'`` (naming the versions this
+  decoder knows), ``'nan'`` (``t``) or ``'range'`` (status code above 3).
 """
 
 from __future__ import annotations
@@ -97,15 +115,18 @@ from loadtwin.errors import PacketError
 from loadtwin.io.schema import SENSOR_CHANNELS, SENSOR_NAMES
 
 __all__ = [
+    "RESULT_COUNTERS",
     "RESULT_FLAG_TICK",
     "RESULT_MAGIC",
     "RESULT_SIZE",
+    "RESULT_V1_SIZE",
     "RESULT_VERSION",
     "SENSOR_MAGIC",
     "SENSOR_SIZE",
     "SENSOR_VERSION",
     "SEQ_MOD",
     "Fault",
+    "ResultFlag",
     "ResultPacket",
     "SensorPacket",
     "Status",
@@ -126,12 +147,70 @@ SENSOR_SIZE = _SENSOR.size
 """Size of a version-1 sensor packet [bytes] (140)."""
 
 RESULT_MAGIC = b"LTRS"
-RESULT_VERSION = 1
-_RESULT = struct.Struct("<4sHHId8dBBHI")
-RESULT_SIZE = _RESULT.size
-"""Size of a version-1 result packet [bytes] (92)."""
+RESULT_VERSION = 2
+RESULT_VERSIONS = (1, 2)
+"""Result packet versions :func:`decode_result` reads."""
 
-RESULT_FLAG_TICK = 0x0001
+RESULT_COUNTERS: tuple[str, ...] = (
+    "received",
+    "accepted",
+    "malformed_size",
+    "malformed_magic",
+    "malformed_version",
+    "malformed_nan",
+    "malformed_range",
+    "malformed_auth",
+    "untrusted_source",
+    "duplicate",
+    "late",
+    "lost",
+    "kernel_drops",
+    "resyncs",
+    "rejected_jumps",
+    "shed",
+    "bridged",
+    "reordered",
+    "pipeline_errors",
+    "published",
+    "stale_events",
+    "frozen_events",
+    "stuck_events",
+    "recorder_errors",
+    "publish_errors",
+    "callback_errors",
+)
+"""Counter names carried by a version-2 result packet, in packet order
+(:class:`loadtwin.realtime.stream.Counters` has the meaning of each)."""
+
+_RESULT_V1 = struct.Struct("<4sHHId8dBBHI")
+_RESULT = struct.Struct(f"<4sHHId8dBBHId{len(RESULT_COUNTERS)}I")
+RESULT_V1_SIZE = _RESULT_V1.size
+"""Size of a version-1 result packet [bytes] (92)."""
+RESULT_SIZE = _RESULT.size
+"""Size of a version-2 result packet [bytes] (204)."""
+_U32_MAX = (1 << 32) - 1
+_ZERO_COUNTERS: tuple[int, ...] = (0,) * len(RESULT_COUNTERS)
+
+
+class ResultFlag(enum.IntFlag):
+    """Header flags of a result packet (several may be set)."""
+
+    NONE = 0
+    TICK = 0x0001
+    """Emitted by the watchdog tick, not in answer to a new sensor packet."""
+    LAGGING = 0x0002
+    """The data was older than the lag limit when processed, or packets were shed lately."""
+    BRIDGED = 0x0004
+    """A missing sample, interpolated between its neighbours (sigma widened)."""
+    EXTRAPOLATED = 0x0008
+    """A value was extrapolated beyond the last sample (set by the pipeline)."""
+    STEADY = 0x0010
+    """The pipeline reports a steady reading."""
+    EVENT = 0x0020
+    """An event starts at this result; its code is in ``event``."""
+
+
+RESULT_FLAG_TICK = int(ResultFlag.TICK)
 """Result flags bit: emitted by the watchdog tick, not in answer to a new sensor packet."""
 
 _Buffer = bytes | bytearray | memoryview
@@ -169,6 +248,12 @@ class Fault(enum.IntFlag):
     """The pipeline flagged its payload estimate as not valid."""
     PIPELINE_ERROR = 8
     """The pipeline raised while processing the sample."""
+    STUCK = 16
+    """A pressure channel does not respond while the motion says it must."""
+    RECORDER = 32
+    """The recorder stopped (e.g. the disk is full); the service goes on without it."""
+    LAG = 64
+    """The data was older than the service's age limit: status forced to unknown."""
 
 
 @dataclass(frozen=True)
@@ -218,7 +303,11 @@ class ResultPacket:
         status: Stability status.
         faults: Fault bitmask.
         fault_channels: Bit ``k`` set when ``SENSOR_NAMES[k]`` is stale or frozen.
-        flags: Header flags (:data:`RESULT_FLAG_TICK`).
+        flags: Header flags (:class:`ResultFlag`).
+        event: Event code of the pipeline (0: none).
+        age: Receiver time from the datagram's reception to this result [s] (NaN: unknown).
+        counters: The service's counts, :data:`RESULT_COUNTERS` in order (zeros: unknown).
+        version: Packet version it was decoded from (or is to be encoded as).
     """
 
     seq: int
@@ -233,6 +322,28 @@ class ResultPacket:
     faults: Fault = Fault.NONE
     fault_channels: int = 0
     flags: int = 0
+    event: int = 0
+    age: float = math.nan
+    counters: tuple[int, ...] = _ZERO_COUNTERS
+    version: int = RESULT_VERSION
+
+    @property
+    def lagging(self) -> bool:
+        """True when the ``LAGGING`` flag is set."""
+        return bool(self.flags & ResultFlag.LAGGING)
+
+    @property
+    def bridged(self) -> bool:
+        """True when the sample was missing and interpolated (``BRIDGED`` flag)."""
+        return bool(self.flags & ResultFlag.BRIDGED)
+
+    def counter(self, name: str) -> int:
+        """One counter by its :data:`RESULT_COUNTERS` name."""
+        return self.counters[RESULT_COUNTERS.index(name)]
+
+    def counters_dict(self) -> dict[str, int]:
+        """``{name: count}`` over :data:`RESULT_COUNTERS`."""
+        return dict(zip(RESULT_COUNTERS, self.counters, strict=True))
 
     @property
     def is_tick(self) -> bool:
@@ -258,6 +369,10 @@ class ResultPacket:
             "faults": [str(f.name).lower() for f in Fault if f in self.faults],
             "fault_channels": list(self.faulted_channels()),
             "tick": self.is_tick,
+            "flags": [str(f.name).lower() for f in ResultFlag if f and f in ResultFlag(self.flags)],
+            "event": self.event,
+            "age": self.age,
+            "counters": self.counters_dict(),
         }
 
     def to_bytes(self) -> bytes:
@@ -322,11 +437,18 @@ def decode_sensor(data: _Buffer) -> SensorPacket:
     return SensorPacket(seq=seq, t=t, values=tuple(vals), flags=flags)
 
 
-def encode_result(r: ResultPacket) -> bytes:
-    """Encode one result packet (version 1)."""
-    return _RESULT.pack(
+def encode_result(r: ResultPacket, version: int | None = None) -> bytes:
+    """Encode one result packet, as ``version`` (default: ``r.version``, normally 2).
+
+    Version 1 drops the age, the event code and the counters (for consumers not updated yet).
+
+    Raises:
+        ValueError: Unknown version, or not ``len(RESULT_COUNTERS)`` counters.
+    """
+    v = r.version if version is None else version
+    head = (
         RESULT_MAGIC,
-        RESULT_VERSION,
+        v,
         r.flags,
         r.seq % SEQ_MOD,
         r.t,
@@ -339,38 +461,48 @@ def encode_result(r: ResultPacket) -> bytes:
         r.cog[1],
         r.cog[2],
         int(r.status),
-        0,
-        int(r.faults),
-        r.fault_channels,
     )
+    if v == 1:
+        return _RESULT_V1.pack(*head, 0, int(r.faults), r.fault_channels)
+    if v != 2:
+        raise ValueError(f"result packet version {v}; known: {RESULT_VERSIONS}")
+    if len(r.counters) != len(RESULT_COUNTERS):
+        raise ValueError(f"expected {len(RESULT_COUNTERS)} counters, got {len(r.counters)}")
+    counts = [c if 0 <= c <= _U32_MAX else (_U32_MAX if c > 0 else 0) for c in r.counters]
+    return _RESULT.pack(*head, r.event & 0xFF, int(r.faults), r.fault_channels, r.age, *counts)
 
 
 def decode_result(data: _Buffer) -> ResultPacket:
-    """Decode one result packet. Float fields may be NaN; ``t`` must be finite.
+    """Decode one result packet, version 1 or 2. Float fields may be NaN; ``t`` finite.
 
     Raises:
         PacketError: ``reason`` in ``{'size', 'magic', 'version', 'nan', 'range'}``.
     """
-    _check_head(data, RESULT_MAGIC, RESULT_VERSION, RESULT_SIZE)
-    (
-        _,
-        _,
-        flags,
-        seq,
-        t,
-        mass,
-        mvrms,
-        sigma,
-        margin,
-        allow,
-        cx,
-        cy,
-        cz,
-        status,
-        _,
-        faults,
-        chans,
-    ) = _RESULT.unpack(data)
+    n = len(data)
+    if n < 4:
+        raise PacketError("size", f"{n} bytes, shorter than the magic")
+    if data[:4] != RESULT_MAGIC:
+        raise PacketError("magic", f"magic {bytes(data[:4])!r}, expected {RESULT_MAGIC!r}")
+    if n < _HEAD.size:
+        raise PacketError("size", f"{n} bytes, shorter than the header")
+    version = _HEAD.unpack_from(data)[1]
+    if version not in RESULT_VERSIONS:
+        raise PacketError(
+            "version",
+            f"result packet version {version}; this loadtwin reads versions "
+            f"{', '.join(map(str, RESULT_VERSIONS))} (a newer sender: update loadtwin)",
+        )
+    size = RESULT_V1_SIZE if version == 1 else RESULT_SIZE
+    if n != size:
+        raise PacketError("size", f"{n} bytes, expected {size} for version {version}")
+    if version == 1:
+        fields = _RESULT_V1.unpack(data)
+        age, counters, event = math.nan, _ZERO_COUNTERS, 0
+    else:
+        fields = _RESULT.unpack(data)
+        age, counters, event = fields[17], tuple(fields[18:]), fields[14]
+    (_, _, flags, seq, t, mass, mvrms, sigma, margin, allow, cx, cy, cz, status) = fields[:14]
+    faults, chans = fields[15], fields[16]
     if not math.isfinite(t):
         raise PacketError("nan", f"t = {t}")
     if status > Status.UNKNOWN:
@@ -388,4 +520,8 @@ def decode_result(data: _Buffer) -> ResultPacket:
         faults=Fault(faults),
         fault_channels=chans,
         flags=flags,
+        event=event,
+        age=age,
+        counters=counters,
+        version=version,
     )

@@ -1,13 +1,21 @@
 """UDP adapter for :class:`~loadtwin.realtime.service.Service`: a plain thread, one socket.
 
 The server binds ``host:port`` (default ``127.0.0.1:5005``), drains every datagram that is
-ready, hands each to :meth:`Service.handle`, and publishes each result packet to
-``publish`` (if given) from the same socket. Between datagrams it wakes at least every
-``tick`` seconds, and exactly at the watchdog deadline, to call :meth:`Service.tick`, so a
-silent sensor stream turns the status to unknown/stale within the watchdog timeout even when
-no packet arrives. ``on_result`` (for a display) and ``recorder`` get every
+ready, hands each to :meth:`Service.handle` with its sender and its reception time, and
+publishes each result packet to ``publish`` (if given) from the same socket. On Linux the
+reception time is the kernel's timestamp of the datagram (``SO_TIMESTAMPNS``), so the
+service knows how long a packet waited in the socket queue, and the kernel's count of
+datagrams dropped on a full socket buffer (``SO_RXQ_OVFL``) goes into the counters as
+``kernel_drops``; elsewhere the time of ``recv`` is used and kernel drops read 0. Between
+datagrams it wakes at least every ``tick`` seconds, and exactly at the next deadline of the
+service (watchdog, reordering window), to call :meth:`Service.tick`, so a silent sensor stream
+turns the status to unknown/stale within the watchdog timeout even when no packet arrives.
+``on_result`` (for a display) and ``recorder`` get every
 :class:`~loadtwin.realtime.service.ServiceUpdate`; both run in the server thread and must be
-quick and thread-safe with respect to their readers.
+quick and thread-safe with respect to their readers. A recorder that raises ``OSError`` (a
+full disk) is stopped and closed, counted in ``recorder_errors``, and the results carry
+``Fault.RECORDER`` from then on; the service goes on. ``on_stats`` is called every
+``stats_interval`` seconds (the periodic log line, the stats file).
 """
 
 from __future__ import annotations
@@ -16,6 +24,8 @@ import contextlib
 import logging
 import select
 import socket
+import struct
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -32,6 +42,12 @@ log = logging.getLogger(__name__)
 
 _MAX_DATAGRAM = 65535
 _MAX_BATCH = 512  # datagrams handled per wake-up before the watchdog tick runs again
+_LINUX = sys.platform.startswith("linux")
+SO_TIMESTAMPNS = 35  # Linux <asm-generic/socket.h>; SCM_TIMESTAMPNS has the same value
+SO_RXQ_OVFL = 40
+_TIMESPEC = struct.Struct("=qq")
+_U32 = struct.Struct("=I")
+_ANC_SIZE = 128
 
 
 def parse_hostport(text: str, *, allow_port_zero: bool = False) -> tuple[str, int]:
@@ -81,10 +97,13 @@ class UdpServer:
         tick: Longest wait between watchdog checks [s]; also bounds :meth:`stop` latency.
         clock: Monotonic receiver clock [s] passed to the service.
         rcvbuf: Requested socket receive buffer [bytes] (the OS may cap it).
+        on_stats: Called every ``stats_interval`` seconds in the server thread.
+        stats_interval: Period of ``on_stats`` [s].
 
     Attributes:
         publish_errors: Results that could not be sent.
         callback_errors: ``on_result`` or recorder calls that raised.
+        kernel_timestamps: Whether the kernel stamps the datagrams (Linux).
     """
 
     def __init__(
@@ -99,6 +118,8 @@ class UdpServer:
         tick: float = 0.02,
         clock: Callable[[], float] = time.monotonic,
         rcvbuf: int = 1 << 22,
+        on_stats: Callable[[], None] | None = None,
+        stats_interval: float = 10.0,
     ) -> None:
         self.service = service
         self.on_result = on_result
@@ -108,10 +129,19 @@ class UdpServer:
         self.publish = parse_hostport(publish) if isinstance(publish, str) else publish
         self.publish_errors = 0
         self.callback_errors = 0
+        self.on_stats = on_stats
+        self.stats_interval = stats_interval
+        self.kernel_timestamps = False
         self._sock = socket.socket(_family(host), socket.SOCK_DGRAM)
         try:
             with contextlib.suppress(OSError):
                 self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+            if _LINUX:
+                with contextlib.suppress(OSError):
+                    self._sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+                    self.kernel_timestamps = True
+                with contextlib.suppress(OSError):
+                    self._sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
             self._sock.bind((host, port))
             self._sock.setblocking(False)
         except OSError:
@@ -178,8 +208,34 @@ class UdpServer:
             self._closed = True
             self._sock.close()
 
+    def _recv_batch(self) -> tuple[list[tuple[bytes, float, object]], bool]:
+        """Datagrams ready now: ``(data, reception time, sender)``, and whether more wait."""
+        sock, clock, svc = self._sock, self.clock, self.service
+        out: list[tuple[bytes, float, object]] = []
+        for _ in range(_MAX_BATCH):
+            try:
+                data, anc, _flags, addr = sock.recvmsg(_MAX_DATAGRAM, _ANC_SIZE)
+            except (BlockingIOError, InterruptedError):
+                return out, False
+            except ConnectionRefusedError:  # ICMP from an earlier publish; ignore
+                continue
+            recv = clock()
+            for level, kind, cdata in anc:
+                if level != socket.SOL_SOCKET:
+                    continue
+                if kind == SO_TIMESTAMPNS and len(cdata) >= _TIMESPEC.size:
+                    sec, nsec = _TIMESPEC.unpack_from(cdata)
+                    waited = time.time() - (sec + 1e-9 * nsec)
+                    if 0.0 < waited < 3600.0:
+                        recv -= waited
+                elif kind == SO_RXQ_OVFL and len(cdata) >= _U32.size:
+                    svc.external["kernel_drops"] = _U32.unpack_from(cdata)[0]
+            out.append((data, recv, addr))
+        return out, True
+
     def _loop(self) -> None:
         sock, service, clock = self._sock, self.service, self.clock
+        next_stats = clock() + self.stats_interval
         while not self._stop.is_set():
             timeout = self.tick
             deadline = service.next_deadline()
@@ -190,39 +246,64 @@ class UdpServer:
             except (OSError, ValueError):  # socket closed under us by stop()
                 break
             if ready:
-                for _ in range(_MAX_BATCH):
-                    try:
-                        data = sock.recv(_MAX_DATAGRAM)
-                    except (BlockingIOError, InterruptedError):
-                        break
-                    except ConnectionRefusedError:  # ICMP from an earlier publish; ignore
-                        continue
-                    except OSError:
-                        if self._stop.is_set():
-                            return
-                        raise
-                    if service.handle(data, clock()) is not None:
-                        self._emit()
-            if service.tick(clock()) is not None:
-                self._emit()
+                try:
+                    batch, more = self._recv_batch()
+                except OSError:
+                    if self._stop.is_set():
+                        return
+                    raise
+                last = len(batch) - 1
+                for k, (data, recv, addr) in enumerate(batch):
+                    service.handle(data, recv, now=clock(), source=addr, backlog=more or k < last)
+                    self._emit()
+            service.tick(clock())
+            self._emit()
+            if self.on_stats is not None and clock() >= next_stats:
+                next_stats = clock() + self.stats_interval
+                try:
+                    self.on_stats()
+                except Exception:
+                    log.exception("stats callback failed")
 
     def _emit(self) -> None:
-        update = self.service.last_update
-        if update is None:
+        updates = self.service.drain()
+        if not updates:
             return
-        if self.publish is not None:
-            try:
-                self._sock.sendto(update.result.to_bytes(), self.publish)
-            except OSError as e:
-                self.publish_errors += 1
-                if self.publish_errors == 1:
-                    log.warning("cannot publish to %s:%d: %s", *self.publish, e)
-        for fn in (self.recorder.record if self.recorder else None, self.on_result):
-            if fn is None:
-                continue
-            try:
-                fn(update)
-            except Exception:  # a display bug must not stop the service
-                self.callback_errors += 1
-                if self.callback_errors == 1:
-                    log.exception("result callback failed")
+        ext = self.service.external
+        for update in updates:
+            if self.publish is not None:
+                try:
+                    self._sock.sendto(update.result.to_bytes(), self.publish)
+                except OSError as e:
+                    self.publish_errors += 1
+                    ext["publish_errors"] = self.publish_errors
+                    if self.publish_errors == 1:
+                        log.warning("cannot publish to %s:%d: %s", *self.publish, e)
+            if self.recorder is not None:
+                try:
+                    self.recorder.record(update)
+                except OSError as e:  # e.g. disk full: stop recording, keep serving
+                    self._recorder_failed(e)
+                except Exception:
+                    self.callback_errors += 1
+                    ext["callback_errors"] = self.callback_errors
+                    if self.callback_errors == 1:
+                        log.exception("recorder failed")
+            if self.on_result is not None:
+                try:
+                    self.on_result(update)
+                except Exception:  # a display bug must not stop the service
+                    self.callback_errors += 1
+                    ext["callback_errors"] = self.callback_errors
+                    if self.callback_errors == 1:
+                        log.exception("result callback failed")
+
+    def _recorder_failed(self, e: OSError) -> None:
+        rec, self.recorder = self.recorder, None
+        self.service.external["recorder_errors"] += 1
+        self.service.recorder_failed = True
+        log.error("recording stopped: %s; the service goes on without it", e)
+        if rec is not None:
+            abort = getattr(rec, "abort", None)
+            with contextlib.suppress(Exception):
+                (abort if callable(abort) else rec.close)()
