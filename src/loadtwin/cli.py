@@ -25,6 +25,7 @@ VERBS = (
     "reproduce",
     "replay",
     "serve",
+    "record",
     "demo",
     "bench",
 )

@@ -4,7 +4,11 @@ For every sensor packet: the streaming payload estimator of the calibration file
 stability assessment (:class:`loadtwin.realtime.pipeline.AssessmentPipeline`); the result
 packets are published over UDP (``--publish``), recorded (``--record``) and shown on the
 operator display (``--http``, unless ``--no-display``). Binds 127.0.0.1 unless told otherwise;
-Ctrl-C (or SIGTERM) stops cleanly.
+another address needs ``--allow-remote`` (and prints a warning); a taken port is an error that
+names the address and the flag. Sensor packets are taken from one sender only (the first, or
+``--source``), optionally authenticated (``--key``). Ctrl-C, SIGTERM or SIGHUP stop cleanly;
+counters go to a log line every ``--stats-every`` seconds and to ``--stats FILE`` (JSON,
+replaced atomically).
 
 In-process use (tests, ``loadtwin demo``): :func:`start_service` returns a :class:`Serving`
 handle with the bound addresses and ``close()``.
@@ -14,7 +18,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import ipaddress
+import json
+import logging
+import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -27,13 +36,54 @@ from typing import Any
 from loadtwin.commands import add_machine_option, add_weighing_option, weighed
 from loadtwin.errors import LoadtwinError
 from loadtwin.machine import Machine, load_machine
+from loadtwin.realtime.link import LinkConfig, SourceGate, read_key
 from loadtwin.realtime.pipeline import RULE_NAMES, AssessmentPipeline, Estimator
 from loadtwin.realtime.recorder import McapRecorder
 from loadtwin.realtime.service import Service
 from loadtwin.realtime.stream import SensorWatchdog
 from loadtwin.realtime.udp import UdpServer, parse_hostport
 
-__all__ = ["Serving", "load_estimator", "register", "run", "start_service"]
+__all__ = ["BindError", "Serving", "load_estimator", "register", "run", "start_service"]
+
+log = logging.getLogger("loadtwin.serve")
+
+
+class BindError(OSError):
+    """An address that cannot be bound (taken, or not allowed); the message names the flag."""
+
+
+def is_loopback(host: str) -> bool:
+    """True for 127.0.0.0/8, ::1 and ``localhost``."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_tcp_free(host: str, port: int, flag: str) -> None:
+    """Raise :class:`BindError` naming ``flag`` when ``host:port`` cannot be bound for TCP."""
+    if port == 0:
+        return
+    fam = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(fam, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            raise BindError(
+                e.errno,
+                f"cannot bind {host}:{port} ({flag}): {e.strerror}; pick another with {flag}",
+            ) from None
+
+
+def write_stats(path: str | Path, counters: dict[str, object]) -> None:
+    """Write the counters as JSON to ``path``, atomically (a reader never sees half a file)."""
+    p = Path(path)
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(counters, indent=1, sort_keys=True) + "\n")
+    os.replace(tmp, p)
 
 
 def load_estimator(path: str | Path, machine: Machine) -> Estimator:
@@ -112,6 +162,14 @@ def start_service(
     watchdog: SensorWatchdog | None = None,
     display_rate_hz: float = 30.0,
     stability_machine: Machine | None = None,
+    source: tuple[str, int] | None = None,
+    key: bytes | None = None,
+    link: LinkConfig | None = None,
+    allow_remote: bool = False,
+    segment_s: float | None = None,
+    token: str | None = None,
+    on_stats: Any = None,
+    stats_interval: float = 10.0,
 ) -> Serving:
     """Build and start the service; see the module docstring.
 
@@ -127,25 +185,64 @@ def start_service(
         display_rate_hz: Most display pushes per second.
         stability_machine: The machine of the stability assessment (e.g. the machine as
             weighed, :mod:`loadtwin.stability.weighing`); default ``machine``.
+        source: The only sender accepted ``(host, port)``; None: the first one is pinned.
+        key: HMAC-SHA256 key of the sensor packets (:mod:`loadtwin.realtime.link`), or None.
+        link: Reordering, bridging and lag settings.
+        allow_remote: Allow binding an address that is not loopback.
+        segment_s: Recording segment length [s] (None: one file).
+        token: Access token of the display (None: none).
+        on_stats, stats_interval: Periodic counters callback (in the server thread) [s].
+
+    Raises:
+        BindError: A port taken, or a non-loopback address without ``allow_remote``; the
+            message names the address and the flag.
     """
     uh, up = parse_hostport(udp, allow_port_zero=True) if isinstance(udp, str) else udp
+    hh, hp = (
+        (parse_hostport(http, allow_port_zero=True) if isinstance(http, str) else http)
+        if http is not None
+        else ("127.0.0.1", 0)
+    )
+    for host, flag, used in ((uh, "--udp", True), (hh, "--http", http is not None)):
+        if used and not is_loopback(host) and not allow_remote:
+            raise BindError(
+                f"{host} ({flag}) is not a loopback address: anyone on that network could "
+                "reach it; add --allow-remote to bind it anyway"
+            )
+    if http is not None:
+        check_tcp_free(hh, hp, "--http")
     stab = machine if stability_machine is None else stability_machine
     pipeline = AssessmentPipeline(stab, estimator, rule=rule)
-    service = Service(pipeline, watchdog)
-    recorder = McapRecorder(record) if record is not None else None
-    display = bridge = None
+    service = Service(pipeline, watchdog, link=link, gate=SourceGate(source, key))
     try:
+        server = UdpServer(
+            service, uh, up, publish=publish, on_stats=on_stats, stats_interval=stats_interval
+        )
+    except OSError as e:
+        raise BindError(
+            e.errno, f"cannot bind udp {uh}:{up} (--udp): {e.strerror}; pick another with --udp"
+        ) from None
+    recorder = display = bridge = None
+    try:
+        recorder = McapRecorder(record, segment_s=segment_s) if record is not None else None
         if http is not None:
             from loadtwin.display import OperatorDisplay
             from loadtwin.display.adapter import DisplayBridge, geometry_from_machine
 
-            hh, hp = parse_hostport(http, allow_port_zero=True) if isinstance(http, str) else http
             display = OperatorDisplay(
-                hh, hp, geometry=geometry_from_machine(machine), max_rate_hz=display_rate_hz
+                hh,
+                hp,
+                geometry=geometry_from_machine(machine),
+                max_rate_hz=display_rate_hz,
+                token=token,
             )
+            if hp != 0 and display.port != hp:  # taken between the check and viser's bind
+                raise BindError(f"cannot bind {hh}:{hp} (--http): taken; pick another with --http")
             bridge = DisplayBridge(machine, display, rate_hz=2.0 * display_rate_hz)
-        server = UdpServer(service, uh, up, publish=publish, on_result=bridge, recorder=recorder)
+        server.on_result = bridge
+        server.recorder = recorder
     except BaseException:
+        server.stop()
         if display is not None:
             display.close()
         if recorder is not None:
@@ -196,6 +293,50 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         choices=RULE_NAMES,
         help="allowable-weight rule (default tipping)",
     )
+    p.add_argument(
+        "--segment",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="recording segment length (default 60 s): NAME-0000.mcap, NAME-0001.mcap, ...; "
+        "after a crash: loadtwin record recover on the last one",
+    )
+    p.add_argument(
+        "--source",
+        default=None,
+        metavar="HOST:PORT",
+        help="accept sensor packets from this sender only (default: the first sender)",
+    )
+    p.add_argument(
+        "--key",
+        default=None,
+        metavar="FILE",
+        help="HMAC-SHA256 key file: each sensor packet must carry its 32-byte tag",
+    )
+    p.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow --udp/--http on an address other than loopback (prints a warning)",
+    )
+    p.add_argument(
+        "--token-file",
+        default=None,
+        metavar="FILE",
+        help="display access token: open the page as URL?token=TOKEN",
+    )
+    p.add_argument(
+        "--stats",
+        default=None,
+        metavar="FILE",
+        help="write the counters there as JSON every --stats-every seconds and at exit",
+    )
+    p.add_argument(
+        "--stats-every",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="period of the counters log line and the stats file (default 10 s)",
+    )
     p.add_argument("--no-display", action="store_true", help="no browser display")
     p.add_argument(
         "--duration",
@@ -209,7 +350,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
 
 @contextlib.contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
-    """In the main thread, turn SIGTERM into KeyboardInterrupt (a clean stop) meanwhile."""
+    """In the main thread, turn SIGTERM and SIGHUP into KeyboardInterrupt (a clean stop,
+    like Ctrl-C) meanwhile."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -217,11 +359,13 @@ def sigterm_as_interrupt() -> Iterator[None]:
     def handler(signum: int, frame: FrameType | None) -> None:
         raise KeyboardInterrupt
 
-    old = signal.signal(signal.SIGTERM, handler)
+    sigs = [signal.SIGTERM] + ([signal.SIGHUP] if hasattr(signal, "SIGHUP") else [])
+    old = {sig: signal.signal(sig, handler) for sig in sigs}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 def wait(duration: float | None) -> None:
@@ -231,14 +375,21 @@ def wait(duration: float | None) -> None:
         time.sleep(0.2 if end is None else max(0.0, min(0.2, end - time.monotonic())))
 
 
+def counters_line(c: Any) -> str:
+    """One line of the service's counters (the periodic log line)."""
+    return (
+        f"received {c.received}, accepted {c.accepted}, malformed {c.malformed_total}, "
+        f"untrusted {c.untrusted_source}, late {c.late}, duplicate {c.duplicate}, "
+        f"lost {c.lost} (kernel drops {c.kernel_drops}), bridged {c.bridged}, shed {c.shed}, "
+        f"resyncs {c.resyncs}, stale/frozen/stuck events {c.stale_events}/{c.frozen_events}/"
+        f"{c.stuck_events}, recorder errors {c.recorder_errors}, pipeline errors "
+        f"{c.pipeline_errors}, published {c.published}"
+    )
+
+
 def summary(s: Serving) -> str:
     """One line of counts for the end of a run."""
-    c = s.service.counters()
-    line = (
-        f"received {c.received}, accepted {c.accepted}, malformed {c.malformed_total}, "
-        f"late {c.late}, lost {c.lost}, pipeline errors {c.pipeline_errors}, "
-        f"published {c.published}"
-    )
+    line = counters_line(s.service.counters())
     if s.display is not None:
         line += f", display pushes {s.display.updates_sent}"
     return line
@@ -251,11 +402,29 @@ def run(args: argparse.Namespace) -> int:
         udp = parse_hostport(args.udp, allow_port_zero=True)
         http = None if args.no_display else parse_hostport(args.http, allow_port_zero=True)
         publish = parse_hostport(args.publish) if args.publish else None
+        source = parse_hostport(args.source) if args.source else None
+        key = read_key(args.key) if args.key else None
+        token = read_key(args.token_file).decode("ascii", "strict") if args.token_file else None
+        if not (args.segment > 0 and args.stats_every > 0):
+            raise ValueError("--segment and --stats-every must be > 0")
         estimator = load_estimator(args.calibration, machine)
         stab = weighed(machine, args.weighing)
+    except UnicodeDecodeError:
+        print(f"{prog}: {args.token_file}: the token must be ASCII", file=sys.stderr)
+        return 2
     except (ValueError, OSError, LoadtwinError) as e:
         print(f"{prog}: {e}", file=sys.stderr)
         return 2
+    holder: list[Serving] = []
+
+    def on_stats() -> None:
+        if not holder:
+            return
+        c = holder[0].service.counters()
+        print(f"{prog}: {counters_line(c)}", file=sys.stderr, flush=True)
+        if args.stats:
+            write_stats(args.stats, c.as_dict())
+
     try:
         serving = start_service(
             machine,
@@ -266,18 +435,41 @@ def run(args: argparse.Namespace) -> int:
             record=args.record,
             rule=args.rule,
             stability_machine=stab,
+            source=source,
+            key=key,
+            allow_remote=args.allow_remote,
+            segment_s=args.segment,
+            token=token,
+            on_stats=on_stats,
+            stats_interval=args.stats_every,
         )
-    except OSError as e:
-        print(f"{prog}: cannot bind: {e}", file=sys.stderr)
+    except BindError as e:
+        print(f"{prog}: {e.strerror if e.strerror else e}", file=sys.stderr)
         return 1
+    except OSError as e:
+        print(f"{prog}: cannot start: {e}", file=sys.stderr)
+        return 1
+    holder.append(serving)
     try:
         with serving, sigterm_as_interrupt():
             h, p = serving.udp_address
+            for host in {h, *(() if http is None else (http[0],))}:
+                if not is_loopback(host):
+                    print(
+                        f"{prog}: WARNING: bound to {host}, reachable from the network "
+                        "(--allow-remote)",
+                        file=sys.stderr,
+                        flush=True,
+                    )
             print(f"{prog}: sensor packets to udp {h}:{p}, rule {args.rule}", flush=True)
+            if source is not None:
+                print(f"{prog}: accepting sensor packets from {source[0]}:{source[1]} only")
+            if key is not None:
+                print(f"{prog}: sensor packets must carry their HMAC-SHA256 tag", flush=True)
             if publish is not None:
                 print(f"{prog}: publishing results to udp {publish[0]}:{publish[1]}", flush=True)
-            if args.record:
-                print(f"{prog}: recording to {args.record}", flush=True)
+            if serving.recorder is not None:
+                print(f"{prog}: recording to {serving.recorder.paths[0]} ...", flush=True)
             if serving.url is not None:
                 print(f"{prog}: operator display at {serving.url}", flush=True)
             print(f"{prog}: running (Ctrl-C to stop)", flush=True)
@@ -287,4 +479,6 @@ def run(args: argparse.Namespace) -> int:
     finally:
         serving.close()
         print(f"{prog}: {summary(serving)}", flush=True)
+        if args.stats:
+            write_stats(args.stats, serving.service.counters().as_dict())
     return 0

@@ -110,6 +110,7 @@ def frame_from(
     sensor_fault: bool = False,
     fault_text: str = "",
     t: float | None = None,
+    link_text: str = "",
 ) -> DisplayFrame:
     """One display frame.
 
@@ -122,6 +123,7 @@ def frame_from(
             one, which is ``unknown`` on a sensor fault.
         sensor_fault, fault_text: The fault banner.
         t: Time to show [s] (default the sample's ``t``, else 0).
+        link_text: The link line (lagging, age, counters; :func:`link_description`).
     """
 
     def get(name: str) -> float:
@@ -197,6 +199,7 @@ def frame_from(
         sensor_fault=sensor_fault,
         fault_text=fault_text,
         t=t,
+        link_text=link_text,
     )
 
 
@@ -211,19 +214,44 @@ def fault_description(update: ServiceUpdate) -> str:
     if Fault.FROZEN in res.faults:
         chans = ", ".join(res.faulted_channels()) or "a channel"
         parts.append(f"frozen: {chans}")
+    if Fault.STUCK in res.faults:
+        chans = ", ".join(res.faulted_channels()) or "a pressure"
+        parts.append(f"stuck (no response to motion): {chans}")
+    if Fault.LAG in res.faults:
+        parts.append(f"data {res.age * 1e3:.0f} ms old (service lagging)")
+    if Fault.RECORDER in res.faults:
+        parts.append("recording stopped")
     if Fault.PIPELINE_ERROR in res.faults:
         parts.append("processing error")
     return "; ".join(parts)
 
 
+def link_description(update: ServiceUpdate) -> str:
+    """The link line of the page: lagging or not, the data's age and the main counters."""
+    res = update.result
+    if res.version < 2:
+        return ""
+    c = res.counters_dict()
+    malformed = sum(v for k, v in c.items() if k.startswith("malformed_"))
+    age = f"age {res.age * 1e3:.0f} ms" if math.isfinite(res.age) else "age n/a"
+    state = "LAGGING" if res.lagging else "ok"
+    return (
+        f"{state}, {age}; received {c['received']}, lost {c['lost']} "
+        f"(kernel {c['kernel_drops']}), bridged {c['bridged']}, late {c['late']}, "
+        f"duplicate {c['duplicate']}, malformed {malformed}, untrusted "
+        f"{c['untrusted_source'] + c['malformed_auth']}, shed {c['shed']}, "
+        f"resyncs {c['resyncs']}, stale/frozen/stuck {c['stale_events']}/"
+        f"{c['frozen_events']}/{c['stuck_events']}, recorder errors {c['recorder_errors']}"
+    )
+
+
 def frame_from_update(machine: Machine, update: ServiceUpdate) -> DisplayFrame | None:
     """The frame for a service update (None when there are no pipeline numbers to show).
 
-    The status is the published one; stale, frozen and pipeline-error faults show the banner
-    (an estimate that is not yet valid is shown as status ``unknown``, not as a sensor fault).
+    The status is the published one; stale, frozen, stuck, lag, recorder and pipeline-error
+    faults show the banner (an estimate that is not yet valid is shown as status ``unknown``,
+    not as a sensor fault); the link line shows lagging, the data's age and the counters.
     """
-    from loadtwin.realtime.packets import Fault
-
     if update.pipeline is None:
         return None
     res = update.result
@@ -234,10 +262,22 @@ def frame_from_update(machine: Machine, update: ServiceUpdate) -> DisplayFrame |
         sample,
         update.pipeline,
         status=res.status.name.lower(),
-        sensor_fault=bool(res.faults & (Fault.STALE | Fault.FROZEN | Fault.PIPELINE_ERROR)),
+        sensor_fault=bool(res.faults & _BANNER),
         fault_text=text,
         t=res.t,
+        link_text=link_description(update),
     )
+
+
+def _banner_faults() -> int:
+    from loadtwin.realtime.packets import Fault
+
+    return int(
+        Fault.STALE | Fault.FROZEN | Fault.PIPELINE_ERROR | Fault.STUCK | Fault.LAG | Fault.RECORDER
+    )
+
+
+_BANNER = _banner_faults()
 
 
 class _Display(Protocol):

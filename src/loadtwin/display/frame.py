@@ -94,6 +94,7 @@ class DisplayFrame:
         sensor_fault: True while a sensor is faulty (a banner is shown).
         fault_text: what is faulty, shown in the banner ("" when none).
         t: time of this state [s].
+        link_text: the link's state (lagging, data age, counters); "" when not known.
     """
 
     chassis_rotation: FloatArray
@@ -115,6 +116,7 @@ class DisplayFrame:
     sensor_fault: bool = False
     fault_text: str = ""
     t: float = 0.0
+    link_text: str = ""
 
     def __post_init__(self) -> None:
         s = object.__setattr__

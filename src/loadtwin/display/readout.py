@@ -81,6 +81,8 @@ def readout_lines(frame: DisplayFrame) -> list[str]:
     ]
     lines += [f"Margin {edge}: {_m(v)}" for edge, v in frame.margins.items()]
     lines.append(f"Time: {frame.t:.2f} s" if math.isfinite(frame.t) else "Time: n/a")
+    if frame.link_text:
+        lines.append(f"Link: {frame.link_text}")
     return lines
 
 

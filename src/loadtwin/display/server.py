@@ -24,6 +24,7 @@ import numpy as np
 import viser
 import viser.transforms as vtf
 
+from . import guard
 from .frame import WHEEL_NAMES, DisplayFrame, DisplayGeometry, FloatArray, status_color
 from .readout import numbers_html, status_html
 
@@ -109,12 +110,16 @@ class OperatorDisplay:
     Args:
         host: Interface to bind; 127.0.0.1 by default (never all interfaces unless asked).
         port: TCP port; 0 picks a free one. viser moves to the next free port when the
-            requested one is taken, so read the real one from `port`.
+            requested one is taken, so read the real one from `port` (``loadtwin serve``
+            checks the port first and refuses to move).
         geometry: Static sizes of the drawn machine.
         max_rate_hz: Most pushes per second to the browsers (default 30). ``math.inf``
             pushes every frame.
         verbose: Let viser print its banner and connection messages.
         title: Browser tab title / panel label.
+        token: Access token (``URL?token=...``), or None. Websockets from another origin
+            are always refused and the share-URL request is disabled
+            (:mod:`loadtwin.display.guard`).
 
     Attributes:
         updates_sent: Frames actually pushed to the browsers.
@@ -131,6 +136,7 @@ class OperatorDisplay:
         max_rate_hz: float = 30.0,
         verbose: bool = False,
         title: str = "loadtwin",
+        token: str | None = None,
     ) -> None:
         if not (max_rate_hz > 0.0):
             raise ValueError(f"max_rate_hz must be > 0, got {max_rate_hz}")
@@ -151,7 +157,16 @@ class OperatorDisplay:
         self._poly_k = -1
         self._pushing = False
 
-        self.server = viser.ViserServer(host=host, port=port, label=title, verbose=verbose)
+        self.guard = guard.Guard(token)
+        self._guard_key = (host, port)
+        guard.register(host, port, self.guard)
+        try:
+            self.server = viser.ViserServer(host=host, port=port, label=title, verbose=verbose)
+        except BaseException:
+            guard.unregister(host, port)
+            raise
+        guard.disable_share_url(self.server)
+        self.token = token
         self._build_scene()
         self.server.on_client_connect(self._on_connect)
         self._thread = threading.Thread(target=self._run, name="loadtwin-display-push", daemon=True)
@@ -168,7 +183,8 @@ class OperatorDisplay:
 
     @property
     def url(self) -> str:
-        return f"http://{self.host}:{self.port}/"
+        base = f"http://{self.host}:{self.port}/"
+        return base if self.token is None else f"{base}?token={self.token}"
 
     @property
     def frames_pending(self) -> bool:
@@ -223,6 +239,7 @@ class OperatorDisplay:
         self._wake.set()
         self._thread.join(timeout=5.0)
         self.server.stop()
+        guard.unregister(*self._guard_key)
 
     def __enter__(self) -> OperatorDisplay:
         return self

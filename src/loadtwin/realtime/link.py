@@ -121,6 +121,8 @@ class SourceGate:
         key: HMAC-SHA256 key; None: no authentication.
         repin_s: Silence of a pinned (not configured) sender after which another may take
             its place [s of receiver time].
+        pin: Pin the first sender (default); False accepts every sender (the behaviour
+            before this filter existed; for comparisons).
 
     Attributes:
         pinned: The trusted sender now, or None.
@@ -134,7 +136,9 @@ class SourceGate:
         key: bytes | None = None,
         *,
         repin_s: float = 2.0,
+        pin: bool = True,
     ) -> None:
+        self.pin = pin
         self.configured = source is not None
         self.pinned: tuple[str, int] | None = _addr(source) if source is not None else None
         self.key = key
@@ -174,7 +178,7 @@ class SourceGate:
     def accepted(self, source: object, now: float) -> None:
         """Note that a datagram from ``source`` decoded (pins it if nothing is pinned)."""
         addr = _addr(source)
-        if addr is None:
+        if addr is None or not self.pin:
             return
         if self.pinned != addr:
             if self.pinned is not None:

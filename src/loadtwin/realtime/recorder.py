@@ -9,18 +9,36 @@ Two channels, JSON-encoded messages with a JSON Schema each (Foxglove opens them
 
 Message ``log_time`` and ``publish_time`` are the recorder's wall clock [ns since the epoch] at
 the time of recording; the sample time is in the message's ``t`` field.
+
+Crash safety: the writer's chunk is finished and written to the file every ``flush_s``
+(default 50 ms; :meth:`McapRecorder.maybe_flush` is also called by the server between
+packets), so a process killed with ``kill -9`` leaves everything but the last ``flush_s`` in
+the file (the OS keeps what was written; a power cut is not covered: no fsync). With
+``segment_s`` the recording is split into segment files ``NAME-0000.mcap``,
+``NAME-0001.mcap``, ... each closed (summary, footer) after ``segment_s``: closed segments
+open with any MCAP reader, the live one after :func:`recover` (``loadtwin record recover``),
+which copies every complete record of a file without a footer into a new, finished file.
+A write that fails (a full disk) stops the recorder: :attr:`McapRecorder.error` is set, the
+file is closed as it is (recoverable), later calls raise ``OSError`` again and
+:meth:`~McapRecorder.close` does not raise.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import math
+import os
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import IO, TYPE_CHECKING, Any
 
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from loadtwin.io.schema import SENSOR_CHANNELS
@@ -29,7 +47,9 @@ from loadtwin.realtime.packets import Fault, ResultPacket, SensorPacket
 if TYPE_CHECKING:
     from loadtwin.realtime.service import ServiceUpdate
 
-__all__ = ["RESULTS_TOPIC", "SENSORS_TOPIC", "McapRecorder"]
+__all__ = ["RESULTS_TOPIC", "SENSORS_TOPIC", "McapRecorder", "RecoverStats", "recover"]
+
+log = logging.getLogger(__name__)
 
 SENSORS_TOPIC = "/loadtwin/sensors"
 RESULTS_TOPIC = "/loadtwin/results"
@@ -76,6 +96,10 @@ RESULT_SCHEMA: dict[str, Any] = {
         "fault_mask": {"type": "integer", "description": "1 stale, 2 frozen, 4 invalid, 8 error"},
         "fault_channels": {"type": "array", "items": {"type": "string"}},
         "tick": {"type": "boolean", "description": "emitted by the watchdog tick"},
+        "flags": {"type": "integer", "description": "result flags (loadtwin ResultFlag)"},
+        "event": {"type": "integer", "description": "event code of the pipeline (0 none)"},
+        "age": {**_NUM_OR_NULL, "description": "age of the data when published [s]"},
+        "counters": {"type": "object", "description": "the service's live counts"},
     },
     "required": ["seq", "t", "status", "status_code", "fault_mask"],
 }
@@ -103,34 +127,86 @@ def result_message(res: ResultPacket) -> dict[str, Any]:
         "fault_mask": int(res.faults),
         "fault_channels": list(res.faulted_channels()),
         "tick": res.is_tick,
+        "flags": int(res.flags),
+        "event": res.event,
+        "age": _num(res.age),
+        "counters": res.counters_dict(),
     }
 
 
+_COMPRESSION = {
+    "zstd": CompressionType.ZSTD,
+    "lz4": CompressionType.LZ4,
+    "none": CompressionType.NONE,
+}
+
+
+def segment_path(path: str | Path, index: int) -> Path:
+    """``NAME-IIII.mcap`` beside ``path`` = ``NAME.mcap`` (segment ``index``)."""
+    p = Path(path)
+    suffix = p.suffix or ".mcap"
+    return p.with_name(f"{p.stem if p.suffix else p.name}-{index:04d}{suffix}")
+
+
 class McapRecorder:
-    """Write sensor packets and results to an MCAP file. Thread-safe; close it when done.
+    """Write sensor packets and results to MCAP (module docstring). Thread-safe; close it.
 
     Args:
-        path: Output file (or an open binary stream, not closed by :meth:`close`).
+        path: Output file (or an open binary stream, not closed by :meth:`close`; no
+            segments then).
         compression: ``'zstd'``, ``'lz4'`` or ``'none'``.
+        flush_s: Longest time a recorded message stays in memory before it is written [s].
+        segment_s: Close a segment and start the next one after this long [s]; None: one
+            file, ``path`` itself.
+        clock: Monotonic clock [s] for the flush and segment timing.
+
+    Attributes:
+        counts: Messages recorded per topic.
+        paths: The files written so far (the last one is live until :meth:`close`).
+        error: The ``OSError`` that stopped the recorder, or None.
     """
 
-    def __init__(self, path: str | Path | IO[bytes], compression: str = "zstd") -> None:
-        comp = {
-            "zstd": CompressionType.ZSTD,
-            "lz4": CompressionType.LZ4,
-            "none": CompressionType.NONE,
-        }
-        if compression not in comp:
-            raise ValueError(f"compression must be one of {sorted(comp)}, got {compression!r}")
-        if isinstance(path, str | Path):
-            self._file: IO[bytes] = open(path, "wb")  # noqa: SIM115 - closed in close()
-            self._owns = True
-        else:
-            self._file, self._owns = path, False
+    def __init__(
+        self,
+        path: str | Path | IO[bytes],
+        compression: str = "zstd",
+        *,
+        flush_s: float = 0.05,
+        segment_s: float | None = None,
+        clock: Any = time.monotonic,
+    ) -> None:
+        if compression not in _COMPRESSION:
+            raise ValueError(
+                f"compression must be one of {sorted(_COMPRESSION)}, got {compression!r}"
+            )
+        if not flush_s > 0 or (segment_s is not None and not segment_s > 0):
+            raise ValueError("flush_s and segment_s must be > 0")
+        self._compression = _COMPRESSION[compression]
+        self.flush_s = flush_s
+        self.segment_s = segment_s if isinstance(path, str | Path) else None
+        self._clock = clock
+        self._base = Path(path) if isinstance(path, str | Path) else None
+        self._stream = None if isinstance(path, str | Path) else path
         self._lock = threading.Lock()
-        self._writer = Writer(self._file, compression=comp[compression])
+        self.paths: list[Path] = []
+        self.counts: dict[str, int] = {SENSORS_TOPIC: 0, RESULTS_TOPIC: 0}
+        self._seq = dict.fromkeys(self.counts, 0)
+        self.error: OSError | None = None
+        self._closed = False
+        self._open_segment()
+
+    def _open_segment(self) -> None:
+        if self._base is not None:
+            p = self._base if self.segment_s is None else segment_path(self._base, len(self.paths))
+            self._file: IO[bytes] = open(p, "wb")  # noqa: SIM115 - closed in close()
+            self._owns = True
+            self.paths.append(p)
+        else:
+            assert self._stream is not None
+            self._file, self._owns = self._stream, False
+        self._writer = Writer(self._file, compression=self._compression)
         self._writer.start(profile="", library="loadtwin")
-        self._chan = {}
+        self._chan: dict[str, int] = {}
         for topic, schema in ((SENSORS_TOPIC, SENSOR_SCHEMA), (RESULTS_TOPIC, RESULT_SCHEMA)):
             sid = self._writer.register_schema(
                 name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
@@ -138,25 +214,61 @@ class McapRecorder:
             self._chan[topic] = self._writer.register_channel(
                 topic=topic, message_encoding="json", schema_id=sid
             )
-        self._seq = dict.fromkeys(self._chan, 0)
-        self.counts: dict[str, int] = dict.fromkeys(self._chan, 0)
-        self._closed = False
+        self._writer.flush()  # header and schemas on disk at once
+        now = self._clock()
+        self._seg_start = self._last_flush = now
+
+    def _fail(self, e: OSError) -> None:
+        self.error = e
+        self._closed = True
+        if self._owns:
+            with contextlib.suppress(OSError):
+                self._file.close()
 
     def _write(self, topic: str, msg: dict[str, Any], log_time_ns: int | None) -> None:
         data = json.dumps(msg, allow_nan=False, separators=(",", ":")).encode()
         ns = time.time_ns() if log_time_ns is None else log_time_ns
         with self._lock:
+            if self.error is not None:
+                raise OSError(self.error.errno, f"recorder stopped: {self.error}")
             if self._closed:
                 raise RuntimeError("recorder is closed")
-            self._writer.add_message(
-                channel_id=self._chan[topic],
-                log_time=ns,
-                data=data,
-                publish_time=ns,
-                sequence=self._seq[topic],
-            )
-            self._seq[topic] += 1
-            self.counts[topic] += 1
+            try:
+                self._writer.add_message(
+                    channel_id=self._chan[topic],
+                    log_time=ns,
+                    data=data,
+                    publish_time=ns,
+                    sequence=self._seq[topic],
+                )
+                self._seq[topic] += 1
+                self.counts[topic] += 1
+                self._maybe_flush_locked()
+            except OSError as e:
+                self._fail(e)
+                raise
+
+    def _maybe_flush_locked(self) -> None:
+        now = self._clock()
+        if self.segment_s is not None and now - self._seg_start >= self.segment_s:
+            self._writer.finish()
+            self._file.close()
+            self._open_segment()
+        elif now - self._last_flush >= self.flush_s:
+            self._writer.flush()
+            self._last_flush = now
+
+    def maybe_flush(self) -> None:
+        """Write the buffered messages if they are ``flush_s`` old (the server calls this
+        between packets, so an idle stream is on disk as well)."""
+        with self._lock:
+            if self._closed:
+                return
+            try:
+                self._maybe_flush_locked()
+            except OSError as e:
+                self._fail(e)
+                raise
 
     def record_sensor(self, pkt: SensorPacket, log_time_ns: int | None = None) -> None:
         """Record one decoded sensor packet (``log_time_ns`` default: now)."""
@@ -173,15 +285,29 @@ class McapRecorder:
             self.record_sensor(update.sensor, ns)
         self.record_result(update.result, ns)
 
+    def abort(self) -> None:
+        """Stop without finishing the file (it stays recoverable); idempotent."""
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                if self._owns:
+                    with contextlib.suppress(OSError):
+                        self._file.close()
+
     def close(self) -> None:
-        """Finish the file (summary, index); idempotent."""
+        """Finish the file (summary, index); idempotent; after a failure, does nothing."""
         with self._lock:
             if self._closed:
                 return
             self._closed = True
-            self._writer.finish()
-            if self._owns:
-                self._file.close()
+            try:
+                self._writer.finish()
+            except OSError as e:
+                self.error = e
+            finally:
+                if self._owns:
+                    with contextlib.suppress(OSError):
+                        self._file.close()
 
     def __enter__(self) -> McapRecorder:
         return self
@@ -193,3 +319,78 @@ class McapRecorder:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+@dataclass(frozen=True)
+class RecoverStats:
+    """What :func:`recover` found.
+
+    Attributes:
+        messages: Messages copied.
+        complete: True when the source had its footer (nothing was missing).
+        last_log_time_ns: ``log_time`` of the last message copied [ns] (0: none).
+    """
+
+    messages: int
+    complete: bool
+    last_log_time_ns: int
+
+
+def recover(src: str | Path, dst: str | Path | None = None) -> tuple[Path, RecoverStats]:
+    """Copy every complete record of an MCAP file (e.g. one without footer after a crash)
+    into a finished MCAP file, written atomically.
+
+    Args:
+        src: The damaged or live file.
+        dst: Output file (default: ``NAME.recovered.mcap`` beside ``src``).
+
+    Raises:
+        OSError: ``src`` unreadable or ``dst`` not writable.
+        ValueError: ``src`` is not an MCAP file (bad magic).
+    """
+    from mcap.exceptions import InvalidMagic
+
+    sp = Path(src)
+    out = Path(dst) if dst is not None else sp.with_name(sp.stem + ".recovered.mcap")
+    tmp = out.with_name(out.name + ".tmp")
+    n = 0
+    last_ns = 0
+    complete = False
+    with open(sp, "rb") as f, open(tmp, "wb") as g:
+        w = Writer(g, compression=CompressionType.ZSTD)
+        w.start(profile="", library="loadtwin recover")
+        schemas: dict[int, int] = {}
+        chans: dict[int, int] = {}
+        try:
+            for rec in StreamReader(f, skip_magic=False, validate_crcs=True).records:
+                if isinstance(rec, Schema):
+                    if rec.id not in schemas:
+                        schemas[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+                elif isinstance(rec, Channel):
+                    if rec.id not in chans:
+                        chans[rec.id] = w.register_channel(
+                            rec.topic,
+                            rec.message_encoding,
+                            schemas.get(rec.schema_id, 0),
+                            dict(rec.metadata),
+                        )
+                elif isinstance(rec, Message) and rec.channel_id in chans:
+                    w.add_message(
+                        chans[rec.channel_id],
+                        rec.log_time,
+                        rec.data,
+                        rec.publish_time,
+                        rec.sequence,
+                    )
+                    n += 1
+                    last_ns = max(last_ns, rec.log_time)
+            complete = True
+        except InvalidMagic:
+            g.close()
+            tmp.unlink(missing_ok=True)
+            raise ValueError(f"{sp}: not an MCAP file") from None
+        except Exception as e:
+            log.info("%s: readable up to a damaged or missing tail (%s)", sp, type(e).__name__)
+        w.finish()
+    os.replace(tmp, out)
+    return out, RecoverStats(n, complete, last_ns)

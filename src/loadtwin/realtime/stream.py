@@ -311,11 +311,14 @@ class StuckDetector:
     """Flag a pressure that does not respond while its joint moves (a stuck sensor, even
     with a little noise on it, which the bit-identical freeze check cannot see).
 
-    The samples are averaged in blocks of ``block_s`` (this removes the sensor noise); over
-    the last ``window_s`` of blocks, when a joint angle's block means span at least
+    The samples are averaged in blocks of ``block_s`` (this averages the sensor noise out);
+    over the last ``window_s`` of blocks, when a joint angle's block means span at least
     ``min_motion`` while a pressure of that joint spans less than ``min_span``, that pressure
     is stuck: moving a loader joint through ``min_motion`` changes the cylinder forces (the
-    load's lever arm, the acceleration), so a working sensor follows. A stuck pressure is
+    load's lever arm, the acceleration, the flow), so a working sensor's block means vary by
+    more than a small ``min_span``, while a stuck one's vary by its noise over the square
+    root of the block's sample count. Noise on a stuck sensor larger than about
+    ``min_span`` times that root escapes the test. A stuck pressure is
     therefore flagged at the end of the first block after ``window_s`` of such motion, i.e.
     within ``window_s + block_s`` of the motion's start. The flag clears when the pressure
     spans ``min_span`` again over a window.
@@ -335,7 +338,7 @@ class StuckDetector:
         window_s: float = 1.0,
         block_s: float = 0.05,
         min_motion: float = 0.15,
-        min_span: float = 0.5e5,
+        min_span: float = 0.05e5,
     ) -> None:
         if not (0 < block_s < window_s and min_motion > 0 and min_span > 0):
             raise ValueError("need 0 < block_s < window_s, min_motion > 0, min_span > 0")

@@ -258,6 +258,11 @@ class UdpServer:
                     self._emit()
             service.tick(clock())
             self._emit()
+            if self.recorder is not None:
+                try:
+                    self.recorder.maybe_flush()
+                except OSError as e:
+                    self._recorder_failed(e)
             if self.on_stats is not None and clock() >= next_stats:
                 next_stats = clock() + self.stats_interval
                 try:
