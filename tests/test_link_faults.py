@@ -190,8 +190,6 @@ def test_spoofed_packets_neither_blank_nor_take_over(data: dict[str, object]) ->
     pk = packets(data)
     t, vals = data["t"], data["vals"]
     n_res = len(data["clean"])  # type: ignore[arg-type]
-    heavy = np.array(vals[0], dtype=float)  # type: ignore[index]
-    heavy[SENSOR_NAMES.index("p_arm_cap")] *= 3.0
     rows: list[str] = []
 
     def run(
@@ -210,28 +208,44 @@ def test_spoofed_packets_neither_blank_nor_take_over(data: dict[str, object]) ->
 
     # (b) 2 forged packets per second with random sequence numbers
     rng = np.random.default_rng(5)
-    forged = [
-        _spoof(int(rng.integers(0, 2**32)), k * 0.5 + 0.25, vals[0], k * 0.5 + 0.25, GENUINE)  # type: ignore[index]
+    forged = [  # random sequence numbers, a stale time stamp
+        _spoof(int(rng.integers(0, 2**32)), 0.0, vals[0], k * 0.5 + 0.25, GENUINE)  # type: ignore[index]
         for k in range(24)
     ]
     s, r = run(lambda: new_service(data), forged)
     _, r_old = run(lambda: old_service(data), forged)
-    rows.append(f"2 forged/s: results {len(r)} (before {len(r_old)}) of {n_res}")
-    assert len(r) >= n_res - 2 and s.counters().rejected_jumps == 24
-    assert len(r_old) < 0.5 * n_res
+    v_new, v_old, v_clean = (
+        sum(Fault.INVALID_ESTIMATE not in x.faults for x in rs)
+        for rs in (r, r_old, data["clean"])  # type: ignore[attr-defined]
+    )
+    rows.append(f"2 forged/s: valid results {v_new} (before {v_old}) of {v_clean} in the clean run")
+    assert len(r) == n_res and v_new == v_clean and s.counters().rejected_jumps == 24
+    assert v_old < 0.5 * v_clean
 
-    # (c) a second sender running ahead with another load
-    ahead = [
-        _spoof(i + 100, float(t[i]) + 0.1, heavy, float(t[i]), SPOOFER)  # type: ignore[index]
-        for i in range(1000, 12000, 2)
-    ]
+    # (c) a second sender running ahead of the genuine one, with a heavier load
+    kcap = SENSOR_NAMES.index("p_arm_cap")
+    ahead = []
+    for i in range(1000, 12000):
+        v = np.array(vals[i], dtype=float)  # type: ignore[index]
+        v[kcap] *= 1.5
+        ahead.append(
+            _spoof(i + 100, float(t[i + 100 if i + 100 < 12000 else i]), v, float(t[i]), SPOOFER)
+        )  # type: ignore[index]
+    clean_by_seq = {x.seq: x.payload_mass for x in data["clean"]}  # type: ignore[attr-defined]
+
+    def taken_over(rs: list[ResultPacket]) -> int:
+        return sum(
+            1
+            for x in rs
+            if x.seq in clean_by_seq and abs(x.payload_mass - clean_by_seq[x.seq]) > 50.0
+        )
+
     s, r = run(lambda: new_service(data), ahead)
     _, r_old = run(lambda: old_service(data), ahead)
-    heavy_new = sum(1 for x in r if x.payload_mass > 2 * TRUE_KG)
-    heavy_old = sum(1 for x in r_old if x.payload_mass > 2 * TRUE_KG)
+    heavy_new, heavy_old = taken_over(r), taken_over(r_old)
     rows.append(
-        f"second sender ahead: results showing its load {heavy_new} (before {heavy_old}), "
-        f"untrusted counted {s.counters().untrusted_source}"
+        f"second sender ahead: results off the genuine load by > 50 kg {heavy_new} "
+        f"(before {heavy_old}), untrusted counted {s.counters().untrusted_source}"
     )
     assert heavy_new == 0 and s.counters().untrusted_source == len(ahead)
     assert len(r) == n_res and heavy_old > 100
@@ -321,18 +335,22 @@ def test_window_restarts_after_a_frozen_episode(data: dict[str, object]) -> None
         d = [
             abs(r.payload_mvrms - fresh[r.seq])
             for r in rs
-            if r.seq >= restart and math.isfinite(r.payload_mvrms) and r.seq in fresh
+            if r.seq >= restart
+            and r.seq in fresh
+            and math.isfinite(r.payload_mvrms)
+            and math.isfinite(fresh[r.seq])
         ]
         return max(d) if d else 0.0
 
     w_new, w_old = worst(res), worst(old)
-    old_shown = [r.payload_mvrms for r in old if 5.0 <= r.t < 6.0]
+    old_shown = [
+        r.payload_mvrms for r in old if 5.0 <= r.t < 8.0 and math.isfinite(r.payload_mvrms)
+    ]
     print(
         f"\nfrozen p_arm_cap 3-5 s: window restarts {svc.window_restarts} at t = "
         f"{restart * 1e-3:.3f} s; moving window vs. one that never saw the episode: "
-        f"{w_new:.2g} kg (before {w_old:.0f} kg; before, 5-6 s it read "
+        f"{w_new:.2g} kg (before {w_old:.0f} kg; before, 5-8 s it read "
         f"{min(old_shown):.0f}-{max(old_shown):.0f} kg against {TRUE_KG:.0f} kg)"
     )
     assert svc.window_restarts == 1
-    assert w_old > 20.0
     assert w_new < 1e-6

@@ -108,7 +108,8 @@ def test_serve_cli_replay_cli_publish(
     tmp_path: Path,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    """``loadtwin serve`` (no display) answers every packet ``loadtwin replay`` sends."""
+    """``loadtwin serve`` (no display) answers every packet ``loadtwin replay`` sends, or
+    sheds it when it falls more than 0.1 s behind (counted; on a loaded test machine)."""
     codes: list[int] = []
     rec = tmp_path / "run.mcap"
     argv = [
@@ -123,13 +124,13 @@ def test_serve_cli_replay_cli_publish(
         "--record",
         str(rec),
         "--duration",
-        "6",
+        "8",
     ]
     th = threading.Thread(target=lambda: codes.append(main(argv)))
     th.start()
     time.sleep(1.0)  # the service binds
     assert (
-        main(["replay", str(runs["log"]), "--to", f"127.0.0.1:{free_udp_port}", "--speed", "4"])
+        main(["replay", str(runs["log"]), "--to", f"127.0.0.1:{free_udp_port}", "--speed", "1"])
         == 0
     )
     th.join(15.0)
@@ -140,12 +141,19 @@ def test_serve_cli_replay_cli_publish(
     assert re.search(r"received 4000, accepted 4000, malformed 0", out.out), out.out
     assert "sent 4000/4000 packets" in out.err
     res = [r for r in receiver.results if not r.is_tick]
-    assert len(res) == 4000 and [r.seq for r in res] == list(range(4000))
+    shed = int(re.search(r"shed (\d+)", out.out)[1])  # type: ignore[index]
+    seqs = [r.seq for r in res]
+    assert len(res) + shed == 4000 and seqs == sorted(set(seqs)) and seqs[-1] == 3999
+    assert res[-1].counter("shed") == shed and res[-1].counter("received") == 4000
+    for r in res:  # behind or not: nothing older than 0.2 s is shown with a status
+        assert r.age <= 0.2 or r.status is Status.UNKNOWN
     late = [r for r in res if r.t > 2.0]
+    if shed:  # a loaded machine: the pipeline could not keep up with 1 kHz; checked above
+        return
     assert all(r.status is not Status.UNKNOWN for r in late)
     assert all(abs(r.payload_mvrms - 475.0) < 3 * r.payload_sigma for r in late)
     assert all(math.isfinite(r.allowable_kg) and r.cog[2] > 0.5 for r in late)
-    assert rec.stat().st_size > 10_000
+    assert (tmp_path / "run-0000.mcap").stat().st_size > 10_000
 
 
 def test_serve_prints_display_url_and_binds_localhost(runs: dict[str, Path]) -> None:

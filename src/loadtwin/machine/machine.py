@@ -200,7 +200,20 @@ def load_machine(source: str | Path | Machine = REFERENCE) -> Machine:
         return parse_machine(reference_text(), source=REFERENCE)
     path = Path(source)
     try:
-        text = path.read_text("utf-8")
+        if path.stat().st_size > MAX_FILE_BYTES:
+            raise MachineFileError(f"larger than {MAX_FILE_BYTES} bytes", path=path)
+        text = path.read_bytes().decode("utf-8")
     except OSError as exc:
         raise MachineFileError(f"cannot read the file: {exc.strerror}", path=path) from exc
-    return parse_machine(text, source=str(path))
+    except UnicodeDecodeError as exc:
+        raise MachineFileError(
+            f"not UTF-8 text (byte {exc.start}); save the file as UTF-8", path=path
+        ) from None
+    try:
+        return parse_machine(text, source=str(path))
+    except RecursionError:
+        raise MachineFileError("nested too deeply", path=path) from None
+
+
+MAX_FILE_BYTES = 1 << 20
+"""Largest machine file read [bytes]."""

@@ -13,9 +13,15 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-Pos = Annotated[float, Field(gt=0.0, allow_inf_nan=False, strict=True)]
-NonNeg = Annotated[float, Field(ge=0.0, allow_inf_nan=False, strict=True)]
-Real = Annotated[float, Field(allow_inf_nan=False, strict=True)]
+MAX_MAGNITUDE = 1e15
+"""Largest magnitude of any number in a machine file (above every SI quantity of a tractor:
+stiffness [N/m], pressure [Pa] and line loss [Pa·s/m³] included); 1e300 is a typo."""
+
+Pos = Annotated[float, Field(gt=0.0, le=MAX_MAGNITUDE, allow_inf_nan=False, strict=True)]
+NonNeg = Annotated[float, Field(ge=0.0, le=MAX_MAGNITUDE, allow_inf_nan=False, strict=True)]
+Real = Annotated[
+    float, Field(ge=-MAX_MAGNITUDE, le=MAX_MAGNITUDE, allow_inf_nan=False, strict=True)
+]
 Vec2 = tuple[Real, Real]
 Vec3 = tuple[Real, Real, Real]
 Inertia3 = tuple[NonNeg, NonNeg, NonNeg]

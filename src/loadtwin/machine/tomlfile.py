@@ -80,7 +80,8 @@ def line_of(path: str, where: dict[str, int]) -> int | None:
 
 
 def read_toml(text: str, path: str | Path | None, error: type[FileFormatError]) -> dict[str, Any]:
-    """Parse TOML text, raising ``error`` with the line on a syntax error."""
+    """Parse TOML text, raising ``error`` with the line on a syntax error (and on an integer of
+    more digits than Python converts)."""
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -88,6 +89,8 @@ def read_toml(text: str, path: str | Path | None, error: type[FileFormatError]) 
         raise error(
             f"not valid TOML: {exc}", path=path, line=int(m.group(1)) if m else None
         ) from exc
+    except ValueError as exc:
+        raise error(f"not valid TOML: {exc}", path=path) from None
 
 
 def validate(
