@@ -301,3 +301,50 @@ def test_benchmark_latency_1khz(runs: dict[str, Path], capsys: pytest.CaptureFix
             f"answered, process CPU {st.cpu_share:.0%} of a core"
         )
     assert st.received > 0.9 * st.sent
+
+
+def test_serve_sighup_stops_cleanly_and_writes_stats(runs: dict[str, Path], tmp_path: Path) -> None:
+    stats = tmp_path / "stats.json"
+    proc = _start(
+        [
+            "serve",
+            "--calibration",
+            str(runs["cal"]),
+            "--udp",
+            "127.0.0.1:0",
+            "--no-display",
+            "--stats",
+            str(stats),
+            "--stats-every",
+            "0.3",
+        ]
+    )
+    try:
+        _wait_for(proc, r"running", 60.0)
+        time.sleep(1.0)
+        assert stats.exists()  # the periodic write
+        proc.send_signal(signal.SIGHUP)
+        out, _ = proc.communicate(timeout=20.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out
+    assert "interrupted, stopping" in out and "Traceback" not in out
+    assert out.count("received 0, accepted 0") >= 2  # periodic log line and the summary
+    import json
+
+    doc = json.loads(stats.read_text())
+    assert doc["received"] == 0 and "kernel_drops" in doc and "auth" in doc["malformed"]
+
+
+def test_serve_refuses_remote_and_taken_ports(
+    runs: dict[str, Path], free_udp_port: int, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cal = ["serve", "--calibration", str(runs["cal"]), "--no-display", "--duration", "0.1"]
+    assert main([*cal, "--udp", "0.0.0.0:0"]) == 1
+    assert "0.0.0.0 (--udp) is not a loopback address" in capsys.readouterr().err
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", free_udp_port))
+        assert main([*cal, "--udp", f"127.0.0.1:{free_udp_port}"]) == 1
+    err = capsys.readouterr().err
+    assert f"cannot bind udp 127.0.0.1:{free_udp_port} (--udp)" in err
