@@ -207,6 +207,8 @@ class FaultProxy:
         self.clock = clock
         self._rng = random.Random(plan.seed)
         self._in = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        with contextlib.suppress(OSError):
+            self._in.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         self._in.bind((host, port))
         self._in.settimeout(0.01)
         self._out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
