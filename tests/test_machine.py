@@ -42,7 +42,9 @@ def test_reference_has_table1_values():
     )
     assert (ld.arm_cylinder.bore, ld.arm_cylinder.rod_diameter) == (0.1475, 0.0381)
     assert (ld.implement_cylinder.bore, ld.implement_cylinder.rod_diameter) == (0.1079, 0.0165)
-    assert (ld.arm_cylinder.damping, ld.implement_cylinder.damping) == (3.9e5, 1.15e5)
+    td = m.twin.damping
+    assert (td.arm_cylinder, td.implement_cylinder) == (3.9e5, 1.15e5)
+    assert m.rated_payload == 1500.0
     assert m.a2 == pytest.approx(2.97, abs=0.001)
     assert m.tractor_mass == 6000.0
     assert (m.spec.sensors.eta_arm, m.spec.sensors.eta_implement) == (1.0, 1.0)

@@ -49,7 +49,7 @@ def test_perturb_is_seeded_bounded_and_leaves_the_nominal_alone(nominal: Machine
     c = perturb(nominal, 6)
     assert a.hash == b.hash != c.hash != nominal.hash
     assert nominal.hash == load_machine("reference").hash
-    tol = nominal.spec.tolerances
+    tol = nominal.twin.tolerances
     # every draw is clipped at 3 sigma (small slack for the polar <-> cartesian round trip)
     assert abs(da["chassis.mass"]) <= 3 * tol.mass * nominal.spec.chassis.mass + 1e-9
     assert max(abs(v) for v in da["chassis.cog"]) <= 3 * tol.cog + 1e-12
@@ -170,7 +170,7 @@ def test_divergence_raises_with_time_and_place_and_leaves_no_log(
     nominal: Machine, tmp_path: Path
 ) -> None:
     d = nominal.to_dict()
-    d["hydraulics"]["bulk_modulus"] = 1.0e14  # oil 1e5 times too stiff for a 1 ms step
+    d["twin"]["hydraulics"]["bulk_modulus"] = 1.0e14  # oil 1e5 times too stiff for a 1 ms step
     bad = Machine.from_dict(d)
     out = tmp_path / "run.parquet"
     with pytest.raises(SimulationDivergedError) as ei:
@@ -370,9 +370,10 @@ def test_sensor_timing_noise_and_angle_convention(nominal: Machine) -> None:
     lag = round(s.arm_angle.latency * 1000)
     k = changes[20] + 1  # first sample that shows a new frame
     expect = s.arm_angle.sign * phi.iloc[k - lag] + s.arm_angle.zero_offset
-    assert df["arm_angle"].iloc[k] == pytest.approx(expect, abs=5 * s.arm_angle.noise)
+    tn = nominal.twin.sensors
+    assert df["arm_angle"].iloc[k] == pytest.approx(expect, abs=5 * tn.arm_angle.noise)
     # pressures: quantized to the resolution
-    q = df["p_arm_cap"].to_numpy() / s.pressure.resolution
+    q = df["p_arm_cap"].to_numpy() / tn.pressure.resolution
     assert np.allclose(q, np.round(q), atol=1e-6)
     # IMU at 100 Hz
     ch = np.flatnonzero(np.diff(df["acc_z"].to_numpy()) != 0)
@@ -396,7 +397,8 @@ def test_imu_pitch_on_a_slope_is_iso_signed() -> None:
 
 # --- hydraulics --------------------------------------------------------------------------------
 def test_line_loss_raises_inflow_reading_lowers_outflow_zero_at_rest(nominal: Machine) -> None:
-    h = CylinderHydraulics(nominal.arm_cylinder, nominal.spec.hydraulics)
+    c_hc = nominal.twin.damping.arm_cylinder
+    h = CylinderHydraulics(nominal.arm_cylinder, nominal.twin.hydraulics, c_hc=c_hc)
     h.set_holding(50_000.0)
     assert h.port_pressures() == (h.p_cap, h.p_rod)  # at rest
     for _ in range(300):  # full lever, extending at the speed the flow allows
@@ -409,9 +411,13 @@ def test_line_loss_raises_inflow_reading_lowers_outflow_zero_at_rest(nominal: Ma
 def test_inlined_hydraulics_step_is_the_flow_model(nominal: Machine) -> None:
     """step_force (the run loop's, inlined) = the step written with _flows, then force(v)."""
     rng = np.random.default_rng(0)
-    for cyl in (nominal.arm_cylinder, nominal.implement_cylinder):
-        a = CylinderHydraulics(cyl, nominal.spec.hydraulics)
-        ref = CylinderHydraulics(cyl, nominal.spec.hydraulics)
+    td = nominal.twin.damping
+    for cyl, c_hc in (
+        (nominal.arm_cylinder, td.arm_cylinder),
+        (nominal.implement_cylinder, td.implement_cylinder),
+    ):
+        a = CylinderHydraulics(cyl, nominal.twin.hydraulics, c_hc=c_hc)
+        ref = CylinderHydraulics(cyl, nominal.twin.hydraulics, c_hc=c_hc)
         a.set_holding(40_000.0)
         ref.set_holding(40_000.0)
         for i in range(3000):
@@ -521,7 +527,7 @@ def test_bad_machine_file_names_field(tmp_path: Path) -> None:
     p.write_text(reference_text().replace("bulk_modulus = 1.0e9", "bulk_modulus = -1.0e9"))
     with pytest.raises(MachineFileError) as ei:
         Twin(p, "hold")
-    assert ei.value.field == "hydraulics.bulk_modulus" and ei.value.line is not None
+    assert ei.value.field == "twin.hydraulics.bulk_modulus" and ei.value.line is not None
 
 
 # --- CLI and speed ----------------------------------------------------------------------------------

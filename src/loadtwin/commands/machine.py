@@ -27,7 +27,6 @@ UNITS = {
     "pivot": "m",
     "roll_stop": "rad",
     "suspension_stiffness": "N/m",
-    "suspension_damping": "N·s/m",
     "suspension_travel": "m",
     "arm_pivot": "m",
     "r": "m",
@@ -62,6 +61,7 @@ UNITS = {
     "line_loss": "Pa/(m³/s)²",
     "seal_friction": "N",
     "seal_friction_per_pa": "N/Pa",
+    "rated_payload": "kg",
     "pitch_joint": "m",
     "gravity": "m/s²",
 }
@@ -133,8 +133,10 @@ def _lines(data: object, prefix: str = "") -> list[str]:
                     out.extend(_lines(item, f"{prefix}{k}[{i}]."))
             else:
                 unit = UNITS.get(k, "")
-                if prefix.startswith("tolerances."):
+                if prefix == "twin.tolerances.":
                     unit = "m (1 sigma)" if k in ("cog", "pivot") else "fraction (1 sigma)"
+                elif prefix == "twin.damping.":
+                    unit = "N·s/m"
                 val = (
                     "[" + ", ".join(f"{x:g}" for x in v) + "]"
                     if isinstance(v, list)
@@ -146,7 +148,7 @@ def _lines(data: object, prefix: str = "") -> list[str]:
 
 def describe(m: Machine) -> str:
     """Human-readable listing of a machine with units and derived quantities."""
-    lines = [f"machine {m.name!r}  hash {m.hash}  ({m.source})"]
+    lines = [f"machine {m.name!r}  hash {m.hash}  ({m.source}; [twin] is outside the hash)"]
     if m.spec.description:
         lines.append(f"  {m.spec.description}")
     lines.extend(_lines(m.to_dict()))
@@ -154,6 +156,7 @@ def describe(m: Machine) -> str:
     imp = cylinder_geometry(m, "implement").angle_range()
     lines += [
         "[derived]",
+        f"  {'rated_payload':<24} {m.rated_payload:<28.1f} kg",
         f"  {'total_mass':<24} {m.total_mass:<28.1f} kg",
         f"  {'tractor_mass':<24} {m.tractor_mass:<28.1f} kg",
         f"  {'loader_mass':<24} {m.loader_mass:<28.1f} kg",

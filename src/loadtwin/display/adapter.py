@@ -133,9 +133,10 @@ def frame_from(
     arm, imp = get("arm_angle"), get("implement_angle")
     roll = roll if math.isfinite(roll) else 0.0
     pitch = pitch if math.isfinite(pitch) else 0.0
-    rel = axle_roll - roll if math.isfinite(axle_roll) else 0.0
-    R = attitude_matrix(roll, pitch)
     s = machine.spec
+    rigid = s.front_axle.rigid  # a rigid axle rolls with the chassis
+    rel = axle_roll - roll if math.isfinite(axle_roll) and not rigid else 0.0
+    R = attitude_matrix(roll, pitch)
     phi = float(arm_phi_from_reading(machine, arm)) if math.isfinite(arm) else 0.0
     th4 = float(theta4_from_reading(machine, imp)) if math.isfinite(imp) else 0.0
     A = machine.arm_pivot

@@ -10,9 +10,9 @@ What they contain beyond the rigid model, each switchable (:class:`SyntheticSpec
 * the machine *as built*: masses, COGs and inertias perturbed within the machine file's
   tolerances (seeded);
 * the payload as a point mass at the machine's ``payload_point`` (not the implement's COG);
-* per-cylinder viscous damping ``C_HC·v`` (the machine file's ``damping``), Coulomb seal
+* per-cylinder viscous damping ``C_HC·v`` (the machine file's ``twin.damping``), Coulomb seal
   friction, and a line loss ``k·Q·|Q|`` between each chamber and its sensor port (the machine
-  file's ``hydraulics.line_loss``): the cap reading rises on inflow, the rod reading falls on
+  file's ``twin.hydraulics.line_loss``): the cap reading rises on inflow, the rod reading falls on
   outflow;
 * the sensors of the machine file: rate (sample-and-hold), latency, noise, pressure zero
   offsets and quantization.
@@ -136,7 +136,7 @@ def _perturbed(machine: Machine, rng: np.random.Generator, on: bool) -> LoaderPa
     p = LoaderParameters.from_machine(machine)
     if not on:
         return p
-    tol = machine.spec.tolerances
+    tol = machine.twin.tolerances
     n = rng.standard_normal(8)
     return LoaderParameters(
         m_arm=p.m_arm * (1 + tol.mass * n[0]),
@@ -193,7 +193,7 @@ def synthetic_log(
     wp = 2 * math.pi * 0.13
     ac, ar = chamber_areas(m.arm_cylinder)
     ic, ir = chamber_areas(m.implement_cylinder)
-    k_ll = m.spec.hydraulics.line_loss * spec.line_loss
+    k_ll = m.twin.hydraulics.line_loss * spec.line_loss
     p0 = 5.0e5
 
     def physics(t: F64) -> dict[str, F64]:
@@ -220,8 +220,8 @@ def synthetic_log(
             "dpitch": dp,
         }
         for name, F, J, v, (a_c, a_r), C in (
-            ("arm", f_arm, J3, v3, (ac, ar), m.arm_cylinder.damping),
-            ("imp", f_imp, J4, v4, (ic, ir), m.implement_cylinder.damping),
+            ("arm", f_arm, J3, v3, (ac, ar), m.twin.damping.arm_cylinder),
+            ("imp", f_imp, J4, v4, (ic, ir), m.twin.damping.implement_cylinder),
         ):
             rv = J * v  # rod velocity [m/s]
             Fc = F + spec.damping * C * rv + spec.coulomb * np.tanh(rv / 0.002)
@@ -235,6 +235,7 @@ def synthetic_log(
     n = round(spec.duration * spec.rate)
     t = np.arange(n) / spec.rate
     se = m.spec.sensors
+    tn = m.twin.sensors
 
     def sample_times(rate: float, latency: float) -> tuple[F64, NDArray[np.int64]]:
         if not spec.latency:
@@ -252,16 +253,16 @@ def synthetic_log(
     ts, k = sample_times(se.arm_angle.rate, se.arm_angle.latency)
     ph_a = physics(ts)
     _, arm_read, _ = sensor_angles(m, ph_a["q"])
-    cols["arm_angle"] = arm_read + noise(k, se.arm_angle.noise)
+    cols["arm_angle"] = arm_read + noise(k, tn.arm_angle.noise)
     ts, k = sample_times(se.implement_angle.rate, se.implement_angle.latency)
     _, _, imp_read = sensor_angles(m, physics(ts)["q"])
-    cols["implement_angle"] = imp_read + noise(k, se.implement_angle.noise)
-    imu = se.imu_chassis
-    ts, k = sample_times(imu.rate, imu.latency)
+    cols["implement_angle"] = imp_read + noise(k, tn.implement_angle.noise)
+    imu = tn.imu_chassis
+    ts, k = sample_times(se.imu_chassis.rate, se.imu_chassis.latency)
     ph_i = physics(ts)
     cols["pitch"] = ph_i["pitch"] + noise(k, imu.angle_noise)
     cols["roll"] = noise(k, imu.angle_noise)
-    cols["axle_roll"] = noise(k, se.imu_axle.angle_noise)
+    cols["axle_roll"] = noise(k, tn.imu_axle.angle_noise)
     cols["acc_x"] = -m.g * np.sin(ph_i["pitch"]) + noise(k, imu.acc_noise)
     cols["acc_y"] = noise(k, imu.acc_noise)
     cols["acc_z"] = m.g * np.cos(ph_i["pitch"]) + noise(k, imu.acc_noise)
@@ -272,10 +273,11 @@ def synthetic_log(
     ts, k = sample_times(ps.rate, ps.latency)
     ph_p = physics(ts)
     for j, c in enumerate(("p_arm_cap", "p_arm_rod", "p_imp_cap", "p_imp_rod")):
-        off = offsets[j] * ps.offset_max if spec.offsets else 0.0
-        v = ph_p[c] + off + noise(k, ps.noise)
-        if spec.noise and ps.resolution > 0:
-            v = np.round(v / ps.resolution) * ps.resolution
+        off = offsets[j] * tn.pressure.offset_max if spec.offsets else 0.0
+        v = ph_p[c] + off + noise(k, tn.pressure.noise)
+        res = tn.pressure.resolution
+        if spec.noise and res > 0:
+            v = np.round(v / res) * res
         cols[c] = v
     ph_t = physics(t)
     truth = {

@@ -1,10 +1,28 @@
 """The machine description: geometry, masses, cylinders, sensors (a validated TOML file).
 
-The format is documented in ``docs/machine-file.md``; the built-in reference machine is
-``reference`` (``loadtwin machine show reference``).
+The format is documented in ``docs/machine-file.md``; the built-in machines are
+``reference`` and ``compact`` (``loadtwin machine show compact``).
 """
 
-from loadtwin.machine.machine import REFERENCE, Machine, load_machine, parse_machine, reference_text
-from loadtwin.machine.model import MachineSpec
+from loadtwin.machine.machine import (
+    BUILTIN,
+    REFERENCE,
+    Machine,
+    builtin_text,
+    load_machine,
+    parse_machine,
+    reference_text,
+)
+from loadtwin.machine.model import MachineSpec, TwinSettings
 
-__all__ = ["REFERENCE", "Machine", "MachineSpec", "load_machine", "parse_machine", "reference_text"]
+__all__ = [
+    "BUILTIN",
+    "REFERENCE",
+    "Machine",
+    "MachineSpec",
+    "TwinSettings",
+    "builtin_text",
+    "load_machine",
+    "parse_machine",
+    "reference_text",
+]

@@ -14,11 +14,47 @@ from typing import Any
 import numpy as np
 
 from loadtwin.errors import MachineFileError
-from loadtwin.machine.model import Cylinder, MachineSpec
+from loadtwin.machine.model import Cylinder, MachineSpec, TwinSettings
 from loadtwin.machine.tomlfile import read_toml, validate
 
 REFERENCE = "reference"
 """Name of the built-in reference machine."""
+
+BUILTIN: dict[str, str] = {REFERENCE: "reference.toml", "compact": "compact.toml"}
+"""The built-in machines: name → file in this package."""
+
+MOVED: dict[str, str] = {
+    "hydraulics": "twin.hydraulics",
+    "tolerances": "twin.tolerances",
+    "loader.arm_cylinder.damping": "twin.damping.arm_cylinder",
+    "loader.implement_cylinder.damping": "twin.damping.implement_cylinder",
+    "front_axle.suspension_damping": "twin.damping.suspension",
+    **{f"wheels.{w}.damping": f"twin.damping.{w}" for w in ("fl", "fr", "rl", "rr")},
+    **{f"sensors.{a}.noise": f"twin.sensors.{a}.noise" for a in ("arm_angle", "implement_angle")},
+    **{
+        f"sensors.pressure.{k}": f"twin.sensors.pressure.{k}"
+        for k in ("noise", "offset_max", "resolution")
+    },
+    **{
+        f"sensors.{i}.{k}": f"twin.sensors.{i}.{k}"
+        for i in ("imu_chassis", "imu_axle")
+        for k in ("angle_noise", "acc_noise", "gyro_noise")
+    },
+}
+"""Fields of older machine files that are twin settings now (``[twin]``, outside the hash)."""
+
+
+def _moved_field(data: dict[str, Any]) -> tuple[str, str] | None:
+    """The first field of ``data`` that moved to ``[twin]``: ``(old, new)``, or None."""
+    for old, new in MOVED.items():
+        node: Any = data
+        for part in old.split("."):
+            if not isinstance(node, dict) or part not in node:
+                break
+            node = node[part]
+        else:
+            return old, new
+    return None
 
 
 def _check_reach(spec: MachineSpec) -> None:
@@ -79,6 +115,18 @@ class Machine:
         Raises:
             MachineFileError: naming the field (and the line, when ``text`` is given).
         """
+        moved = _moved_field(data)
+        if moved is not None:
+            from loadtwin.machine.tomlfile import line_of, locate_keys
+
+            line = line_of(moved[0], locate_keys(text)) if text else None
+            raise MachineFileError(
+                f"this is a twin setting now: move it to [{moved[1].rsplit('.', 1)[0]}] "
+                f"as '{moved[1]}' (docs/machine-file.md)",
+                path=source,
+                field=moved[0],
+                line=line,
+            )
         spec = validate(MachineSpec.model_validate, data, text, source, MachineFileError)
         try:
             _check_reach(spec)
@@ -90,8 +138,8 @@ class Machine:
         return cls(spec=spec, source=source)
 
     def to_dict(self) -> dict[str, Any]:
-        """The machine as plain data (JSON/TOML-compatible)."""
-        return self.spec.model_dump(mode="json")
+        """The machine as plain data (JSON/TOML-compatible; unset optional fields left out)."""
+        return self.spec.model_dump(mode="json", exclude_none=True)
 
     # --- identity -------------------------------------------------------------------------
     @property
@@ -99,11 +147,49 @@ class Machine:
         """The machine's name."""
         return self.spec.name
 
+    def with_twin(self, twin: TwinSettings | dict[str, Any]) -> Machine:
+        """The same machine with other twin settings (a `TwinSettings`, or a dictionary of
+        ``[twin]`` tables whose fields replace this machine's, e.g.
+        ``{"hydraulics": {"line_loss": 0.0}}``). The identity (hash) is unchanged.
+
+        Raises:
+            MachineFileError: naming the field of ``twin`` that is invalid.
+        """
+        if isinstance(twin, TwinSettings):
+            new = twin
+        else:
+            cur = self.spec.twin.model_dump(mode="json")
+            for table, values in twin.items():
+                if isinstance(values, dict) and isinstance(cur.get(table), dict):
+                    cur[table] = _merged(cur[table], values)
+                else:
+                    cur[table] = values
+            new = validate(TwinSettings.model_validate, cur, None, self.source, MachineFileError)
+        return Machine(spec=self.spec.model_copy(update={"twin": new}), source=self.source)
+
     @cached_property
     def hash(self) -> str:
-        """SHA-256 (first 16 hex digits) of the canonical JSON of the validated content."""
-        blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        """SHA-256 (first 16 hex digits) of the canonical JSON of the validated content
+        without ``twin`` (the twin's realism settings are not part of the identity)."""
+        d = self.to_dict()
+        d.pop("twin", None)
+        blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+    @property
+    def twin(self) -> TwinSettings:
+        """The twin's realism settings (``[twin]``; not part of the identity)."""
+        return self.spec.twin
+
+    @property
+    def rated_payload(self) -> float:
+        """The loader's rated payload [kg]: the full scale of every percentage of full scale."""
+        return self.spec.loader.rated_payload
+
+    @property
+    def rigid_front_axle(self) -> bool:
+        """True if the front axle is rigid (no oscillation)."""
+        return self.spec.front_axle.rigid
 
     @property
     def identity(self) -> dict[str, str]:
@@ -173,6 +259,13 @@ class Machine:
         return self.tractor_mass + self.loader_mass
 
 
+def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
 def parse_machine(text: str, source: str = "<text>") -> Machine:
     """Parse and validate machine-file TOML text.
 
@@ -183,21 +276,27 @@ def parse_machine(text: str, source: str = "<text>") -> Machine:
     return Machine.from_dict(data, source=source, text=text)
 
 
+def builtin_text(name: str = REFERENCE) -> str:
+    """The TOML text of a built-in machine (:data:`BUILTIN`)."""
+    return resources.files("loadtwin.machine").joinpath(BUILTIN[name]).read_text("utf-8")
+
+
 def reference_text() -> str:
     """The TOML text of the built-in reference machine."""
-    return resources.files("loadtwin.machine").joinpath("reference.toml").read_text("utf-8")
+    return builtin_text(REFERENCE)
 
 
 def load_machine(source: str | Path | Machine = REFERENCE) -> Machine:
-    """Load a machine: ``"reference"``, a path to a TOML file, or a Machine (returned as is).
+    """Load a machine: a built-in name (:data:`BUILTIN`: ``"reference"``, ``"compact"``), a
+    path to a TOML file, or a Machine (returned as is).
 
     Raises:
         MachineFileError: the file is missing or invalid (names the field and the line).
     """
     if isinstance(source, Machine):
         return source
-    if str(source) == REFERENCE:
-        return parse_machine(reference_text(), source=REFERENCE)
+    if str(source) in BUILTIN:
+        return parse_machine(builtin_text(str(source)), source=str(source))
     path = Path(source)
     try:
         text = path.read_text("utf-8")

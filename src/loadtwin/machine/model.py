@@ -9,7 +9,7 @@ in a loader body's own frame where the field says so; see ``docs/conventions.md`
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -40,14 +40,14 @@ class Chassis(_Model):
 class Wheel(_Model):
     """One wheel. center [m] chassis frame (drawing pose); radius: static loaded radius [m]
     (centre height above ground under the drawing load); width [m]; stiffness: radial tyre
-    stiffness [N/m]; damping: radial tyre damping [N·s/m]. The wheel's mass is part of the
-    chassis (rear) or front-axle (front) mass; the twin splits it off for its wheel bodies.)"""
+    stiffness [N/m] (the stability's compliance and the twin; the tyre's damping is a twin
+    setting, ``twin.damping``). The wheel's mass is part of the chassis (rear) or front-axle
+    (front) mass; the twin splits it off for its wheel bodies."""
 
     center: Vec3
     radius: Pos
     width: Pos
     stiffness: Pos
-    damping: NonNeg
 
 
 class Wheels(_Model):
@@ -68,23 +68,50 @@ class Wheels(_Model):
 
 
 class FrontAxle(_Model):
-    """Oscillating front axle carrying the front wheels.
+    """The front axle carrying the front wheels: oscillating (pinned to the chassis about x) or
+    rigid (bolted to it).
 
-    mass [kg] (axle, hubs and front wheels); cog [m] chassis frame; inertia (Ixx, Iyy, Izz)
-    [kg·m²] about its COG; pivot [m] chassis frame, the oscillation axis (parallel to x) passes
-    through it; roll_stop [rad] oscillation limit each side; suspension_stiffness [N/m] and
-    suspension_damping [N·s/m] of the vertical suspension (TerraGlide-type) between chassis
-    and axle; suspension_travel [m] each way from the drawing pose.
+    type: ``"oscillating"`` (default) or ``"rigid"``; mass [kg] (axle, hubs and front wheels);
+    cog [m] chassis frame; inertia (Ixx, Iyy, Izz) [kg·m²] about its COG; pivot [m] chassis
+    frame: the oscillation axis (parallel to x) passes through it (rigid: only the axle's
+    reference point, default the midpoint of the front wheel centres); roll_stop [rad]
+    oscillation limit each side (oscillating only: required there, refused for a rigid axle).
+    An optional vertical suspension between chassis and axle (TerraGlide-type):
+    suspension_stiffness [N/m] and suspension_travel [m] each way from the drawing pose, both
+    or neither (neither: no suspension; its damping is a twin setting, ``twin.damping``).
     """
 
+    type: Literal["oscillating", "rigid"] = "oscillating"
     mass: Pos
     cog: Vec3
     inertia: Inertia3
     pivot: Vec3
-    roll_stop: Annotated[float, Field(gt=0.0, lt=math.pi / 4)]
-    suspension_stiffness: Pos
-    suspension_damping: NonNeg
-    suspension_travel: Pos
+    roll_stop: Annotated[float, Field(gt=0.0, lt=math.pi / 4)] | None = None
+    suspension_stiffness: Pos | None = None
+    suspension_travel: Pos | None = None
+
+    @property
+    def rigid(self) -> bool:
+        """True for a rigid axle (no oscillation joint)."""
+        return self.type == "rigid"
+
+    @property
+    def suspended(self) -> bool:
+        """True if the axle has a vertical suspension."""
+        return self.suspension_stiffness is not None
+
+    @model_validator(mode="after")
+    def _kind(self) -> FrontAxle:
+        if self.type == "oscillating" and self.roll_stop is None:
+            raise ValueError("roll_stop: required for an oscillating front axle")
+        if self.type == "rigid" and self.roll_stop is not None:
+            raise ValueError("roll_stop: a rigid front axle has no oscillation stop")
+        if (self.suspension_stiffness is None) != (self.suspension_travel is None):
+            raise ValueError(
+                "suspension_travel: give suspension_stiffness and suspension_travel together "
+                "(or neither: no suspension)"
+            )
+        return self
 
 
 class Ballast(_Model):
@@ -133,9 +160,9 @@ class Cylinder(_Model):
     for the implement cylinder); rod: rod pin (x, z) [m] in the child frame (arm frame for the
     arm cylinder, implement frame for the implement cylinder); bore D [m] and rod_diameter d
     [m] (eq. 3-4); l_min, l_max [m] pin-to-pin length closed and fully open; count: identical
-    cylinders acting in parallel (both sides of the loader); mass_barrel, mass_rod [kg] each;
-    damping [N·s/m]: viscous damping coefficient C_HC of the whole function (eq. 15, Table 1,
-    used by the twin; an estimator identifies its own).
+    cylinders acting in parallel (both sides of the loader); mass_barrel, mass_rod [kg] each.
+    (Its viscous damping C_HC, eq. 15, is a twin setting: ``twin.damping``; an estimator
+    identifies its own.)
     """
 
     barrel: Vec2
@@ -147,7 +174,6 @@ class Cylinder(_Model):
     count: Annotated[int, Field(ge=1, le=4)] = 1
     mass_barrel: NonNeg = 0.0
     mass_rod: NonNeg = 0.0
-    damping: NonNeg = 0.0
 
     @model_validator(mode="after")
     def _sizes(self) -> Cylinder:
@@ -159,9 +185,12 @@ class Cylinder(_Model):
 
 
 class Loader(_Model):
-    """The front loader: arm pivot (x, z) [m] in the chassis frame, the bodies, the cylinders."""
+    """The front loader: arm pivot (x, z) [m] in the chassis frame, the bodies, the cylinders;
+    rated_payload [kg]: the loader's rated capacity, the full scale that every "percentage of
+    full scale" refers to."""
 
     arm_pivot: Vec2
+    rated_payload: Pos
     arm: Arm
     implement: Implement
     arm_cylinder: Cylinder
@@ -170,40 +199,31 @@ class Loader(_Model):
 
 
 class AngleSensor(_Model):
-    """An angle sensor: reading = sign·angle + zero_offset [rad]; rate [Hz]; latency [s];
-    noise: standard deviation [rad]."""
+    """An angle sensor: reading = sign·angle + zero_offset [rad]; rate [Hz]; latency [s]
+    (its noise is a twin setting: ``twin.sensors``)."""
 
     zero_offset: Real = 0.0
     sign: Literal[-1, 1] = 1
     rate: Pos
     latency: NonNeg
-    noise: NonNeg
 
 
 class PressureSensors(_Model):
-    """The four pressure transducers: rate [Hz]; latency [s]; span [Pa] full scale; noise:
-    standard deviation [Pa]; offset_max: bound of the per-sensor zero offset [Pa];
-    resolution: quantization step [Pa]."""
+    """The four pressure transducers: rate [Hz]; latency [s]; span [Pa] full scale (noise,
+    zero offsets and quantization are twin settings: ``twin.sensors.pressure``)."""
 
     rate: Pos
     latency: NonNeg
     span: Pos
-    noise: NonNeg
-    offset_max: NonNeg
-    resolution: NonNeg
 
 
 class Imu(_Model):
     """An IMU: position [m] chassis frame (or on the front axle for the axle IMU); rate [Hz];
-    latency [s]; angle_noise [rad]; acc_noise [m/s²]; gyro_noise [rad/s] (standard
-    deviations of the fused outputs)."""
+    latency [s] (its noise is a twin setting: ``twin.sensors``)."""
 
     position: Vec3
     rate: Pos
     latency: NonNeg
-    angle_noise: NonNeg
-    acc_noise: NonNeg
-    gyro_noise: NonNeg
 
 
 class Sensors(_Model):
@@ -216,34 +236,6 @@ class Sensors(_Model):
     imu_axle: Imu
     eta_arm: Annotated[float, Field(gt=0.0, le=2.0)] = 1.0
     eta_implement: Annotated[float, Field(gt=0.0, le=2.0)] = 1.0
-
-
-class Hydraulics(_Model):
-    """The hydraulic supply and lines, as the twin simulates them.
-
-    supply_pressure [Pa] (load-sensing pump margin above the load is not modelled: the valve
-    sees this pressure); relief_pressure [Pa]; tank_pressure [Pa]; max_flow [m³/s] per
-    function at full lever; bulk_modulus [Pa] effective (oil and hoses); dead_volume [m³] each
-    chamber's hose and fitting volume; line_loss [Pa/(m³/s)²]: pressure drop between chamber and
-    sensor port per flow squared; seal_friction [N] Coulomb seal friction at zero pressure and
-    seal_friction_per_pa [N/Pa] its growth with the mean chamber pressure.
-    """
-
-    supply_pressure: Pos
-    relief_pressure: Pos
-    tank_pressure: NonNeg
-    max_flow: Pos
-    bulk_modulus: Pos
-    dead_volume: Pos
-    line_loss: NonNeg
-    seal_friction: NonNeg
-    seal_friction_per_pa: NonNeg
-
-    @model_validator(mode="after")
-    def _order(self) -> Hydraulics:
-        if self.relief_pressure < self.supply_pressure:
-            raise ValueError("relief_pressure: must be at least supply_pressure")
-        return self
 
 
 class ModelSettings(_Model):
@@ -266,8 +258,101 @@ class Tolerances(_Model):
     inertia: NonNeg = 0.10
 
 
+# --- the twin's realism settings (``[twin]``: outside the machine's identity) ---------------
+
+
+class Hydraulics(_Model):
+    """The hydraulic supply, valve and lines, as the twin simulates them (``twin.hydraulics``).
+
+    supply_pressure [Pa] (load-sensing pump margin above the load is not modelled: the valve
+    sees this pressure); relief_pressure [Pa]; tank_pressure [Pa]; max_flow [m³/s] per
+    function at full lever; bulk_modulus [Pa] effective (oil and hoses); dead_volume [m³] each
+    chamber's hose and fitting volume; line_loss [Pa/(m³/s)²]: pressure drop between chamber and
+    sensor port per flow squared; seal_friction [N] Coulomb seal friction at zero pressure and
+    seal_friction_per_pa [N/Pa] its growth with the mean chamber pressure. Defaults: the
+    reference machine's (a 6 t tractor's load-sensing hydraulics).
+    """
+
+    supply_pressure: Pos = 2.0e7
+    relief_pressure: Pos = 2.3e7
+    tank_pressure: NonNeg = 2.0e5
+    max_flow: Pos = 2.0e-3
+    bulk_modulus: Pos = 1.0e9
+    dead_volume: Pos = 1.0e-3
+    line_loss: NonNeg = 1.25e11
+    seal_friction: NonNeg = 300.0
+    seal_friction_per_pa: NonNeg = 1.0e-4
+
+    @model_validator(mode="after")
+    def _order(self) -> Hydraulics:
+        if self.relief_pressure < self.supply_pressure:
+            raise ValueError("relief_pressure: must be at least supply_pressure")
+        return self
+
+
+class TwinDamping(_Model):
+    """Viscous damping the twin simulates [N·s/m] (``twin.damping``): arm_cylinder and
+    implement_cylinder, the coefficient C_HC of each whole function (eq. 15, Table 1); the
+    radial tyre damping fl, fr, rl, rr; the front suspension's (used only if the machine has
+    one). Defaults: the reference machine's."""
+
+    arm_cylinder: NonNeg = 3.9e5
+    implement_cylinder: NonNeg = 1.15e5
+    fl: NonNeg = 2.5e3
+    fr: NonNeg = 2.5e3
+    rl: NonNeg = 3.0e3
+    rr: NonNeg = 3.0e3
+    suspension: NonNeg = 3.0e4
+
+
+class AngleNoise(_Model):
+    """An angle sensor in the twin: noise [rad] (1σ)."""
+
+    noise: NonNeg = 0.003
+
+
+class PressureNoise(_Model):
+    """The pressure transducers in the twin: noise [Pa] (1σ); offset_max: bound of the
+    per-sensor zero offset [Pa]; resolution: quantization step [Pa]."""
+
+    noise: NonNeg = 2.0e4
+    offset_max: NonNeg = 1.0e5
+    resolution: NonNeg = 9.77e3
+
+
+class ImuNoise(_Model):
+    """An IMU in the twin (1σ of the fused outputs): angle_noise [rad]; acc_noise [m/s²];
+    gyro_noise [rad/s]."""
+
+    angle_noise: NonNeg = 0.002
+    acc_noise: NonNeg = 0.015
+    gyro_noise: NonNeg = 0.004
+
+
+class TwinSensors(_Model):
+    """What the twin adds to the true values of each sensor (``twin.sensors``)."""
+
+    arm_angle: AngleNoise = AngleNoise()
+    implement_angle: AngleNoise = AngleNoise(noise=0.004)
+    pressure: PressureNoise = PressureNoise()
+    imu_chassis: ImuNoise = ImuNoise()
+    imu_axle: ImuNoise = ImuNoise()
+
+
+class TwinSettings(_Model):
+    """The twin's realism settings (``[twin]``): hydraulics, damping, sensor noise, the
+    tolerances of the machine as built. Read by the simulator only; not part of the machine's
+    identity (editing them keeps every calibration valid). Every field has a default (the
+    reference machine's values), so a machine file may leave ``[twin]`` out."""
+
+    hydraulics: Hydraulics = Hydraulics()
+    damping: TwinDamping = TwinDamping()
+    sensors: TwinSensors = TwinSensors()
+    tolerances: Tolerances = Tolerances()
+
+
 class MachineSpec(_Model):
-    """The whole machine file."""
+    """The whole machine file: the description of the machine (its identity) and ``twin``."""
 
     name: str
     description: str = ""
@@ -277,6 +362,21 @@ class MachineSpec(_Model):
     ballast: tuple[Ballast, ...] = ()
     loader: Loader
     sensors: Sensors
-    hydraulics: Hydraulics
     model: ModelSettings
-    tolerances: Tolerances = Tolerances()
+    twin: TwinSettings = TwinSettings()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _rigid_axle_reference(cls, data: Any) -> Any:
+        """A rigid axle without ``pivot``: the midpoint of the front wheel centres."""
+        if not isinstance(data, dict):
+            return data
+        fa, w = data.get("front_axle"), data.get("wheels")
+        if isinstance(fa, dict) and fa.get("type") == "rigid" and "pivot" not in fa:
+            try:
+                fl, fr = w["fl"]["center"], w["fr"]["center"]  # type: ignore[index]
+                mid = [0.5 * (float(a) + float(b)) for a, b in zip(fl, fr, strict=True)]
+            except (KeyError, TypeError, ValueError):
+                return data  # the wheels' own errors are reported
+            data = {**data, "front_axle": {**fa, "pivot": mid}}
+        return data

@@ -126,8 +126,11 @@ def axle_stop(machine: Machine, roll: float, axle_roll: float) -> AxleStop:
     rests on the stop that the front-left wheel carries: ``"left"``; the mirror case
     ``"right"``.
     """
+    fa = machine.spec.front_axle
+    if fa.roll_stop is None:  # a rigid front axle: the four-wheel quadrilateral
+        return "rigid"
     rel = roll - axle_roll
-    lim = machine.spec.front_axle.roll_stop
+    lim = fa.roll_stop
     if rel <= -lim:
         return "left"
     if rel >= lim:
@@ -174,7 +177,7 @@ def reference_evaluation(
     """
     roll, pitch = float(sample["roll"]), float(sample["pitch"])
     axle_roll = float(sample["axle_roll"])
-    rel = axle_roll - roll
+    rel = 0.0 if machine.spec.front_axle.rigid else axle_roll - roll
     phi = float(arm_phi_from_reading(machine, sample["arm_angle"]))
     th4 = float(theta4_from_reading(machine, sample["implement_angle"]))
     vc = vehicle_com(machine, phi, th4, payload_mass, None, rel)

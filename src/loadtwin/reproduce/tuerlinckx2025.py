@@ -131,7 +131,10 @@ def run(cache: LogCache, s: Settings, out: Path | None = None) -> Result:
 
     # --- Table A1: C_HC identification (Fig. 10) ---------------------------------------------
     fit = comp.report_.get("ideal_fit", {})
-    twin_c = {"arm": machine.arm_cylinder.damping, "implement": machine.implement_cylinder.damping}
+    twin_c = {
+        "arm": machine.twin.damping.arm_cylinder,
+        "implement": machine.twin.damping.implement_cylinder,
+    }
     ident = {"arm": comp.friction_arm_[0], "implement": comp.friction_imp_[0]}
     a1 = Table(
         "A1",
@@ -376,7 +379,7 @@ def _speeds(est: PayloadEstimator, log: Any) -> dict[str, float]:
     den = o["denominator"].to_numpy(float)
     ok = o["valid"].to_numpy(bool) & np.isfinite(v)
     vi = o["v_imp"].to_numpy(float)
-    c = float(est.machine.arm_cylinder.damping)
+    c = float(est.machine.twin.damping.arm_cylinder)
     from loadtwin.reproduce.common import measured_torques
 
     mt = measured_torques(est.machine, log)

@@ -8,7 +8,8 @@ rolls), the COG and the payload point move forward and the tip comes earlier. On
 makes the rigid prediction 6 – 28 % too high (``docs/stability.md``). Here:
 
 * :func:`static_wheel_loads`: the static normal loads on the four tyres (the floating front
-  axle makes the support statically determinate);
+  axle makes the support statically determinate; a rigid one is closed by the tyres'
+  compatibility, as the twin's ``static_support``);
 * :func:`deflection`: tyre and suspension deflections and the chassis attitude change from a
   change of those loads;
 * :class:`ComplianceModel`: the tipping payload with the compliance, by fixed-point iteration
@@ -67,24 +68,30 @@ class Deflection:
 def deflection(machine: Machine, dN: Any) -> Deflection:
     """Deflections for wheel-load changes ``dN`` (4,) [N] (fl, fr, rl, rr; positive: more load).
 
-    Tyres: ``ΔN_i/k_i``; suspension: ``(ΔN_fl + ΔN_fr)/k_s`` within ``± travel``. The chassis
-    drops by the deflection at each corner: pitch ``(front − rear)/wheelbase``, roll
-    ``(δ_rr − δ_rl)/track`` (the front axle floats, so only the rear tyres roll the chassis).
+    Tyres: ``ΔN_i/k_i``; suspension: ``(ΔN_fl + ΔN_fr)/k_s`` within ``± travel`` (none
+    without a suspension). The chassis drops by the deflection at each corner: pitch
+    ``(front − rear)/wheelbase``, roll ``(δ_rr − δ_rl)/track`` (the front axle floats, so only
+    the rear tyres roll the chassis; a rigid axle's loads keep the four deflections on a
+    plane, :func:`static_wheel_loads`, so the rear pair gives its roll as well, and the axle
+    rolls with the chassis).
     """
     w = machine.spec.wheels
     fa = machine.spec.front_axle
     dn = [float(v) for v in dN]
     tyre = [dn[i] / getattr(w, n).stiffness for i, n in enumerate(WHEELS)]
-    trv = fa.suspension_travel
-    s = min(max((dn[0] + dn[1]) / fa.suspension_stiffness, -trv), trv)
+    s = 0.0
+    if fa.suspension_stiffness is not None and fa.suspension_travel is not None:
+        trv = fa.suspension_travel
+        s = min(max((dn[0] + dn[1]) / fa.suspension_stiffness, -trv), trv)
+    roll = (tyre[3] - tyre[2]) / (w.rl.center[1] - w.rr.center[1])
     front = s + 0.5 * (tyre[0] + tyre[1])
     rear = 0.5 * (tyre[2] + tyre[3])
     return Deflection(
         shifts=np.array([tyre[0] + s, tyre[1] + s, tyre[2], tyre[3]]),
         pivot_shift=s,
         pitch=(front - rear) / (w.fl.center[0] - w.rl.center[0]),
-        roll=(tyre[3] - tyre[2]) / (w.rl.center[1] - w.rr.center[1]),
-        axle_roll=(tyre[1] - tyre[0]) / (w.fl.center[1] - w.fr.center[1]),
+        roll=roll,
+        axle_roll=roll if fa.rigid else (tyre[1] - tyre[0]) / (w.fl.center[1] - w.fr.center[1]),
     )
 
 
@@ -94,10 +101,11 @@ def static_wheel_loads(vs: Any, s: dict[str, float], payload_mass: float) -> Any
     a :class:`~loadtwin.stability.VehicleStability`). The same equations as the twin's
     ``loadtwin.twin.mjcf.static_support`` (tested), without the simulator."""
     cm = ComplianceModel(vs.machine, vs.payload_point)
-    S, p = cm.moments(s["roll"], s["axle_roll"], s["arm_angle"], s["implement_angle"])
-    a = cm._axle_com(s["axle_roll"] - s["roll"])
+    axle = s["roll"] if cm._rigid else s["axle_roll"]
+    S, p = cm.moments(s["roll"], axle, s["arm_angle"], s["implement_angle"])
+    a = cm._axle_com(axle - s["roll"])
     S = [S[k] - cm._m_axle * a[k] for k in range(3)]
-    return np.array(cm._loads(S, p, (s["roll"], s["pitch"], s["axle_roll"]), payload_mass))
+    return np.array(cm._loads(S, p, (s["roll"], s["pitch"], axle), payload_mass))
 
 
 @dataclass(frozen=True)
@@ -137,12 +145,15 @@ class ComplianceModel:
         self._pivot = tuple(float(v) for v in fa.pivot)
         self._axle_off = tuple(float(c - p) for c, p in zip(fa.cog, fa.pivot, strict=True))
         self._m_axle = float(fa.mass)
-        self._stop = float(fa.roll_stop)
+        self._rigid = fa.rigid
+        self._stop = math.inf if fa.roll_stop is None else float(fa.roll_stop)
+        self._k = [float(getattr(s.wheels, n).stiffness) for n in WHEELS]
         self._g = float(s.model.gravity)
         self._M0 = float(vehicle_com(machine, 0.0, 0.0).mass_no_payload)
         # The support: 4 loads from vertical force, pitch and roll moments about the chassis
         # origin (rows A, constant) and the floating axle's roll moment about its pivot (a row
-        # that depends on the attitude): N = A⁺·r + λ·v, v spanning A's null space.
+        # that depends on the attitude): N = A⁺·r + λ·v, v spanning A's null space. A rigid
+        # axle: λ from the tyres' compatibility v·(N/k) = 0 instead.
         A = np.array([[1.0] * 4, [c[0] for c in self._centres], [c[1] for c in self._centres]])
         self._pinv = np.linalg.pinv(A).tolist()
         self._null = np.linalg.svd(A)[2][-1].tolist()
@@ -161,7 +172,7 @@ class ComplianceModel:
         """Static wheel loads [N] with the payload ``m`` at attitude ``att`` (roll, pitch, axle
         roll); ``S`` the unloaded moment without the front axle, ``p`` the payload point."""
         roll, pitch, axle = att
-        rel = axle - roll
+        rel = 0.0 if self._rigid else axle - roll
         mom = self._moment(S, rel)
         mt = self._M0 + m
         cx, cy, cz = ((mom[k] + m * p[k]) / mt for k in range(3))
@@ -176,6 +187,12 @@ class ComplianceModel:
         ca = self._centres[0][1] - py + pz * Gy / Gz
         cb = self._centres[1][1] - py + pz * Gy / Gz
         v = self._null
+        if self._rigid:
+            k = self._k
+            lam = -sum(v[i] * Np[i] / k[i] for i in range(4)) / sum(
+                v[i] * v[i] / k[i] for i in range(4)
+            )
+            return [Np[i] + lam * v[i] for i in range(4)]
         lam = (r4 - ca * Np[0] - cb * Np[1]) / (ca * v[0] + cb * v[1])
         return [Np[k] + lam * v[k] for k in range(4)]
 
@@ -193,7 +210,7 @@ class ComplianceModel:
         ground of ``normal`` (world), or without it the rigid contacts of
         :class:`~loadtwin.stability.VehicleStability` (fixed below the centres)."""
         roll, pitch, axle = att
-        rel = axle - roll
+        rel = 0.0 if self._rigid else axle - roll
         cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
         R = ((cp, sp * sr, sp * cr), (0.0, cr, -sr), (-sp, cp * sr, cp * cr))  # Ry·Rx
         px, py, pz = self._pivot[0], self._pivot[1], self._pivot[2] + pivot_shift
@@ -217,12 +234,12 @@ class ComplianceModel:
 
         fl, fr, rl, rr = (two(q) for q in pts)
         names: tuple[str, ...]
-        if -self._stop < roll - axle < self._stop:  # floating: (pivot point, rl, rr)
+        if not self._rigid and -self._stop < roll - axle < self._stop:  # floating: (pivot, rl, rr)
             piv = [R[k][0] * px + R[k][1] * py + R[k][2] * pz for k in range(3)]
             t = (two(piv)[1] - fl[1]) / (fr[1] - fl[1])
             verts = [(fl[0] + t * (fr[0] - fl[0]), fl[1] + t * (fr[1] - fl[1])), rl, rr]
             names = ("front-left", "rear", "front-right")
-        else:  # on a stop: (fr, fl, rl, rr)
+        else:  # on a stop, or a rigid axle: (fr, fl, rl, rr)
             verts, names = [fr, fl, rl, rr], ("front", "left", "rear", "right")
         mom = self._moment(S, rel)
         q0 = two([R[k][0] * mom[0] + R[k][1] * mom[1] + R[k][2] * mom[2] for k in range(3)])
@@ -246,7 +263,8 @@ class ComplianceModel:
         m = self.machine
         phi = float(arm_phi_from_reading(m, arm))
         th4 = float(theta4_from_reading(m, implement))
-        vc = vehicle_com(m, phi, th4, 0.0, self.payload_point, axle_roll=axle_roll - roll)
+        rel = 0.0 if self._rigid else axle_roll - roll
+        vc = vehicle_com(m, phi, th4, 0.0, self.payload_point, axle_roll=rel)
         pl = loader_points(m, phi, th4, self.payload_point)["payload"]
         return [float(v) * self._M0 for v in vc.com_no_payload], (float(pl[0]), 0.0, float(pl[1]))
 
@@ -274,6 +292,8 @@ class ComplianceModel:
             moments: :meth:`moments` of this state if the caller has them (the streaming path
                 computes them per sample anyway).
         """
+        if self._rigid:
+            axle_roll = roll  # the axle rolls with the chassis (its reading is not used)
         if moments is None:
             moments = self.moments(roll, axle_roll, arm_angle, implement_angle)
         S0, p = moments

@@ -27,6 +27,9 @@ shrink it. Two refinements are made here and documented:
   of the four contacts (the brief's model). A stop acts in one direction only, so the exact
   region then is the hull of rl, rr, the pivot point and the front wheel on the stop side;
   ``one_sided_stop=True`` returns that, more conservative, polygon.
+* **Rigid front axle.** An axle bolted to the chassis passes roll moment at any attitude: the
+  region is always the quadrilateral of the four contacts (``axle_on_stop="rigid"``, mode
+  ``"rigid"``), the quadrilateral of the oscillating axle on its stop.
 
 Edge names say which way the machine tips over the edge: ``front``, ``left``, ``rear``,
 ``right``. The two edges that meet at the floating-axle pivot point are ``front-left`` and
@@ -49,7 +52,7 @@ from loadtwin.stability._common import (
     edge_geometry,
 )
 
-AxleStop = Literal["left", "right"] | None
+AxleStop = Literal["left", "right", "rigid"] | None
 
 CONTACT_NAMES: tuple[str, str, str, str] = ("fl", "fr", "rl", "rr")
 """Order of the wheel contacts in every ``contacts`` argument (docs/conventions.md)."""
@@ -81,7 +84,7 @@ class SupportPolygon:
         vertex_names: ``K`` names of the support points (``fl``, ``fr``, ``rl``, ``rr``,
             ``pivot``).
         mode: ``"floating"``, ``"stop-left"`` or ``"stop-right"`` (``"-one-sided"`` appended
-            for the one-sided stop polygon).
+            for the one-sided stop polygon), or ``"rigid"`` (a rigid front axle).
         gravity: ``(3,)`` unit gravity direction in world [-].
         basis: ``(2, 3)`` rows ``e1`` (heading), ``e2`` (left) of the 2D frame, in world [-].
         contacts_3d: ``(4, 3)`` wheel contacts fl, fr, rl, rr in world [m].
@@ -167,7 +170,8 @@ def support_polygon(
             the pivot axis; only its lateral position in the gravity plane is used).
         axle_on_stop: ``None`` while the front axle floats; ``"left"`` when it rests on the stop
             that makes the front-left wheel carry the chassis in roll (the left edge then runs
-            fl–rl), ``"right"`` likewise for the front-right wheel.
+            fl–rl), ``"right"`` likewise for the front-right wheel; ``"rigid"`` for a rigid
+            front axle (the quadrilateral, whatever ``one_sided_stop``).
         gravity: ``(3,)`` gravity direction in world coordinates (normalized here; any non-zero
             length is accepted, e.g. ``(0, 0, −9.81)``).
         one_sided_stop: With a stop engaged, return the hull of rl, rr, the pivot point and the
@@ -176,8 +180,8 @@ def support_polygon(
 
     Returns:
         The :class:`SupportPolygon`. Floating: vertices (pivot, rl, rr), edges
-        ``('front-left', 'rear', 'front-right')``. On a stop: vertices (fr, fl, rl, rr), edges
-        ``('front', 'left', 'rear', 'right')``.
+        ``('front-left', 'rear', 'front-right')``. On a stop or rigid: vertices (fr, fl, rl,
+        rr), edges ``('front', 'left', 'rear', 'right')``.
 
     Raises:
         ValueError: Wrong shape, non-finite input, zero gravity, bad ``axle_on_stop``.
@@ -195,8 +199,10 @@ def support_polygon(
     if g_norm == 0.0:
         raise ValueError("gravity must be a non-zero vector")
     g = g / g_norm
-    if axle_on_stop not in (None, "left", "right"):
-        raise ValueError(f"axle_on_stop must be None, 'left' or 'right', got {axle_on_stop!r}")
+    if axle_on_stop not in (None, "left", "right", "rigid"):
+        raise ValueError(
+            f"axle_on_stop must be None, 'left', 'right' or 'rigid', got {axle_on_stop!r}"
+        )
 
     fl, fr, rl, rr = c3
     heading = 0.5 * (fl + fr - rl - rr)
@@ -233,12 +239,12 @@ def support_polygon(
         vnames: tuple[str, ...] = (PIVOT_NAME, "rl", "rr")
         enames: tuple[str, ...] = ("front-left", "rear", "front-right")
         mode = "floating"
-    elif not one_sided_stop:
+    elif not one_sided_stop or axle_on_stop == "rigid":
         v3 = c3[[1, 0, 2, 3]]
         v2 = c2[[1, 0, 2, 3]]
         vnames = ("fr", "fl", "rl", "rr")
         enames = ("front", "left", "rear", "right")
-        mode = f"stop-{axle_on_stop}"
+        mode = "rigid" if axle_on_stop == "rigid" else f"stop-{axle_on_stop}"
     elif axle_on_stop == "left":
         v3 = np.array((apex3, fl, rl, rr))
         v2 = np.array((apex2, c2[0], c2[2], c2[3]))

@@ -389,7 +389,7 @@ def run_tip_case(
         "compliant_as_built": m_cb,
         "pitch_change_predicted": float(s_c["pitch"] - s0["pitch"]),
         "p_arm_max": float(df["p_arm_cap"].iloc[i0:].max()),
-        "relief": tw.machine.spec.hydraulics.relief_pressure,
+        "relief": tw.machine.twin.hydraulics.relief_pressure,
     }
     if hit is None:
         return TipResult(

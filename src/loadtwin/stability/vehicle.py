@@ -6,7 +6,8 @@ sample (streaming) or a whole log (batch). Per sample:
 1. the wheel contacts and the front-axle pivot in the chassis frame (front contacts rolled
    about the pivot by the measured axle roll relative to the chassis), turned into the world
    frame by the IMU's roll and pitch (``R = Ry(pitch)·Rx(roll)``, ISO 8855; heading 0);
-2. the front axle is on a stop when ``|roll − axle_roll|`` reaches ``front_axle.roll_stop``;
+2. the front axle is on a stop when ``|roll − axle_roll|`` reaches ``front_axle.roll_stop``
+   (a rigid front axle: always the four-wheel quadrilateral, the axle roll reading unused);
 3. the support polygon projected along gravity (:func:`support_polygon`), cached while roll,
    pitch and axle roll stay the same (they change at the IMU rate, not the pressure rate);
 4. the whole-vehicle COG (:func:`loadtwin.dynamics.vehicle_com`) with the payload at the
@@ -74,7 +75,7 @@ class VehicleAssessment:
         min_margin: Smallest margin [m]. critical_edge: The edge it belongs to.
         allowable: The allowable-weight result (remaining [kg], tipping mass [kg], load ratio;
             with the compliance if on).
-        axle_on_stop: None, 'left' or 'right'.
+        axle_on_stop: None, 'left', 'right' or 'rigid' (a rigid front axle).
         tipping_mass_rigid: The tipping mass without the compliance [kg].
     """
 
@@ -152,7 +153,8 @@ class VehicleStability:
             contacts.append([wh.center[0], wh.center[1], wh.center[2] - wh.radius])
         self._contacts_c = np.array(contacts)  # chassis frame [m]
         self._pivot_c = np.array(fa.pivot, dtype=float)
-        self._stop = fa.roll_stop
+        self._rigid_axle = fa.rigid
+        self._stop = math.inf if fa.roll_stop is None else fa.roll_stop
         self._cache_key: tuple[float, float, float] | None = None
         self._cache_poly: SupportPolygon | None = None
         self._cache_R: F64 | None = None
@@ -170,7 +172,8 @@ class VehicleStability:
         Args:
             roll, pitch: Chassis attitude, ISO 8855 [rad]. axle_roll: Front-axle roll [rad].
         """
-        rel = axle_roll - roll  # axle relative to chassis, about the pivot's x axis
+        # axle relative to chassis, about the pivot's x axis (a rigid axle: none)
+        rel = 0.0 if self._rigid_axle else axle_roll - roll
         c, s = np.cos(rel), np.sin(rel)
         pts = self._contacts_c.copy()
         off = pts[:2] - self._pivot_c
@@ -184,8 +187,11 @@ class VehicleStability:
 
         ``roll − axle_roll`` is the chassis roll relative to the axle (ISO 8855: positive left
         side up). Beyond ``+roll_stop`` the chassis leans right on the axle, so the front-right
-        wheel carries it in roll: ``'right'``; beyond ``−roll_stop``: ``'left'``.
+        wheel carries it in roll: ``'right'``; beyond ``−roll_stop``: ``'left'``. A rigid front
+        axle: always ``'rigid'`` (the four-wheel quadrilateral).
         """
+        if self._rigid_axle:
+            return "rigid"
         rel = roll - axle_roll
         if rel >= self._stop:
             return "right"
@@ -223,7 +229,7 @@ class VehicleStability:
         m = self.machine
         phi = arm_phi_from_reading(m, arm_angle)
         th4 = theta4_from_reading(m, implement_angle)
-        rel = axle_roll - roll
+        rel = 0.0 if self._rigid_axle else axle_roll - roll
         com = vehicle_com(m, phi, th4, payload_mass, self.payload_point, axle_roll=rel)
         pp = loader_points(m, phi, th4, self.payload_point)["payload"]
         pp3 = np.stack([pp[..., 0], np.zeros(pp.shape[:-1]), pp[..., 1]], axis=-1)
@@ -603,7 +609,7 @@ class FastVehicleStability(VehicleStability):
         """
         cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
         r01, r02 = sp * sr, sp * cr  # R = Ry·Rx; world (x, y) = rows 0 and 1 (0, cr, −sr)
-        rel = axle_roll - roll
+        rel = 0.0 if self._rigid_axle else axle_roll - roll
         c, s = math.cos(rel), math.sin(rel)
         px, py, pz = self._pivot_f
         (x, oy, oz), (x1, oy1, oz1) = self._front_off  # front wheels roll about the pivot
@@ -634,7 +640,8 @@ class FastVehicleStability(VehicleStability):
             vnames, enames, mode = _FLOAT_V, _FLOAT_E, "floating"
         else:
             verts = ((frx, fry), (flx, fly), (rlx, rly), (rrx, rry))
-            vnames, enames, mode = _STOP_V, _STOP_E, f"stop-{stop}"
+            vnames, enames = _STOP_V, _STOP_E
+            mode = "rigid" if stop == "rigid" else f"stop-{stop}"
         rows = []
         normals = []
         tol = self._tol
@@ -672,7 +679,7 @@ class FastVehicleStability(VehicleStability):
             for a, o in zip(A, poly.offsets, strict=True)
         )
         self._Rt = tuple(tuple(float(v) for v in row) for row in R)
-        rel = axle_roll - roll
+        rel = 0.0 if self._rigid_axle else axle_roll - roll
         self._axle_moment(math.cos(rel), math.sin(rel))
         self._fpoly = poly
 

@@ -320,7 +320,7 @@ def fit_weighing(
         machine: The machine file (with the ballast it was weighed with).
         record: The weighing record. source: Its name, for errors.
         pivot: Fit the front-axle pivot's lateral position too (with per-wheel readings; off
-            by default, module docstring).
+            by default, module docstring; a rigid front axle has no pivot to fit: ignored).
 
     Raises:
         WeighingFitError: too few readings, or a fit that moves the COG by more than
@@ -330,7 +330,7 @@ def fit_weighing(
     tilted = any(max(abs(w.pitch), abs(w.roll)) >= MIN_TILT for w in record.weighings)
     per_wheel = any(w.wheel_loads is not None for w in record.weighings)
     fitted = (True, per_wheel, tilted)
-    pivot = pivot and per_wheel
+    pivot = pivot and per_wheel and not machine.spec.front_axle.rigid
     free = [0] + [1 + k for k in range(3) if fitted[k]] + ([4] if per_wheel and pivot else [])
     n_obs = sum(w.measured.size for w in record.weighings)
     if n_obs < len(free):

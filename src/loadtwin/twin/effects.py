@@ -16,7 +16,7 @@ class Effects:
     """Switches of the twin's effects. ``Effects()`` is the realistic twin.
 
     Attributes:
-        damping: Viscous cylinder damping (the machine file's ``damping`` = Table 1 C_HC).
+        damping: Viscous cylinder damping (the machine file's ``twin.damping`` = Table 1 C_HC).
         friction: Seal friction growing with chamber pressure (smooth Coulomb).
         line_loss: Pressure loss between chamber and sensor port (``line_loss·Q|Q|``).
         perturbation: The machine as built differs from the drawing (seeded, within tolerances).

@@ -28,7 +28,7 @@ Per function (arm, implement):
   are coupled in symplectic-Euler order: MuJoCo integrates with the force from ``p_k``, then
   the pressures advance with the new velocity.
 * **Rod force** ``F = A_cap·p_cap − A_rod·p_rod − C·ẋ − F_f``: viscous damping ``C`` (the
-  machine file's ``damping`` = Table 1 C_HC) and seal friction
+  machine file's ``twin.damping`` = Table 1 C_HC) and seal friction
   ``F_f = (F_s0 + k_p·(p_cap + p_rod)/2)·tanh(ẋ/v_s)``, ``v_s = 5 mm/s``, act between the
   hydraulic force and the rod force. ``F`` is applied on the cylinder's slide joint.
 * **Sensor port** pressures: ``p_port = p + k_L·Q|Q|`` (``Q`` into the chamber through the
@@ -102,7 +102,8 @@ class CylinderHydraulics:
 
     Args:
         cyl: The cylinder (areas include ``count``).
-        hyd: The supply and line data.
+        hyd: The supply and line data (the machine's ``twin.hydraulics``).
+        c_hc: Viscous damping C_HC of the function [N·s/m] (``twin.damping``).
         damping, friction, line_loss: Which effects are on.
     """
 
@@ -111,6 +112,7 @@ class CylinderHydraulics:
         cyl: Cylinder,
         hyd: Hydraulics,
         *,
+        c_hc: float,
         damping: bool = True,
         friction: bool = True,
         line_loss: bool = True,
@@ -131,7 +133,7 @@ class CylinderHydraulics:
         self.k_out_cap = self.q_max * (self.a_cap / self.a_rod) / _root(OUT_DP_REF)[0]
         self.k_relief = self.q_max / RELIEF_OVERRIDE
         self.k_makeup = self.q_max / MAKEUP_DP
-        self.c = cyl.damping if damping else 0.0
+        self.c = c_hc if damping else 0.0
         self.f_s0 = hyd.seal_friction * n if friction else 0.0
         self.f_sp = hyd.seal_friction_per_pa * n if friction else 0.0
         self.k_loss = hyd.line_loss if line_loss else 0.0

@@ -15,8 +15,9 @@ pose of the machine about the world origin, gravity stays ``(0, 0, -g)``):
   :func:`static_support`. The tyre-ground contact is soft (:data:`CONTACT_SOLREF`,
   :data:`CONTACT_SOLIMP`): the radial spring-damper carries the load, the contact only keeps the
   tyre on the ground, smoothly.
-* ``axle_carrier`` (slide z, the suspension spring/damper, range ± travel) → ``axle`` (hinge
-  about x through the pivot, range ± roll_stop) → ``fl``/``fr`` wheel bodies as the rear ones.
+* ``axle_carrier`` (slide z, the suspension spring/damper, range ± travel; no joint without a
+  suspension) → ``axle`` (hinge about x through the pivot, range ± roll_stop; no joint for a
+  rigid axle) → ``fl``/``fr`` wheel bodies as the rear ones.
   The carrier holds 1 % of the axle mass (MuJoCo needs mass on every moving body).
 * ``arm`` (hinge about −y at the arm pivot, q = chord angle φ relative to the chassis x axis;
   positive takes +x toward +z) → ``implement`` (hinge about −y at ``(a3, 0)``, q = θ4) →
@@ -300,8 +301,11 @@ def static_support(
 
     The oscillating front axle makes the support statically determinate: four unknowns, four
     equations (vertical force, pitch and roll moments of the whole machine about the chassis
-    origin, roll moment of the axle subsystem about its pivot). Tangential (friction) forces
-    on a slope are taken proportional to the normal loads.
+    origin, roll moment of the axle subsystem about its pivot). A rigid front axle replaces the
+    last one by the compatibility of the tyres (a machine built square: the tyre deflections
+    ``N_i/k_i`` lie on a plane, ``v·(N/k) = 0`` with ``v`` spanning the null space of the
+    first three rows). Tangential (friction) forces on a slope are taken proportional to the
+    normal loads.
 
     Args:
         com: Whole-machine COM (3,) in the chassis frame [m]. mass: [kg].
@@ -326,6 +330,10 @@ def static_support(
         ]
     )
     rhs = np.array([-G[2], cxG[1], -cxG[0], -ax[0]])
+    if machine.spec.front_axle.rigid:
+        v = np.linalg.svd(M[:3])[2][-1]
+        M[3] = v / np.array([getattr(w, n).stiffness for n in WHEELS])
+        rhs[3] = 0.0
     N = np.linalg.solve(M, rhs)
     return dict(zip(WHEELS, N.tolist(), strict=True))
 
@@ -378,11 +386,12 @@ def build_model(
 
     def wheel_xml(n: str, origin: F64) -> str:
         wh = getattr(s.wheels, n)
+        c_tyre = getattr(machine.twin.damping, n)
         m_w, c_w, J = wheel_parts[n]
         pos = c_w - origin
         joint = (
             f'<joint name="tyre_{n}" type="slide" axis="0 0 1" stiffness="{_fmt(wh.stiffness)}" '
-            f'damping="{_fmt(wh.damping)}"/>'
+            f'damping="{_fmt(c_tyre)}"/>'
             if free
             else ""
         )
@@ -411,12 +420,17 @@ def build_model(
     if free:
         axle_joints = (
             f'<joint name="suspension" type="slide" axis="0 0 1" '
-            f'stiffness="{_fmt(fa.suspension_stiffness)}" damping="{_fmt(fa.suspension_damping)}" '
+            f'stiffness="{_fmt(fa.suspension_stiffness)}" '
+            f'damping="{_fmt(machine.twin.damping.suspension)}" '
             f'range="{_fmt([-fa.suspension_travel, fa.suspension_travel])}" limited="true"/>'
+            if fa.suspension_stiffness is not None and fa.suspension_travel is not None
+            else ""  # no suspension: the axle carrier is part of the chassis
         )
         roll_joint = (
             f'<joint name="axle_roll" type="hinge" axis="1 0 0" '
             f'range="{_fmt([-fa.roll_stop, fa.roll_stop])}" limited="true"/>'
+            if fa.roll_stop is not None
+            else ""  # rigid axle: no oscillation joint
         )
         base_joint = '<freejoint name="chassis"/>'
     else:
@@ -540,7 +554,12 @@ def build_model(
         tm.ids["geom_" + n] = name(G_, "tyre_" + n)
     joints = ["arm", "implement", "arm_cyl_barrel", "arm_cyl_rod", "imp_cyl_barrel", "imp_cyl_rod"]
     joints += (
-        ["chassis", "suspension", "axle_roll", *(f"tyre_{n}" for n in WHEELS)]
+        [
+            "chassis",
+            *(["suspension"] if fa.suspended else []),
+            *([] if fa.rigid else ["axle_roll"]),
+            *(f"tyre_{n}" for n in WHEELS),
+        ]
         if free
         else ["pitch"]
     )
@@ -630,7 +649,9 @@ def _balance(tm: TwinModel, g: float) -> None:
             f_j = -(N[n] + m_w * g_c[2])
             m.qpos_spring[tm.qadr[f"tyre_{n}"]] = f_j / k
         f_s = -(N["fl"] + N["fr"] + axle_mass * g_c[2])
-        m.qpos_spring[tm.qadr["suspension"]] = f_s / tm.machine.spec.front_axle.suspension_stiffness
+        k_s = tm.machine.spec.front_axle.suspension_stiffness
+        if k_s is not None:
+            m.qpos_spring[tm.qadr["suspension"]] = f_s / k_s
         tm.static["suspension_force"] = -f_s
         pen = _seat_tyres(tm, N)
         for n in WHEELS:
@@ -644,8 +665,9 @@ def _balance(tm: TwinModel, g: float) -> None:
         L = s.front_axle.pivot[0] - P[0]
         kt = s.wheels.fl.stiffness + s.wheels.fr.stiffness
         ks = s.front_axle.suspension_stiffness
-        k_front = 1.0 / (1.0 / kt + 1.0 / ks)
-        c_front = s.wheels.fl.damping + s.wheels.fr.damping + s.front_axle.suspension_damping
+        k_front = kt if ks is None else 1.0 / (1.0 / kt + 1.0 / ks)
+        td = s.twin.damping
+        c_front = td.fl + td.fr + (td.suspension if ks is not None else 0.0)
         jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "pitch")
         k_th = k_front * L * L
         m.jnt_stiffness[jid] = k_th

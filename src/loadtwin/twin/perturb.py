@@ -1,7 +1,7 @@
 """The machine as built is never the drawing: a seeded, bounded perturbation of a machine file.
 
 :func:`perturb` moves masses, centres of gravity, inertias and pivot positions of a `Machine`
-within its ``[tolerances]`` (Gaussian, 1 sigma as given, clipped at 3 sigma) and returns a new,
+within its ``[twin.tolerances]`` (Gaussian, 1 sigma as given, clipped at 3 sigma) and returns a new,
 validated `Machine` (through :meth:`Machine.from_dict`). The twin simulates the perturbed machine;
 the estimators only ever get the nominal file. The deltas go into the log metadata.
 
@@ -76,13 +76,13 @@ def perturb_with_deltas(
     Args:
         machine: The nominal machine.
         seed: Any integer; the same seed gives the same machine.
-        tolerances: 1-sigma tolerances; default the machine's ``[tolerances]``.
+        tolerances: 1-sigma tolerances; default the machine's ``[twin.tolerances]``.
 
     Returns:
         ``(perturbed, deltas)``: ``deltas`` maps dotted field paths to the change (perturbed −
         nominal) in SI (a list for vectors), JSON-serializable.
     """
-    tol = machine.spec.tolerances if tolerances is None else tolerances
+    tol = machine.twin.tolerances if tolerances is None else tolerances
     d = copy.deepcopy(machine.to_dict())
     dr = _Drawer(seed)
     deltas: dict[str, Any] = {}
@@ -162,6 +162,6 @@ def perturb(machine: Machine, seed: int, tolerances: Tolerances | None = None) -
     Args:
         machine: The nominal machine (the drawing).
         seed: Any integer; the same seed gives the same machine.
-        tolerances: 1-sigma tolerances; default ``machine.spec.tolerances``.
+        tolerances: 1-sigma tolerances; default ``machine.twin.tolerances``.
     """
     return perturb_with_deltas(machine, seed, tolerances)[0]

@@ -1,6 +1,7 @@
 """The twin's sensor models: sampling, latency, noise, offsets, quantization, sample-and-hold.
 
-All figures come from the machine file's ``[sensors]`` (documented there and in
+All figures come from the machine file's ``[sensors]`` (rates, latencies, zero offsets, signs)
+and ``[twin.sensors]`` (noise, offset bound, resolution; documented there and in
 ``docs/twin.md``):
 
 * pressures (4): ``rate`` (1 kHz), ``latency`` (1 ms), Gaussian ``noise``, a per-sensor zero
@@ -182,8 +183,9 @@ class SensorSuite:
     """The machine's sensors (see the module docstring).
 
     Args:
-        machine: The machine whose ``[sensors]`` give the figures (zero offsets and signs are
-            the nominal file's: the sensors are installed as documented).
+        machine: The machine whose ``[sensors]`` (rates, latencies, zero offsets and signs: the
+            nominal file's, the sensors are installed as documented) and ``[twin.sensors]``
+            (noise, offsets, quantization) give the figures.
         dt: Step [s].
         seed: Seed of the noise and the per-sensor offsets.
         noise: Noise, offsets and quantization on.
@@ -199,10 +201,11 @@ class SensorSuite:
         self, machine: Machine, dt: float, seed: int, *, noise: bool = True, timing: bool = True
     ) -> None:
         s = machine.spec.sensors
+        tn = machine.twin.sensors
         ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x5E45])
         r_off, r_p, r_cam, r_imu, r_axle, r_cam2 = (np.random.default_rng(c) for c in ss.spawn(6))
-        ps = s.pressure
-        off = r_off.uniform(-ps.offset_max, ps.offset_max, 4).tolist() if noise else [0.0] * 4
+        ps, pn = s.pressure, tn.pressure
+        off = r_off.uniform(-pn.offset_max, pn.offset_max, 4).tolist() if noise else [0.0] * 4
         self.pressure_offsets = off
 
         def rl(rate: float, lat: float) -> tuple[float | None, float]:
@@ -212,27 +215,28 @@ class SensorSuite:
         self.p = SensorGroup(
             self.PRESSURES,
             *rl(ps.rate, ps.latency),
-            [k * ps.noise] * 4,
+            [k * pn.noise] * 4,
             off,
-            ps.resolution if noise else 0.0,
+            pn.resolution if noise else 0.0,
             dt,
             r_p,
         )
         a, i = s.arm_angle, s.implement_angle
+        an, inn = tn.arm_angle.noise, tn.implement_angle.noise
         self.cam_i: SensorGroup | None
         if timing and (a.rate != i.rate or a.latency != i.latency):
             # two cameras: each its own noise stream
             self.cam_a = SensorGroup(
-                ("arm_angle",), a.rate, a.latency, [k * a.noise], [0.0], 0.0, dt, r_cam
+                ("arm_angle",), a.rate, a.latency, [k * an], [0.0], 0.0, dt, r_cam
             )
             self.cam_i = SensorGroup(
-                ("implement_angle",), i.rate, i.latency, [k * i.noise], [0.0], 0.0, dt, r_cam2
+                ("implement_angle",), i.rate, i.latency, [k * inn], [0.0], 0.0, dt, r_cam2
             )
         else:
             self.cam_a = SensorGroup(
                 self.ANGLES,
                 *rl(a.rate, a.latency),
-                [k * a.noise, k * i.noise],
+                [k * an, k * inn],
                 [0.0, 0.0],
                 0.0,
                 dt,
@@ -240,14 +244,15 @@ class SensorSuite:
             )
             self.cam_i = None
         c, x = s.imu_chassis, s.imu_axle
-        imu_noise = [k * c.angle_noise] * 2 + [k * c.acc_noise] * 3 + [k * c.gyro_noise] * 3
+        cn, xn = tn.imu_chassis, tn.imu_axle
+        imu_noise = [k * cn.angle_noise] * 2 + [k * cn.acc_noise] * 3 + [k * cn.gyro_noise] * 3
         self.axle: SensorGroup | None
         if rl(c.rate, c.latency) == rl(x.rate, x.latency):
             # both IMUs at one rate and latency: one group, each IMU its own noise stream
             self.imu = SensorGroup(
                 (*self.IMU, *self.AXLE),
                 *rl(c.rate, c.latency),
-                [*imu_noise, k * x.angle_noise],
+                [*imu_noise, k * xn.angle_noise],
                 [0.0] * 9,
                 0.0,
                 dt,
@@ -259,7 +264,7 @@ class SensorSuite:
                 self.IMU, *rl(c.rate, c.latency), imu_noise, [0.0] * 8, 0.0, dt, r_imu
             )
             self.axle = SensorGroup(
-                self.AXLE, *rl(x.rate, x.latency), [k * x.angle_noise], [0.0], 0.0, dt, r_axle
+                self.AXLE, *rl(x.rate, x.latency), [k * xn.angle_noise], [0.0], 0.0, dt, r_axle
             )
         self.arm_sign, self.arm_zero = a.sign, a.zero_offset
         self.imp_sign, self.imp_zero = i.sign, i.zero_offset

@@ -145,7 +145,7 @@ class Twin:
         build_seed: Seed of the machine as built (the perturbation from the drawing); default
             ``seed``. Logs of one tractor share it, whatever their noise seed.
         ideal: The 3R model's assumptions (``Effects.ideal()``).
-        perturb: Simulate the machine as built (within ``[tolerances]``); off: the drawing.
+        perturb: Simulate the machine as built (within ``[twin.tolerances]``); off: the drawing.
         effects: Fine-grained switches (overrides ``ideal``; ``perturb=False`` still applies).
         dt: MuJoCo time step [s] (the log is sampled every step).
         payload_point: Payload COG (x, z) in the implement frame [m]; default the scenario's,
@@ -214,11 +214,12 @@ class Twin:
         self.cmodel = self.tm.companion
         self.cdata = mujoco.MjData(self.cmodel)
         self._scratch = mujoco.MjData(self.model)
-        hyd = self.machine.spec.hydraulics
+        hyd = self.machine.twin.hydraulics
         ld = self.machine.spec.loader
         self.hyd_arm = CylinderHydraulics(
             ld.arm_cylinder,
             hyd,
+            c_hc=self.machine.twin.damping.arm_cylinder,
             damping=eff.damping,
             friction=eff.friction,
             line_loss=eff.line_loss,
@@ -226,6 +227,7 @@ class Twin:
         self.hyd_imp = CylinderHydraulics(
             ld.implement_cylinder,
             hyd,
+            c_hc=self.machine.twin.damping.implement_cylinder,
             damping=eff.damping,
             friction=eff.friction,
             line_loss=eff.line_loss,
@@ -822,7 +824,7 @@ class Twin:
             "perturbation": (
                 {
                     "seed": self.build_seed,
-                    "tolerances": self.machine_nominal.spec.tolerances.model_dump(),
+                    "tolerances": self.machine_nominal.twin.tolerances.model_dump(),
                     "deltas": self.deltas,
                 }
                 if self.effects.perturbation
@@ -916,7 +918,7 @@ class _Runner:
         self.t0 = 0.0
         self.t_end = 0.0
         self.ph: Phase | None = None
-        hyd = twin.machine.spec.hydraulics
+        hyd = twin.machine.twin.hydraulics
         self.v_ext = (hyd.max_flow / twin.hyd_arm.a_cap, hyd.max_flow / twin.hyd_imp.a_cap)
         self.v_ret = (hyd.max_flow / twin.hyd_arm.a_rod, hyd.max_flow / twin.hyd_imp.a_rod)
         self.lift_count = 0
