@@ -14,6 +14,7 @@ from loadtwin.estimation.synthetic import synthetic_log
 from loadtwin.machine import BUILTIN, Machine, builtin_text, load_machine, parse_machine
 from loadtwin.stability import VehicleStability, support_polygon
 from loadtwin.stability.compliance import ComplianceModel, static_wheel_loads
+from loadtwin.stability.validation import TipCase, run_tip_case
 from loadtwin.stability.vehicle import FastVehicleStability
 from loadtwin.twin.mjcf import WHEELS, static_support
 from loadtwin.twin.scenario import BUILTIN as SCENARIOS
@@ -180,6 +181,15 @@ def test_axle_fields_by_type(tmp_path) -> None:
     text = text.replace("roll_stop = 0.15\n", "").replace("pivot = [2.73, 0.0, 0.72]\n", "")
     r = parse_machine(text)
     assert r.rigid_front_axle and r.spec.front_axle.pivot == (2.73, 0.0, 0.66)
+    # no axle IMU on a rigid axle: the chassis IMU's timing at the axle
+    i0 = text.index("[sensors.imu_axle]")
+    i1 = text.index("[model]")
+    r2 = parse_machine(text[:i0] + text[i1:])
+    ia, ic = r2.spec.sensors.imu_axle, r2.spec.sensors.imu_chassis
+    assert (ia.rate, ia.latency, ia.position) == (ic.rate, ic.latency, (2.73, 0.0, 0.66))
+    with pytest.raises(MachineFileError) as ei:  # an oscillating axle needs it
+        parse_machine(builtin_text("reference").replace("[sensors.imu_axle]", "[sensors.imu_x]"))
+    assert ei.value.field == "sensors.imu_x"
     one = builtin_text("reference").replace("suspension_travel = 0.05\n", "")
     with pytest.raises(MachineFileError) as ei:
         parse_machine(one)
@@ -268,3 +278,27 @@ def test_estimators_weigh_on_every_builtin_machine(name: str, method: str) -> No
     ok = np.isfinite(m) & out["valid"].to_numpy(bool)
     assert ok.mean() > 0.5
     assert abs(np.median(m[ok]) - 0.6 * rated) < 0.02 * rated
+
+
+@pytest.mark.slow
+def test_stability_validation_runs_on_the_compact() -> None:
+    """One tip test of the validation on the compact machine: the operator's tipping payload
+    (the machine as weighed, compliance on) within 2 % of the twin's, as the reference's
+    validation claims (measured on the compact: -0.4 %; -0.2 % and +0.1 % at the other level
+    arm heights)."""
+    r, _ = run_tip_case(TipCase(0.1, "level", 0.0), machine="compact")
+    assert r.twin_tip is not None and r.twin_wheel in r.lifted
+    assert abs(r.error()) < 0.02, r
+
+
+def test_twin_settings_reach_the_log_and_the_reproduce_cache_key(tmp_path) -> None:
+    """Outside the machine hash, the twin settings still name a log: in its metadata and in
+    the reproductions' cache key (an edited [twin] never serves a stale cached log)."""
+    from loadtwin.reproduce.data import Run
+
+    p = tmp_path / "m.toml"
+    p.write_text(builtin_text("reference").replace("line_loss = 1.25e11", "line_loss = 0.0"))
+    assert load_machine(p).hash == load_machine("reference").hash
+    assert Run.make("hold", 0.0).key() != Run.make("hold", 0.0, machine=str(p)).key()
+    meta = Twin(p, "hold", seed=0).run(0.01).metadata
+    assert meta["machine_twin"]["hydraulics"]["line_loss"] == 0.0

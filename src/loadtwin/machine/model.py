@@ -367,16 +367,31 @@ class MachineSpec(_Model):
 
     @model_validator(mode="before")
     @classmethod
-    def _rigid_axle_reference(cls, data: Any) -> Any:
-        """A rigid axle without ``pivot``: the midpoint of the front wheel centres."""
+    def _rigid_axle_defaults(cls, data: Any) -> Any:
+        """A rigid axle without ``pivot``: the midpoint of the front wheel centres; without
+        ``sensors.imu_axle`` (an axle that rolls with the chassis needs none): the chassis
+        IMU's rate and latency at that point (the twin's ``axle_roll`` channel is then the
+        chassis roll)."""
         if not isinstance(data, dict):
             return data
         fa, w = data.get("front_axle"), data.get("wheels")
-        if isinstance(fa, dict) and fa.get("type") == "rigid" and "pivot" not in fa:
+        if not (isinstance(fa, dict) and fa.get("type") == "rigid"):
+            return data
+        if "pivot" not in fa:
             try:
                 fl, fr = w["fl"]["center"], w["fr"]["center"]  # type: ignore[index]
                 mid = [0.5 * (float(a) + float(b)) for a, b in zip(fl, fr, strict=True)]
             except (KeyError, TypeError, ValueError):
                 return data  # the wheels' own errors are reported
-            data = {**data, "front_axle": {**fa, "pivot": mid}}
+            fa = {**fa, "pivot": mid}
+            data = {**data, "front_axle": fa}
+        sen = data.get("sensors")
+        if (
+            isinstance(sen, dict)
+            and "imu_axle" not in sen
+            and isinstance(sen.get("imu_chassis"), dict)
+        ):
+            ic = sen["imu_chassis"]
+            imu = {k: ic[k] for k in ("rate", "latency") if k in ic}
+            data = {**data, "sensors": {**sen, "imu_axle": {**imu, "position": fa["pivot"]}}}
         return data

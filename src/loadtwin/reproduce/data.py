@@ -4,7 +4,7 @@ A log is named by a :class:`Run` (scenario, payload, seed, duration, scenario ov
 effects). Its cache key hashes everything that decides the log's content:
 
 * the nominal machine's hash (the twin perturbs it with the seed: machine + seed fix the machine
-  as built),
+  as built) and its ``[twin]`` settings (outside the machine's hash, but they decide the log),
 * the scenario *as resolved* (the built-in TOML with the overrides applied, so that an edited
   scenario file is a new key), the payload, the seed, the duration and the effects,
 * the package version and a hash of the twin's own source files (``loadtwin/twin/*.py``), so that
@@ -142,8 +142,10 @@ class Run:
 
     def key(self) -> str:
         """The cache key (hex, 16 characters): see the module docstring."""
+        machine = load_machine(self.machine)
         doc = {
-            "machine_hash": load_machine(self.machine).hash,
+            "machine_hash": machine.hash,
+            "machine_twin": machine.twin.model_dump(mode="json"),
             "scenario": self.resolved_scenario().to_dict(),
             "payload": self.payload,
             "seed": self.seed,

@@ -821,6 +821,7 @@ class Twin:
             "machine_source": self.nominal.source,
             "machine_simulated_nominal_hash": self.machine_nominal.hash,
             "machine_as_built_hash": self.machine.hash,
+            "machine_twin": self.nominal.twin.model_dump(mode="json"),
             "perturbation": (
                 {
                     "seed": self.build_seed,
