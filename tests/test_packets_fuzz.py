@@ -170,7 +170,9 @@ def test_fuzz_service_counts_every_bad_packet(batch: list[tuple[bytes, str]]) ->
     assert c.received == len(batch)
     assert dict(c.malformed) == expected
     assert c.malformed_total == len(batch) - good
-    assert c.accepted + c.late + c.duplicate == good
+    # a far sequence jump is held back until confirmed (a spoofed packet must not move the
+    # reference): every well-formed packet is accepted, late, a duplicate or a rejected jump
+    assert c.accepted + c.late + c.duplicate + c.rejected_jumps == good
     assert c.published == c.accepted
 
 
@@ -228,5 +230,8 @@ def test_seeded_batch_of_20000_mutations_through_service() -> None:
     assert c.received == n
     assert dict(c.malformed) == expected
     assert c.malformed_total == n - good
-    assert all(expected[r] > 0 for r in MALFORMED_REASONS)
-    assert c.accepted + c.late + c.duplicate == good
+    # every reason occurs, except "auth" (a service without a key checks no tag)
+    assert all(expected[r] > 0 for r in MALFORMED_REASONS if r != "auth")
+    # a far sequence jump is held back until confirmed (a spoofed packet must not move the
+    # reference): every well-formed packet is accepted, late, a duplicate or a rejected jump
+    assert c.accepted + c.late + c.duplicate + c.rejected_jumps == good
