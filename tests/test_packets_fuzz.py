@@ -166,7 +166,8 @@ def test_fuzz_service_counts_every_bad_packet(batch: list[tuple[bytes, str]]) ->
         out = svc.handle(data, recv_time=0.001 * i)
         if reason is not None:
             assert out is None
-    svc.tick(0.001 * len(batch) + 1.0)  # release what the reordering window still holds
+    # release what the reordering window still holds (before any watchdog timeout)
+    svc.tick(0.001 * len(batch) + svc.link.reorder_timeout)
     c = svc.counters()
     assert c.received == len(batch)
     assert dict(c.malformed) == expected
@@ -227,7 +228,8 @@ def test_seeded_batch_of_20000_mutations_through_service() -> None:
         else:
             expected[reason] += 1
         svc.handle(raw, recv_time=0.001 * i)
-    svc.tick(0.001 * n + 1.0)  # release what the reordering window still holds
+    # release what the reordering window still holds (before any watchdog timeout)
+    svc.tick(0.001 * n + svc.link.reorder_timeout)
     c = svc.counters()
     assert c.received == n
     assert dict(c.malformed) == expected
