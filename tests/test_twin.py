@@ -587,6 +587,30 @@ def test_build_seed_fixes_the_machine_as_built_not_the_noise():
     c = Twin("reference", "hold", seed=1, build_seed=8).run(0.05).metadata
     assert a["machine_as_built_hash"] == b["machine_as_built_hash"]
     assert a["machine_as_built_hash"] != c["machine_as_built_hash"]
-    assert a["pressure_offsets_pa"] != b["pressure_offsets_pa"]  # the noise seed still acts
+    assert a["pressure_offsets_pa"] != b["pressure_offsets_pa"]  # the run's drift still acts
     d = Twin("reference", "hold", seed=7).run(0.05).metadata  # default: build seed = seed
     assert d["machine_as_built_hash"] == a["machine_as_built_hash"] and d["build_seed"] == 7
+
+
+def test_pressure_zero_offsets_belong_to_the_build_plus_a_small_run_drift():
+    """The transducers are the machine's: one build seed gives one as-built zero offset per
+    transducer (within ±offset_max) whatever the run seed; each run adds a drift within the
+    assumed datasheet bound, far smaller than the as-built offsets."""
+    from loadtwin.machine import load_machine
+    from loadtwin.twin.sensors import SensorSuite, zero_drift_max
+
+    m = load_machine("reference")
+    ps = m.spec.sensors.pressure
+    runs = [SensorSuite(m, 1e-3, seed, build_seed=5) for seed in range(20)]
+    built = np.array([r.pressure_offsets_built for r in runs])
+    drift = np.array([r.pressure_drift for r in runs])
+    total = np.array([r.pressure_offsets for r in runs])
+    assert np.ptp(built, axis=0).max() == 0.0  # one build: the same transducers
+    assert np.abs(built).max() <= ps.offset_max
+    dmax = zero_drift_max(ps.span)
+    assert 0.0 < np.abs(drift).max() <= dmax and dmax < 0.25 * ps.offset_max
+    assert np.ptp(drift, axis=0).min() > 0.5 * dmax  # it does change from run to run
+    np.testing.assert_allclose(total, built + drift)
+    other = SensorSuite(m, 1e-3, 0, build_seed=6).pressure_offsets_built
+    assert np.abs(np.array(other) - built[0]).min() > 0.0  # another tractor, other sensors
+    assert SensorSuite(m, 1e-3, 3, noise=False).pressure_offsets == [0.0] * 4

@@ -4,8 +4,11 @@ All figures come from the machine file's ``[sensors]`` (documented there and in
 ``docs/twin.md``):
 
 * pressures (4): ``rate`` (1 kHz), ``latency`` (1 ms), Gaussian ``noise``, a per-sensor zero
-  offset drawn once per run, uniform in ``±offset_max``, quantization to ``resolution``;
-  the measured quantity is the *sensor-port* pressure (chamber + line loss);
+  offset, quantization to ``resolution``; the measured quantity is the *sensor-port* pressure
+  (chamber + line loss). The zero offset belongs to the machine: the as-built offset is drawn
+  from the **build seed**, uniform in ``±offset_max`` (every log of one tractor has the same
+  transducers), plus a per-run drift from the **run seed**, uniform in ``±`` :func:`zero_drift_max`
+  (temperature and days between recordings);
 * ``arm_angle``, ``implement_angle``: a camera at ``rate`` (30 Hz) with ``latency`` (60 ms) and
   Gaussian ``noise``; reading ``= sign·angle + zero_offset`` with the arm's chord angle φ
   relative to the chassis x axis and the implement's θ4;
@@ -38,6 +41,26 @@ from loadtwin.machine import Machine
 
 CHUNK = 4096
 """Rows of noise drawn at a time (per group)."""
+
+ZERO_TEMPCO = 1.5e-4
+"""Zero temperature coefficient of a pressure transducer [1/K, fraction of span per kelvin].
+
+*Assumed* (no datasheet was opened): ±0.15 % of span per 10 K, the figure of the ±0.5 % of span
+class of industrial thin-film transducers (0-400 bar) the machine file's ``[sensors.pressure]``
+describes."""
+
+RUN_DELTA_T = 3.0
+"""Bound of the temperature difference of the transducers between two recordings [K].
+
+*Assumed*: logs are recorded with the oil at working temperature (after warm-up), a few kelvin
+apart from one recording to the next; the long-term zero drift over days (of the order of 0.1 %
+of span per year for this class, *assumed*) is far below it."""
+
+
+def zero_drift_max(span: float) -> float:
+    """Bound of the per-run zero drift of a transducer of ``span`` [Pa] → [Pa]."""
+    return ZERO_TEMPCO * RUN_DELTA_T * float(span)
+
 
 F64 = NDArray[np.float64]
 
@@ -185,7 +208,9 @@ class SensorSuite:
         machine: The machine whose ``[sensors]`` give the figures (zero offsets and signs are
             the nominal file's: the sensors are installed as documented).
         dt: Step [s].
-        seed: Seed of the noise and the per-sensor offsets.
+        seed: Seed of the run: the noise and the per-run zero drift of the pressures.
+        build_seed: Seed of the machine as built: the as-built zero offset of each pressure
+            transducer (default ``seed``).
         noise: Noise, offsets and quantization on.
         timing: Rates and latencies on (off: every channel sampled each step, no delay).
     """
@@ -196,14 +221,38 @@ class SensorSuite:
     AXLE = ("axle_roll",)
 
     def __init__(
-        self, machine: Machine, dt: float, seed: int, *, noise: bool = True, timing: bool = True
+        self,
+        machine: Machine,
+        dt: float,
+        seed: int,
+        *,
+        build_seed: int | None = None,
+        noise: bool = True,
+        timing: bool = True,
     ) -> None:
         s = machine.spec.sensors
         ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x5E45])
-        r_off, r_p, r_cam, r_imu, r_axle, r_cam2 = (np.random.default_rng(c) for c in ss.spawn(6))
+        # children 0-5 as before; 6 (new) for the per-run drift
+        _, r_p, r_cam, r_imu, r_axle, r_cam2, r_drift = (
+            np.random.default_rng(c) for c in ss.spawn(7)
+        )
+        bs = int(seed if build_seed is None else build_seed) & 0xFFFFFFFF
+        r_off = np.random.default_rng(np.random.SeedSequence([bs, 0x5E45]).spawn(1)[0])
         ps = s.pressure
-        off = r_off.uniform(-ps.offset_max, ps.offset_max, 4).tolist() if noise else [0.0] * 4
+        if noise:
+            built = r_off.uniform(-ps.offset_max, ps.offset_max, 4)
+            dmax = zero_drift_max(ps.span)
+            drift = r_drift.uniform(-dmax, dmax, 4)
+            off = (built + drift).tolist()
+        else:
+            built = drift = np.zeros(4)
+            off = [0.0] * 4
         self.pressure_offsets = off
+        """Zero offset of each transducer in this run [Pa] (as built + drift)."""
+        self.pressure_offsets_built = built.tolist()
+        """As-built zero offset of each transducer [Pa] (from the build seed)."""
+        self.pressure_drift = drift.tolist()
+        """Per-run zero drift of each transducer [Pa] (from the run seed)."""
 
         def rl(rate: float, lat: float) -> tuple[float | None, float]:
             return (rate, lat) if timing else (None, 0.0)

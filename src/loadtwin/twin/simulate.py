@@ -231,7 +231,12 @@ class Twin:
             line_loss=eff.line_loss,
         )
         self.sensors = SensorSuite(
-            self.nominal, self.dt, self.seed, noise=eff.sensor_noise, timing=eff.sensor_timing
+            self.nominal,
+            self.dt,
+            self.seed,
+            build_seed=self.build_seed,
+            noise=eff.sensor_noise,
+            timing=eff.sensor_timing,
         )
         self._geo_arm = _Geo(self.nominal, "arm")
         self._geo_imp = _Geo(self.nominal, "implement")
@@ -840,6 +845,8 @@ class Twin:
             "max_loop_error_arm_m": self.max_loop_error[0],
             "max_loop_error_implement_m": self.max_loop_error[1],
             "pressure_offsets_pa": self.sensors.pressure_offsets,
+            "pressure_offsets_built_pa": self.sensors.pressure_offsets_built,
+            "pressure_drift_pa": self.sensors.pressure_drift,
             "static_wheel_loads_n": {k: float(v) for k, v in st.get("wheel_loads", {}).items()},
             "total_mass_kg": float(st.get("mass", 0.0)),
             "phases": self.phase_log,
