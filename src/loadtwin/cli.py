@@ -21,6 +21,7 @@ VERBS = (
     "simulate",
     "calibrate",
     "estimate",
+    "zero",
     "stability",
     "reproduce",
     "replay",

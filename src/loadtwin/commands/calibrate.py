@@ -35,7 +35,7 @@ _OPTIONS: dict[str, tuple[str, str, Any]] = {
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
-    from loadtwin.estimation import ESTIMATORS
+    from loadtwin.estimation import ESTIMATORS, PRESETS
 
     p = sub.add_parser(
         "calibrate",
@@ -50,7 +50,27 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         help=f"one of: {', '.join(sorted(ESTIMATORS))}",
     )
     p.add_argument("logs", nargs="+", metavar="LOG", help="calibration log(s) (Parquet or CSV)")
-    p.add_argument("--out", required=True, metavar="CAL.json", help="calibration file to write")
+    p.add_argument(
+        "--out", metavar="CAL.json", help="calibration file to write (needed unless --check)"
+    )
+    p.add_argument(
+        "--preset",
+        default=None,
+        metavar="NAME",
+        help="a paper's configuration instead of the defaults (the best measured): "
+        + "; ".join(f"{m}: {', '.join(sorted(v))}" for m, v in sorted(PRESETS.items())),
+    )
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="only check the logs (before any fitting): does each have what the method needs, "
+        "and what to record in addition",
+    )
+    p.add_argument(
+        "--accept-warnings",
+        action="store_true",
+        help="write the calibration even if its check refuses it",
+    )
     p.add_argument(
         "--known-payload",
         type=float,
@@ -137,11 +157,18 @@ def summary(est: Any) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from loadtwin.errors import CalibrationError
     from loadtwin.estimation import make_estimator
+    from loadtwin.estimation.check import check_logs
     from loadtwin.machine import load_machine
 
     machine = load_machine(args.machine)
-    est = make_estimator(args.method, machine, **settings_from_args(args.method, args))
+    try:
+        est = make_estimator(
+            args.method, machine, preset=args.preset, **settings_from_args(args.method, args)
+        )
+    except ValueError as exc:
+        raise SystemExit(f"loadtwin calibrate: {exc}") from None
     known = args.known_payload
     if known is not None and len(known) != len(args.logs):
         print(
@@ -149,16 +176,52 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    est.calibrate(args.logs, known)
+    if not args.check and not args.out:
+        print("loadtwin calibrate: --out CAL.json is needed (or --check)", file=sys.stderr)
+        return 2
+    pre = check_logs(est, args.logs, known)
+    out = sys.stderr if args.json else sys.stdout
+    if args.check:
+        print(pre.text(), file=out)
+        if args.json:
+            print(json.dumps(pre.as_dict(), allow_nan=False))
+        return 1 if pre.refused else 0
+    if pre.refused and not args.accept_warnings:
+        print(pre.text(), file=sys.stderr)
+        print(
+            "loadtwin calibrate: the logs cannot give a trustworthy calibration: "
+            + "; ".join(pre.reasons())
+            + " (nothing written; --accept-warnings writes it anyway)",
+            file=sys.stderr,
+        )
+        return 1
+    try:
+        est.calibrate(args.logs, known)
+    except CalibrationError as exc:
+        print(f"loadtwin calibrate: refused: {exc}", file=sys.stderr)
+        return 1
+    est._prefit_findings = pre.findings
+    rep = est.check()
+    print(rep.text(), file=out)
+    if rep.refused and not args.accept_warnings:
+        print(
+            "loadtwin calibrate: calibration refused: "
+            + "; ".join(rep.reasons())
+            + " (nothing written; --accept-warnings writes it anyway)",
+            file=sys.stderr,
+        )
+        return 1
     path = est.save(args.out)
     info = summary(est)
+    info["check"] = rep.as_dict()
     if args.json:
         print(json.dumps(info, allow_nan=False))
     else:
         print(
             f"wrote {path} ({args.method} calibration for machine {machine.name!r}, "
-            f"hash {machine.hash})"
+            f"hash {machine.hash}; verdict: {rep.verdict})"
         )
         for k, v in info["learned"].items():
-            print(f"  {k:<20} {v}")
+            if k != "report_":
+                print(f"  {k:<20} {v}")
     return 0

@@ -34,16 +34,68 @@ ESTIMATORS: dict[str, type[PayloadEstimator]] = {
 }
 """Method name → estimator class."""
 
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "dynamic": {
+        "tuerlinckx2025": {
+            "damping": "ideal",
+            "friction": "viscous",
+            "force_offset": False,
+            "eta": "machine",
+            "latency": "none",
+            "payload_point": "implement",
+            "extrapolate": False,
+        },
+        "tuerlinckx2025-none": {
+            "damping": "none",
+            "friction": "viscous",
+            "force_offset": False,
+            "eta": "machine",
+            "latency": "none",
+            "payload_point": "implement",
+            "extrapolate": False,
+        },
+    },
+    "static": {"yung2016": {"payload_point": "implement", "loss": "linear", "latency": "none"}},
+    "interpolation": {"kyrtsos1990": {"latency": "none"}},
+}
+"""Named configurations of the papers (method → preset → settings): the reproductions use them;
+the defaults of each estimator are the most accurate configuration measured
+(``docs/estimators.md``). ``tuerlinckx2025``: Tuerlinckx et al. 2025 §3.1 (π from the
+no-payload log, C_HC against the ideal torque); ``tuerlinckx2025-none``: the same without the
+damping model (their initial model); ``yung2016``: Yung et al. 2016; ``kyrtsos1990``: the
+linear interpolation of Kyrtsos & Worrell."""
+
+
+def preset_settings(method: str, preset: str | None) -> dict[str, Any]:
+    """The settings of a named preset of ``method`` (``{}`` for ``None``).
+
+    Raises:
+        ValueError: unknown preset (the message lists the method's presets).
+    """
+    if preset is None:
+        return {}
+    names = PRESETS.get(method, {})
+    if preset not in names:
+        raise ValueError(
+            f"unknown preset {preset!r} for {method}; presets: {', '.join(sorted(names)) or 'none'}"
+        )
+    return dict(names[preset])
+
 
 def make_estimator(
-    method: str, machine: Machine | str | Path = "reference", **settings: Any
+    method: str,
+    machine: Machine | str | Path = "reference",
+    *,
+    preset: str | None = None,
+    **settings: Any,
 ) -> PayloadEstimator:
-    """A new (uncalibrated) estimator of ``method`` with ``settings``."""
+    """A new (uncalibrated) estimator of ``method``: its defaults (the best configuration
+    measured), or a named ``preset`` (:data:`PRESETS`), overridden by ``settings``."""
     try:
         cls = ESTIMATORS[method]
     except KeyError:
         raise ValueError(f"unknown method {method!r}; choose from {sorted(ESTIMATORS)}") from None
-    return cls(machine, **settings)
+    return cls(machine, **{**preset_settings(method, preset), **settings})
 
 
 def load_calibration(
@@ -67,6 +119,7 @@ def load_calibration(
 __all__ = [
     "BASE_COLUMNS",
     "ESTIMATORS",
+    "PRESETS",
     "SCHEMA_VERSION",
     "DynamicEstimator",
     "InterpolationEstimator",
@@ -76,5 +129,6 @@ __all__ = [
     "evaluate",
     "load_calibration",
     "make_estimator",
+    "preset_settings",
     "sensor_frame",
 ]

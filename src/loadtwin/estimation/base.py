@@ -40,7 +40,7 @@ from loadtwin.errors import (
 from loadtwin.estimation.calfile import read_calibration, write_calibration
 from loadtwin.estimation.frontend import INPUTS, Delays, Frontend, FrontendConfig
 from loadtwin.estimation.signals import StateFilter, WindowStats
-from loadtwin.io.logs import Log, read_log, validate_log
+from loadtwin.io.logs import Log, read_log, validate_log, with_channels
 from loadtwin.machine import Machine, load_machine
 
 F64 = NDArray[np.float64]
@@ -61,14 +61,19 @@ GAP_FACTOR = 1.5
 """A time step above this many sample periods is a gap: the sample counts as bad."""
 
 
-def as_log(x: LogLike) -> Log:
-    """A :class:`~loadtwin.io.logs.Log` from a Log, a DataFrame or a path (validated)."""
+def as_log(x: LogLike, channels: Sequence[str] | None = None) -> Log:
+    """A :class:`~loadtwin.io.logs.Log` from a Log, a DataFrame or a path (validated).
+
+    Args:
+        channels: The sensor channels needed (``None``: every channel of the schema); the
+            others may be absent from the file (they read as NaN).
+    """
     if isinstance(x, Log):
         return x
     if isinstance(x, pd.DataFrame):
-        return Log(df=x)
+        return Log(df=with_channels(x, channels))
     if isinstance(x, str | Path):
-        return read_log(x)
+        return read_log(x, channels=channels)
     raise TypeError(f"expected a Log, a DataFrame or a path, not {type(x).__name__}")
 
 
@@ -137,6 +142,9 @@ class PayloadEstimator(abc.ABC):
         self.latency = latency
         self._stream: Any = None
         self._last_t = -math.inf
+        self.zeros: list[dict[str, Any]] = []
+        """The zeros (tares) applied since the calibration, oldest first."""
+        self._prefit_findings: list[Any] = []
 
     # --- settings ----------------------------------------------------------------------------
     def get_params(self) -> dict[str, Any]:
@@ -181,19 +189,10 @@ class PayloadEstimator(abc.ABC):
             CalibrationError: the logs cannot identify what the method needs.
             LogFormatError: a log is malformed.
         """
-        seq = [logs] if isinstance(logs, Log | pd.DataFrame | str | Path) else list(logs)
-        if not seq:
-            raise CalibrationError("no calibration log given")
-        loaded = [as_log(x) for x in seq]
-        payloads = _payload_list(known_payloads, len(loaded))
         for n in type(self).learned_names:
             if hasattr(self, n):
                 delattr(self, n)
-        dts = [self._period(sensor_frame(lg)["t"].to_numpy(float)) for lg in loaded]
-        if max(dts) > min(dts) * (1 + 1e-3):
-            raise CalibrationError(f"calibration logs have different sample periods: {dts}")
-        dt = float(dts[0])
-        cols = [self._columns(lg, dt) for lg in loaded]
+        loaded, payloads, cols = self._prepare(logs, known_payloads)
         self._calibration_logs = [
             {
                 "path": lg.path,
@@ -203,17 +202,54 @@ class PayloadEstimator(abc.ABC):
             }
             for lg, pl in zip(loaded, payloads, strict=True)
         ]
+        self._fit(cols, payloads)
+        self.reset()
+        self._self_check = self._estimate_back(loaded, cols, payloads)
+        return self
+
+    def _prepare(
+        self, logs: LogLike | Sequence[LogLike], known_payloads: float | Sequence[float] | None
+    ) -> tuple[list[Log], list[float | None], list[dict[str, F64]]]:
+        """Read the logs, pair them with their payloads, set ``dt_``, ``eta_``, ``delays_``."""
+        seq = [logs] if isinstance(logs, Log | pd.DataFrame | str | Path) else list(logs)
+        if not seq:
+            raise CalibrationError("no calibration log given")
+        loaded = [as_log(x, self.channels()) for x in seq]
+        payloads = _payload_list(known_payloads, len(loaded))
+        dts = [self._period(sensor_frame(lg)["t"].to_numpy(float)) for lg in loaded]
+        if max(dts) > min(dts) * (1 + 1e-3):
+            raise CalibrationError(f"calibration logs have different sample periods: {dts}")
+        dt = float(dts[0])
+        cols = [self._columns(lg, dt) for lg in loaded]
         self.dt_ = dt
         self.eta_ = self._eta_setting()
         self.delays_ = self._machine_delays(dt) if self.latency == "machine" else Delays().as_dict()
-        self._fit(cols, payloads)
-        self.reset()
-        return self
+        return loaded, payloads, cols
+
+    def _estimate_back(
+        self, loaded: list[Log], cols: list[dict[str, F64]], payloads: list[float | None]
+    ) -> list[tuple[str, float, float | None]]:
+        """Each calibration log's known payload estimated back by the calibrated estimator
+        (the mean of its valid estimates [kg]), for the self-check."""
+        out: list[tuple[str, float, float | None]] = []
+        for i, (lg, c, pl) in enumerate(zip(loaded, cols, payloads, strict=True)):
+            if pl is None:
+                continue
+            r = self._batch(c)
+            v = np.asarray(r["valid"], dtype=bool) & np.isfinite(r["payload_mass"])
+            said = float(np.mean(r["payload_mass"][v])) if v.any() else None
+            out.append((lg.path or f"log {i + 1}", float(pl), said))
+        return out
+
+    @classmethod
+    def channels(cls) -> tuple[str, ...]:
+        """The log channels this method reads (a log needs only these, besides ``t``)."""
+        return INPUTS
 
     def estimate(self, log: LogLike) -> pd.DataFrame:
         """Estimate the payload at every sample of a log (``true_*`` columns are ignored)."""
         self._check()
-        lg = as_log(log)
+        lg = as_log(log, self.channels())
         cols = self._columns(lg, self.dt_)
         res = self._batch(cols)
         ws = WindowStats(self._window(), self.median).batch(res["payload_mass"], res["valid"])
@@ -270,8 +306,20 @@ class PayloadEstimator(abc.ABC):
                 "settings": self.get_params(),
                 "learned": {n: getattr(self, n) for n in type(self).learned_names},
                 "calibration_logs": getattr(self, "_calibration_logs", []),
+                "check": self.check().as_dict() if hasattr(self, "_self_check") else None,
+                "zeros": getattr(self, "zeros", []),
             },
         )
+
+    def check(self) -> Any:
+        """The calibration's own check (:func:`~loadtwin.estimation.check.check_calibration`):
+        parameters with standard errors, findings, a verdict."""
+        from loadtwin.estimation.check import check_calibration
+
+        self._check()
+        rep = check_calibration(self)
+        rep.findings = list(getattr(self, "_prefit_findings", [])) + rep.findings
+        return rep
 
     @classmethod
     def load(cls, path: str | Path, machine: Machine | str | Path = "reference") -> Self:
@@ -298,6 +346,7 @@ class PayloadEstimator(abc.ABC):
                 raise CalibrationFileError("missing learned value", path=path, field=f"learned.{n}")
             setattr(est, n, est._learned_from_json(n, learned[n]))
         est._calibration_logs = doc.get("calibration_logs", [])
+        est.zeros = list(doc.get("zeros") or [])
         est._after_load()
         return est
 

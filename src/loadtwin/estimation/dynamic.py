@@ -20,13 +20,22 @@ Calibration:
      ``full_tanh`` (all three), ``full_seal`` (``full_tanh`` with the Coulomb force growing with
      the mean chamber pressure p̄, ``(F0 + Fp·p̄)·tanh(v/v_ε)``).
 3. η_P (eq. 5): ``eta="machine"``, ``(η_arm, η_imp)``, or ``"identify"`` (with ``damping="ls"``
-   and a log with a known non-zero payload).
+   and a log with a known non-zero payload); ``"auto"``: ``"identify"`` when the calibration
+   has such a log, else ``"machine"``. ``friction="auto"``: ``full_seal`` with a known-payload
+   log (the payload separates the pressure-dependent seal friction), else ``full``.
+
+The defaults are the configuration that measured best out of sample on the twin
+(``docs/estimators.md``); the paper's is the preset ``tuerlinckx2025``
+(:data:`loadtwin.estimation.PRESETS`).
 
 Per sample: the front-end's filtered states (:mod:`~loadtwin.estimation.frontend`, causal state
 filter, delay ``order·ζ/ω``), the payload by eq. (13) corrected
 (:func:`~loadtwin.estimation.model.payload_kernel`),
-``valid`` false where ``|denominator|`` is small, where the state lies outside the calibrated
-range, and (``accel_gate``) where accelerations are too large to trust the model.
+``valid`` false where ``|denominator|`` is small and (``accel_gate``) where accelerations are
+too large to trust the model. Outside the calibrated angle range (``range_`` ± ``range_margin``)
+a sample is flagged ``extrapolated`` and its ``payload_sigma`` widened by the factor
+``1 + extrapolation_gain·d`` (``d`` [rad]: how far the farthest joint lies outside the range);
+with ``extrapolate=False`` (the paper) such samples are invalid instead.
 
 Beyond the paper (options): ``latency="machine"|"identify"`` aligns the channels;
 ``payload_point="nominal"`` puts the payload at the machine file's payload point instead of the
@@ -106,6 +115,9 @@ class DynamicEstimator(PayloadEstimator):
         latency: ``"none"``, ``"machine"`` or ``"identify"`` (search the pressure/pitch delay
             that minimizes the calibration residual, 0 to ``max_latency_s``).
         payload_point: ``"implement"`` (eq. 13's assumption), ``"nominal"`` or ``"estimate"``.
+        extrapolate: Keep estimating outside the calibrated range (flagged ``extrapolated``,
+            σ widened); ``False``: invalid there.
+        extrapolation_gain: σ widening per radian outside the calibrated range [1/rad].
         accel_gate: Invalidate samples where ``|θ̈23|`` or ``|θ̈234|`` exceed this [rad/s²].
         min_denominator: Invalidate samples where ``|denominator|`` is below this [N·m/kg]
             (default ``0.3·g·a3``).
@@ -137,18 +149,21 @@ class DynamicEstimator(PayloadEstimator):
         "acc_arm",
         "acc_imp",
         "in_range",
+        "extrapolated",
     )
 
     def __init__(
         self,
         machine: Machine | str | Path = "reference",
         *,
-        damping: str = "ideal",
-        friction: str = "viscous",
+        damping: str = "ls",
+        friction: str = "auto",
         force_offset: bool = False,
-        eta: str | Sequence[float] = "machine",
-        latency: str = "none",
+        eta: str | Sequence[float] = "auto",
+        latency: str = "identify",
         payload_point: str = "implement",
+        extrapolate: bool = True,
+        extrapolation_gain: float = 10.0,
         accel_gate: float | None = None,
         min_denominator: float | None = None,
         range_margin: float = 0.05,
@@ -176,6 +191,8 @@ class DynamicEstimator(PayloadEstimator):
         self.friction = friction
         self.force_offset = force_offset
         self.payload_point = payload_point
+        self.extrapolate = extrapolate
+        self.extrapolation_gain = extrapolation_gain
         self.accel_gate = accel_gate
         self.min_denominator = min_denominator
         self.range_margin = range_margin
@@ -190,12 +207,20 @@ class DynamicEstimator(PayloadEstimator):
     def _needs_pressures(self) -> bool:
         return any(t in ("coul_p", "tanh_p") for t in self._terms())
 
+    def _friction_model(self) -> str:
+        """The friction model in use (``"auto"`` resolved by the calibration)."""
+        f = self.friction
+        if f == "auto":
+            f = getattr(self, "report_", {}).get("friction", "full")
+        return str(f)
+
     def _terms(self) -> tuple[str, ...]:
-        if self.friction not in FRICTION_MODELS:
+        f = self._friction_model()
+        if f not in FRICTION_MODELS:
             raise ValueError(
-                f"friction must be one of {sorted(FRICTION_MODELS)}, not {self.friction!r}"
+                f"friction must be 'auto' or one of {sorted(FRICTION_MODELS)}, not {f!r}"
             )
-        return FRICTION_MODELS[self.friction] + (("f0",) if self.force_offset else ())
+        return FRICTION_MODELS[f] + (("f0",) if self.force_offset else ())
 
     def _point(self) -> tuple[float, float]:
         if self.payload_point not in PAYLOAD_POINTS:
@@ -206,7 +231,7 @@ class DynamicEstimator(PayloadEstimator):
         return float(imp.payload_point[0]), float(imp.payload_point[1])
 
     def _eta_setting(self) -> list[float]:
-        if self.eta == "identify":
+        if self.eta in ("identify", "auto"):
             s = self.machine.spec.sensors
             return [s.eta_arm, s.eta_arm, s.eta_implement, s.eta_implement]
         return super()._eta_setting()
@@ -226,7 +251,15 @@ class DynamicEstimator(PayloadEstimator):
         if any(p is None for p in payloads):
             raise CalibrationError("give a known payload for every calibration log")
         pl = [float(p) for p in payloads]  # type: ignore[arg-type]
-        if self.eta == "identify" and (self.damping != "ls" or max(pl) <= 0):
+        loaded_log = max(pl) > 0
+        info: dict[str, Any] = {}
+        if self.friction == "auto":
+            info["friction"] = "full_seal" if loaded_log else "full"
+            self.report_ = info  # _terms() reads the resolved model from here
+        identify_eta = self.eta == "identify" or (
+            self.eta == "auto" and self.damping == "ls" and loaded_log
+        )
+        if self.eta == "identify" and (self.damping != "ls" or not loaded_log):
             raise CalibrationError(
                 "eta='identify' needs damping='ls' and a calibration log with a known non-zero "
                 "payload (the payload fixes the scale of the pressure factors)"
@@ -234,7 +267,7 @@ class DynamicEstimator(PayloadEstimator):
         m = self.machine
         terms = self._terms()
         px, pz = self._point()
-        info: dict[str, Any] = {"terms": list(terms), "payload_point": [px, pz]}
+        info.update(terms=list(terms), payload_point=[px, pz], eta_identified_from_payload=False)
         if self.latency == "identify":
             self.delays_, info["latency_search"] = self._search_latency(cols, pl, terms, px, pz)
         self.latency_s_ = self.delays_["pressure"] * self.dt_
@@ -245,12 +278,12 @@ class DynamicEstimator(PayloadEstimator):
         inflation = max(1.0, self.filter_delay / (self._decimation() * self.dt_))
         if self.damping == "ls":
             sol = solve_problem(
-                build_problem(samples, terms=terms, eta=self.eta == "identify", **kw),
+                build_problem(samples, terms=terms, eta=identify_eta, **kw),
                 self.max_condition,
                 inflation,
             )
             fr_a, fr_i = self._coefs(sol, "arm", terms), self._coefs(sol, "imp", terms)
-            if self.eta == "identify":
+            if identify_eta:
                 ea, ei = sol.get("eta_arm"), sol.get("eta_imp")
                 if not (ea > 0 and ei > 0):
                     raise CalibrationError(
@@ -264,6 +297,7 @@ class DynamicEstimator(PayloadEstimator):
                     self.eta_[3] * ei,
                 ]
                 info["eta_identified"] = [ea, ei]
+                info["eta_identified_from_payload"] = True
                 samples = self._samples(cols, pl)
             fit_samples = samples
         else:
@@ -283,6 +317,16 @@ class DynamicEstimator(PayloadEstimator):
         self.pi_ = np.array(
             [sol.get(n) for n in ("pi_d1", "pi_d2", "pi_s1", "pi_s2", "pi_s3", "pi_s4")]
         )
+        se = np.sqrt(np.maximum(np.diag(sol.cov), 0.0))
+        info["pi_se"] = [
+            float(se[sol.names.index(n)])
+            for n in ("pi_d1", "pi_d2", "pi_s1", "pi_s2", "pi_s3", "pi_s4")
+        ]
+        if "eta_identified" in info:
+            info["eta_se"] = [
+                float(se[sol.names.index(n)]) if n in sol.names else None
+                for n in ("eta_arm", "eta_imp")
+            ]
         self.friction_arm_ = list(fr_a)
         self.friction_imp_ = list(fr_i)
         self.condition_number_ = sol.condition_number
@@ -383,6 +427,99 @@ class DynamicEstimator(PayloadEstimator):
         par = float(np.mean(np.einsum("ni,ij,nj->n", y, C, y)))
         return [s0 + par, s1, s2]
 
+    # --- zero (tare) --------------------------------------------------------------------------
+    def zero(
+        self,
+        log: Any,
+        *,
+        limit_kg: float | None = None,
+        when: str | None = None,
+    ) -> dict[str, Any]:
+        """Tare from an empty-bucket recording (a hold at the carry pose, or one empty lift):
+        re-estimate one force offset per cylinder (the ``f0`` term of its friction model) so
+        that the calibrated model reads 0 kg on it; one pose gives two torque equations (τ4,
+        τ34), hence two offsets, not four transducer zeros.
+
+        Args:
+            log: The empty recording (a Log, DataFrame or path).
+            limit_kg: Refuse a zero whose shift reads as more than this payload [kg]
+                (default 5 % of the rated payload).
+            when: Time stamp of the zero (default: now, UTC, ISO 8601).
+
+        Returns:
+            The zero's record (also appended to :attr:`zeros`, saved in the calibration file):
+            time, log, the offsets' change per cylinder [N], the payload it shifts [kg].
+
+        Raises:
+            CalibrationError: too few steady samples, or a shift above ``limit_kg`` ("not
+                empty?").
+        """
+        import datetime
+
+        from loadtwin.dynamics import loader_regressor
+        from loadtwin.estimation.base import as_log
+        from loadtwin.estimation.check import rated_payload
+
+        self._check()
+        lg = as_log(log, self.channels())
+        cols = self._columns(lg, self.dt_)
+        o = self._frontend().batch(cols)
+        P = self._params()
+        with np.errstate(all="ignore"):
+            M, den, d34, _, _, _, tau4 = payload_kernel(
+                VECTOR,
+                P,
+                *(o.t2, o.t3, o.t4, o.w2, o.w3, o.w4, o.e2, o.e3, o.e4),
+                *(o.fa, o.fi, o.pa, o.pi),
+            )
+        use = np.asarray(o.ok, dtype=bool) & np.isfinite(d34) & (np.abs(den) >= self._dmin())
+        steady = use & (np.abs(o.w3) < 0.05) & (np.abs(o.w4) < 0.05)
+        if steady.sum() >= 500:
+            use = steady
+        if use.sum() < 200:
+            raise CalibrationError(
+                f"zero: only {int(use.sum())} usable samples in {lg.path or 'the log'}; record "
+                "an empty-bucket hold at the carry pose of a few seconds"
+            )
+        q = np.stack([o.t2, o.t3, o.t4], -1)[use]
+        qd = np.stack([o.w2, o.w3, o.w4], -1)[use]
+        qdd = np.stack([o.e2, o.e3, o.e4], -1)[use]
+        m = self.machine
+        y4 = loader_regressor(q, qd, qdd, m.a2, m.a3, m.g)[:, 0, :]
+        r4 = tau4[use] - y4 @ np.asarray(self.pi_, dtype=float)
+        arm, imp = self._cyls()
+        from loadtwin.estimation.model import jacobian
+
+        J3 = jacobian(VECTOR, arm, o.t3[use])
+        J4 = jacobian(VECTOR, imp, o.t4[use])
+        d_imp = float(np.sum(J4 * r4) / np.sum(J4 * J4))
+        r34 = d34[use] + J4 * d_imp  # τ4's share of τ34 once the implement is zeroed
+        d_arm = float(np.sum(J3 * r34) / np.sum(J3 * J3))
+        shift_kg = float(np.median(M[use]))
+        limit = 0.05 * rated_payload(m) if limit_kg is None else float(limit_kg)
+        rec = {
+            "time": when or datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            "log": lg.path,
+            "samples": int(use.sum()),
+            "force_offset_change_n": {"arm": d_arm, "implement": d_imp},
+            "payload_before_kg": shift_kg,
+            "limit_kg": limit,
+        }
+        if abs(shift_kg) > limit:
+            raise CalibrationError(
+                f"zero refused: the empty recording reads {shift_kg:.0f} kg (limit ±{limit:.0f} "
+                "kg): not empty? Empty the bucket and record the hold again"
+            )
+        fa, fi = list(self.friction_arm_), list(self.friction_imp_)
+        k = FRICTION_TERMS.index("f0")
+        fa[k] += d_arm
+        fi[k] += d_imp
+        self.friction_arm_, self.friction_imp_ = fa, fi
+        self._kp = None
+        self.zeros = [*getattr(self, "zeros", []), rec]
+        self.reset()
+        return rec
+
     # --- the model ---------------------------------------------------------------------------
     def _cyls(self) -> tuple[Cyl, Cyl]:
         return (
@@ -419,7 +556,8 @@ class DynamicEstimator(PayloadEstimator):
 
     def _valid(
         self, o: Any, ok: Any, den: Any, t2: Any, t3: Any, t4: Any, e23: Any, e234: Any
-    ) -> tuple[Any, Any]:
+    ) -> tuple[Any, Any, Any]:
+        """(valid, in the calibrated range, distance outside it [rad])."""
         r = self.range_
         inr = (
             (t2 >= r[0][0])
@@ -429,11 +567,17 @@ class DynamicEstimator(PayloadEstimator):
             & (t4 >= r[2][0])
             & (t4 <= r[2][1])
         )
-        v = ok & inr & (o.abs(den) >= self._dmin())
+        dist = 0.0
+        for x, (lo, hi) in zip((t2, t3, t4), r, strict=True):
+            d = o.maximum(o.maximum(lo - x, x - hi), 0.0)
+            dist = o.maximum(dist, d)
+        v = ok & (o.abs(den) >= self._dmin())
+        if not self.extrapolate:
+            v = v & inr
         if self.accel_gate is not None:
             a = float(self.accel_gate)
             v = v & (o.abs(e23) <= a) & (o.abs(e234) <= a)
-        return v, inr
+        return v, inr, dist
 
     # --- batch -------------------------------------------------------------------------------
     def _batch(self, cols: dict[str, F64]) -> dict[str, NDArray[Any]]:
@@ -458,8 +602,8 @@ class DynamicEstimator(PayloadEstimator):
                 o.pi,
             )
             e23, e234 = o.e2 + o.e3, o.e2 + o.e3 + o.e4
-            valid, inr = self._valid(VECTOR, o.ok, den, o.t2, o.t3, o.t4, e23, e234)
-            sigma = np.sqrt(var34) / np.abs(den)
+            valid, inr, dist = self._valid(VECTOR, o.ok, den, o.t2, o.t3, o.t4, e23, e234)
+            sigma = np.sqrt(var34) / np.abs(den) * (1.0 + self.extrapolation_gain * dist)
             res: dict[str, NDArray[Any]] = {
                 "denominator": den,
                 "tau34_excess": d34,
@@ -468,6 +612,7 @@ class DynamicEstimator(PayloadEstimator):
                 "acc_arm": e23,
                 "acc_imp": e234,
                 "in_range": inr,
+                "extrapolated": ~inr,
             }
             if self.payload_point == "estimate":
                 mm, u, okc = self._cog(VECTOR, P, o, d34, tau4, den)
@@ -517,15 +662,17 @@ class DynamicEstimator(PayloadEstimator):
             if est:
                 st["wu"].step(nan, False)
                 st["wm"].step(nan, False)
-            return (nan, nan, False, nan, nan, nan, nan, nan, nan, False) + ((nan,) if est else ())
+            return (nan, nan, False, nan, nan, nan, nan, nan, nan, False, False) + (
+                (nan,) if est else ()
+            )
         (t2, t3, t4, w2, w3, w4, e2, e3, e4, fa, fi, pa, pim), ok = r
         P = st["P"]
         M, den, d34, var34, v3, v4, tau4 = _scalar_kernel(
             P, t2, t3, t4, w2, w3, w4, e2, e3, e4, fa, fi, pa, pim
         )
         e23, e234 = e2 + e3, e2 + e3 + e4
-        valid, inr = self._valid(SCALAR, ok, den, t2, t3, t4, e23, e234)
-        sigma = math.sqrt(var34) / abs(den) if den else nan
+        valid, inr, dist = self._valid(SCALAR, ok, den, t2, t3, t4, e23, e234)
+        sigma = math.sqrt(var34) / abs(den) * (1.0 + self.extrapolation_gain * dist) if den else nan
         extra: tuple[float, ...] = ()
         if est:
             s = _S(t2, t3, t4, w2, w3, w4, e2, e3, e4)
@@ -540,7 +687,7 @@ class DynamicEstimator(PayloadEstimator):
             _, sm, _, _ = st["wm"].step(mm, valid)
             extra = (su / sm if sm else nan,)
         valid = bool(valid) and math.isfinite(M)
-        return (M, sigma, valid, den, d34, v3, v4, e23, e234, bool(inr), *extra)
+        return (M, sigma, valid, den, d34, v3, v4, e23, e234, bool(inr), not inr, *extra)
 
 
 class _S:

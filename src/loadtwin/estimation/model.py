@@ -59,6 +59,7 @@ SCALAR = SimpleNamespace(
     pos=lambda v: v if v > 0.0 else 0.0,
     neg=lambda v: v if v < 0.0 else 0.0,
     where=lambda c, a, b: a if c else b,
+    maximum=max,
 )
 """Scalar backend (streaming)."""
 
@@ -72,6 +73,7 @@ VECTOR = SimpleNamespace(
     pos=lambda v: np.maximum(v, 0.0),
     neg=lambda v: np.minimum(v, 0.0),
     where=np.where,
+    maximum=np.maximum,
 )
 """Vector backend (batch)."""
 

@@ -183,10 +183,14 @@ def _lift_phases(lg: Log) -> list[dict[str, Any]]:
     return [p for p in lg.metadata.get("phases") or [] if p["name"].endswith(": lift")]
 
 
+PAPER_PRESET = {"dynamic": "tuerlinckx2025", "static": "yung2016", "interpolation": "kyrtsos1990"}
+"""Each case's settings apply over its method's paper preset (the sections compare options
+with the papers' methods)."""
+
 PAPER = {"damping": "ideal"}
 """The 2025 paper's method: π from the no-payload log, C_HC against the ideal torque."""
 
-ALL_OPTIONS = {
+ALL_OPTIONS: dict[str, Any] = {
     "damping": "ls",
     "friction": "full",
     "latency": "identify",
@@ -448,7 +452,9 @@ def run_case(
 ) -> dict[str, Any]:
     """Calibrate, estimate, evaluate one case (fills ``case.result``)."""
     t0 = time.perf_counter()
-    est = make_estimator(case.method, machine, **case.settings)
+    est = make_estimator(
+        case.method, machine, preset=PAPER_PRESET.get(case.method), **case.settings
+    )
     logs = []
     for entry in case.calibration:
         lg = source(entry[0], entry[1])

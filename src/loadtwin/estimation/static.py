@@ -197,6 +197,14 @@ class StaticEstimator(LiftEstimator):
         self.r3_ = float(sol.x[0])
         self.alpha3_ = float(sol.x[1])
         self.fit_rms_ = float(np.sqrt(np.mean((resid(sol.x) * 1e3) ** 2)))
+        # standard errors from the Gauss-Newton covariance s²·(JᵀJ)⁻¹ at the solution
+        n_res = max(1, sol.fun.size - 2)
+        s2 = float(np.sum(sol.fun**2)) / n_res
+        try:
+            cov = np.linalg.inv(sol.jac.T @ sol.jac) * s2
+            self._fit_se = [float(v) for v in np.sqrt(np.maximum(np.diag(cov), 0.0))]
+        except np.linalg.LinAlgError:
+            self._fit_se = [math.inf, math.inf]
         nom = np.array([arm_b.r * math.cos(arm_b.alpha), arm_b.r * math.sin(arm_b.alpha)])
         new = np.array([self.r3_ * math.cos(self.alpha3_), self.r3_ * math.sin(self.alpha3_)])
         self.cog_shift_ = (new - nom).tolist()

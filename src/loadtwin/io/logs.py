@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -197,8 +197,25 @@ def write_log(
     return path
 
 
-def read_log(path: str | Path) -> Log:
+def with_channels(df: pd.DataFrame, channels: Sequence[str] | None) -> pd.DataFrame:
+    """``df`` with the sensor channels not in ``channels`` added as NaN where absent (a reader
+    that needs only ``channels`` accepts a file without the others); ``None``: ``df`` as is."""
+    if channels is None:
+        return df
+    need = set(channels) | {"t"}
+    absent = [c for c in REQUIRED_COLUMNS if c not in df.columns and c not in need]
+    if not absent:
+        return df
+    return df.assign(**dict.fromkeys(absent, np.nan))
+
+
+def read_log(path: str | Path, channels: Sequence[str] | None = None) -> Log:
     """Read and validate a log (Parquet or CSV, by suffix).
+
+    Args:
+        path: The file.
+        channels: The sensor channels the reader needs (``None``: every channel of the
+            schema); the others may be absent from the file and read as NaN.
 
     Raises:
         LogFormatError: unreadable file, bad metadata, newer schema, or a validation failure.
@@ -240,4 +257,4 @@ def read_log(path: str | Path) -> Log:
             path=p,
             field="loadtwin_schema",
         )
-    return Log(df=df, metadata=meta, path=p)
+    return Log(df=with_channels(df, channels), metadata=meta, path=p)

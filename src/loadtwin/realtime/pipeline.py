@@ -299,6 +299,17 @@ class AssessmentPipeline:
         if callable(reset):
             reset()
 
+    def zero(self, log: Any, **kw: Any) -> dict[str, Any]:
+        """Tare the estimator from an empty-bucket recording (its ``zero``, e.g.
+        :meth:`loadtwin.estimation.DynamicEstimator.zero`), then :meth:`reset`; returns the
+        zero's record. Raises ``TypeError`` for an estimator without a zero."""
+        fn = getattr(self.estimator, "zero", None)
+        if not callable(fn):
+            raise TypeError(f"{type(self.estimator).__name__} has no zero")
+        rec: dict[str, Any] = fn(log, **kw)
+        self.reset()
+        return rec
+
     def process(self, sample: Mapping[str, float]) -> PipelineResult:
         """One sample ``{'t': [s], channel: value [SI], ...}`` → :class:`PipelineResult`."""
         t = float(sample["t"])

@@ -110,9 +110,9 @@ def calibrate_dynamic(
 ) -> dict[str, Any]:
     """The paper's two estimators, calibrated as the paper does (module docstring)."""
     cal0, cal_fit = (cache.get(r) for r in calibration_runs(s, off))
-    comp = make_estimator("dynamic", s.machine, damping="ideal", **extra)
+    comp = make_estimator("dynamic", s.machine, preset="tuerlinckx2025", **extra)
     comp.calibrate([cal0, cal_fit], known_payloads=[0.0, FIT_PAYLOAD])
-    none = make_estimator("dynamic", s.machine, damping="none", **extra)
+    none = make_estimator("dynamic", s.machine, preset="tuerlinckx2025-none", **extra)
     none.calibrate([cal0], known_payloads=[0.0])
     return {"compensated": comp, "none": none}
 

@@ -209,8 +209,10 @@ def calibrate_yung(cache: LogCache, s: Settings, off: tuple[str, ...] = ()) -> d
     lg0 = cache.get(yung_run(s, 0.0, off))
     lgf = cache.get(yung_run(s, FULL_SCALE, off))
     c0, cf = condition_slice(lg0, CAL_CONDITION), condition_slice(lgf, CAL_CONDITION)
-    interp = make_estimator("interpolation", s.machine).calibrate([c0, cf], [0.0, FULL_SCALE])
-    static = make_estimator("static", s.machine).calibrate([cf], [FULL_SCALE])
+    interp = make_estimator("interpolation", s.machine, preset="kyrtsos1990").calibrate(
+        [c0, cf], [0.0, FULL_SCALE]
+    )
+    static = make_estimator("static", s.machine, preset="yung2016").calibrate([cf], [FULL_SCALE])
     return {"static": static, "interpolation": interp}
 
 
