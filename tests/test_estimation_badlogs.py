@@ -11,17 +11,22 @@ import pandas as pd
 import pytest
 
 from loadtwin.errors import LogFormatError
-from loadtwin.estimation import ESTIMATORS, DynamicEstimator, make_estimator
+from loadtwin.estimation import ESTIMATORS, DynamicEstimator, make_estimator, preset_settings
 from loadtwin.estimation.synthetic import synthetic_log
+
+
+def paper_dynamic(machine="reference", **kw):
+    """``dynamic`` with the paper's settings (preset ``tuerlinckx2025``) under ``kw``: these
+    tests were written against the paper's configuration, which the defaults no longer are."""
+    return DynamicEstimator(machine, **{**preset_settings("dynamic", "tuerlinckx2025"), **kw})
+
 
 RATE = 500.0
 
 
 @pytest.fixture(scope="module")
 def est():
-    return DynamicEstimator().calibrate(
-        synthetic_log(payload=0.0, seed=31, duration=60.0, rate=RATE)
-    )
+    return paper_dynamic().calibrate(synthetic_log(payload=0.0, seed=31, duration=60.0, rate=RATE))
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +38,7 @@ def test_missing_column_is_named(est, test_df):
     with pytest.raises(LogFormatError, match="p_imp_rod"):
         est.estimate(test_df.drop(columns=["p_imp_rod"]))
     with pytest.raises(LogFormatError, match="arm_angle"):
-        DynamicEstimator().calibrate(test_df.drop(columns=["arm_angle"]))
+        paper_dynamic().calibrate(test_df.drop(columns=["arm_angle"]))
 
 
 def test_pressures_in_bar_are_refused(est, test_df):

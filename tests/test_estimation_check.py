@@ -19,15 +19,15 @@ PRESSURES = ("p_arm_cap", "p_arm_rod", "p_imp_cap", "p_imp_rod")
 
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
-    """One tractor (build seed 4): the first 30 s of calibration-carry empty and with 500 kg,
-    an empty hold and a 500 kg hold at rest."""
+    """One tractor (build seed 4): calibration-carry empty and with 500 kg, an empty hold and a
+    500 kg hold at rest."""
     from loadtwin.twin.simulate import simulate
 
     d = tmp_path_factory.mktemp("check")
     out = {}
     for name, sc, pl, seed, dur in (
-        ("cal0", "calibration-carry", 0.0, 1, 30.0),
-        ("cal500", "calibration-carry", 500.0, 2, 30.0),
+        ("cal0", "calibration-carry", 0.0, 1, None),
+        ("cal500", "calibration-carry", 500.0, 2, None),
         ("hold0", "hold", 0.0, 3, 6.0),
         ("hold500", "hold", 500.0, 5, 6.0),
     ):
@@ -119,13 +119,19 @@ def test_check_calibration_reports_parameters_and_refuses_absurd_values(logs):
     assert "implement inertia" in text and "must be positive" in text and "eta_arm" in text
 
 
-def test_static_boom_cog_on_its_bound_is_refused(logs):
+def test_static_boom_cog_outside_the_arm_is_refused(logs):
     est = make_estimator("static").calibrate([logs["cal500"]], [500.0])
     assert 0.0 < est.r3_ <= est.machine.a3
     assert not any(f.topic == "boom COG" and f.level == "refused" for f in est.check().findings)
     est.r3_ = 3.0 * est.machine.a3  # where the fit's bound lies
     rep = est.check()
     assert rep.refused and "outside the arm" in _reasons(rep)
+    # a natural one: the sine excitation alone (no steady lift) puts the COG beyond the arm
+    df = logs["cal500"].df
+    sine = Log(df=df.loc[df["t"] < 30.0].reset_index(drop=True))
+    est = make_estimator("static").calibrate([sine], [500.0])
+    if est.r3_ > est.machine.a3:
+        assert est.check().refused
 
 
 def _hold_error(est, log):

@@ -7,8 +7,15 @@ import numpy as np
 import pytest
 
 from loadtwin.errors import CalibrationError
-from loadtwin.estimation import DynamicEstimator, evaluate
+from loadtwin.estimation import DynamicEstimator, evaluate, preset_settings
 from loadtwin.estimation.synthetic import synthetic_log
+
+
+def paper_dynamic(machine="reference", **kw):
+    """``dynamic`` with the paper's settings (preset ``tuerlinckx2025``) under ``kw``: these
+    tests were written against the paper's configuration, which the defaults no longer are."""
+    return DynamicEstimator(machine, **{**preset_settings("dynamic", "tuerlinckx2025"), **kw})
+
 
 RATE = 500.0
 CLEAN = dict(
@@ -40,7 +47,7 @@ def _metrics(est, log):
 def test_clean_model_is_recovered():
     cal = synthetic_log(payload=0.0, seed=1, duration=60.0, rate=RATE, **CLEAN)
     test = synthetic_log(payload=475.0, seed=2, duration=40.0, rate=RATE, **CLEAN)
-    est = DynamicEstimator(damping="none").calibrate(cal)
+    est = paper_dynamic(damping="none").calibrate(cal)
     nominal = np.array(est.report_["nominal_pi"])
     np.testing.assert_allclose(est.pi_[2:], nominal[2:], rtol=2e-3, atol=1.0)  # gravity [kg·m]
     np.testing.assert_allclose(est.pi_[:2], nominal[:2], rtol=0.05)  # inertia terms
@@ -51,11 +58,9 @@ def test_clean_model_is_recovered():
 
 
 def test_damping_compensation_lowers_mvrms_error_threefold(real):
-    none = DynamicEstimator(damping="none").calibrate(real["cal0"])
-    paper = DynamicEstimator(damping="ideal").calibrate(
-        [real["cal0"], real["cal475"]], [0.0, 475.0]
-    )
-    ls = DynamicEstimator(damping="ls").calibrate(real["cal475"], 475.0)  # (b): loaded log alone
+    none = paper_dynamic(damping="none").calibrate(real["cal0"])
+    paper = paper_dynamic(damping="ideal").calibrate([real["cal0"], real["cal475"]], [0.0, 475.0])
+    ls = paper_dynamic(damping="ls").calibrate(real["cal475"], 475.0)  # (b): loaded log alone
     e_none = _metrics(none, real["test"])["E_mvrms_percent"]
     e_paper = _metrics(paper, real["test"])["E_mvrms_percent"]
     e_ls = _metrics(ls, real["test"])["E_mvrms_percent"]
@@ -65,10 +70,8 @@ def test_damping_compensation_lowers_mvrms_error_threefold(real):
 
 
 def test_friction_latency_options_improve_on_the_paper(real):
-    paper = DynamicEstimator().calibrate(real["cal0"])
-    best = DynamicEstimator(damping="ls", friction="full", latency="identify").calibrate(
-        real["cal0"]
-    )
+    paper = paper_dynamic().calibrate(real["cal0"])
+    best = paper_dynamic(damping="ls", friction="full", latency="identify").calibrate(real["cal0"])
     # synthetic sensors: 60 ms camera latency + half a 30 Hz frame − 1 ms pressure latency
     assert best.latency_s_ == pytest.approx(0.0757, abs=0.01)
     e0 = _metrics(paper, real["test"])
@@ -82,7 +85,7 @@ def test_eta_identified_near_one(real):
     """With a model that has what the machine has, the identified η is near its true 1; with
     the paper's bare viscous model η drifts to absorb what the model lacks (Table 1's 0.58 and
     0.69 are such fits)."""
-    est = DynamicEstimator(
+    est = paper_dynamic(
         damping="ls", eta="identify", friction="full", latency="machine", payload_point="nominal"
     ).calibrate([real["cal0"], real["cal475"]], [0.0, 475.0])
     ea, ei = est.report_["eta_identified"]
@@ -90,20 +93,20 @@ def test_eta_identified_near_one(real):
     assert est.eta_ == pytest.approx([ea, ea, ei, ei])
     assert _metrics(est, real["test"])["E_mvrms_percent"] < 1.0
     with pytest.raises(CalibrationError, match="non-zero payload"):
-        DynamicEstimator(damping="ls", eta="identify").calibrate(real["cal0"])
+        paper_dynamic(damping="ls", eta="identify").calibrate(real["cal0"])
 
 
 def test_refuses_logs_that_do_not_excite():
     hold = synthetic_log(payload=0.0, motion="hold", duration=20.0, rate=RATE)
     with pytest.raises(CalibrationError, match="arm needs more motion"):
-        DynamicEstimator().calibrate(hold)
+        paper_dynamic().calibrate(hold)
     lifts = synthetic_log(payload=0.0, motion="lifts", duration=40.0, rate=RATE)
     with pytest.raises(CalibrationError, match="implement needs more motion"):
-        DynamicEstimator().calibrate(lifts)
+        paper_dynamic().calibrate(lifts)
 
 
 def test_validity_gates(real):
-    est = DynamicEstimator(accel_gate=0.2).calibrate(real["cal0"])
+    est = paper_dynamic(accel_gate=0.2).calibrate(real["cal0"])
     out = est.estimate(real["test"])
     v = out["valid"].to_numpy()
     assert v.any() and not v.all()
@@ -121,7 +124,7 @@ def test_validity_gates(real):
 def test_payload_cog_along_the_implement():
     cal = synthetic_log(payload=0.0, seed=1, duration=60.0, rate=RATE, **CLEAN)
     test = synthetic_log(payload=800.0, seed=2, duration=40.0, rate=RATE, **CLEAN)
-    est = DynamicEstimator(damping="none", payload_point="estimate").calibrate(cal)
+    est = paper_dynamic(damping="none", payload_point="estimate").calibrate(cal)
     out = est.estimate(test)
     x = out["payload_x"].to_numpy()
     assert np.nanmedian(x[len(x) // 2 :]) == pytest.approx(0.50, abs=0.02)  # payload_point x
@@ -135,7 +138,7 @@ def test_payload_cog_in_blocks_equals_whole(monkeypatch):
 
     cal = synthetic_log(payload=0.0, seed=1, duration=30.0, rate=RATE, **CLEAN)
     test = synthetic_log(payload=800.0, seed=2, duration=20.0, rate=RATE, **CLEAN)
-    est = DynamicEstimator(damping="none", payload_point="estimate").calibrate(cal)
+    est = paper_dynamic(damping="none", payload_point="estimate").calibrate(cal)
     whole = est.estimate(test)
     monkeypatch.setattr(dyn, "COG_CHUNK", 997)
     assert len(test.df) > 10 * dyn.COG_CHUNK
@@ -147,5 +150,5 @@ def test_payload_cog_in_blocks_equals_whole(monkeypatch):
 
 
 def test_streaming_cost_and_filter_delay(real):
-    est = DynamicEstimator().calibrate(real["cal0"])
+    est = paper_dynamic().calibrate(real["cal0"])
     assert est.filter_delay == pytest.approx(4 / (2 * np.pi * 1.5), rel=1e-12)

@@ -6,7 +6,14 @@ from __future__ import annotations
 
 import pytest
 
-from loadtwin.estimation import DynamicEstimator, evaluate
+from loadtwin.estimation import DynamicEstimator, evaluate, preset_settings
+
+
+def paper_dynamic(machine="reference", **kw):
+    """``dynamic`` with the paper's settings (preset ``tuerlinckx2025``) under ``kw``: these
+    tests were written against the paper's configuration, which the defaults no longer are."""
+    return DynamicEstimator(machine, **{**preset_settings("dynamic", "tuerlinckx2025"), **kw})
+
 
 pytestmark = pytest.mark.slow
 
@@ -29,12 +36,12 @@ def _e(est, df):
 def test_damping_compensation_threefold_on_twin(twin_logs):
     cal0, cal475, test = twin_logs
     assert (test["true_payload_mass"] == 475.0).all()
-    none = _e(DynamicEstimator(damping="none").calibrate(cal0), test)
-    paper = _e(DynamicEstimator(damping="ideal").calibrate([cal0, cal475], [0.0, 475.0]), test)
+    none = _e(paper_dynamic(damping="none").calibrate(cal0), test)
+    paper = _e(paper_dynamic(damping="ideal").calibrate([cal0, cal475], [0.0, 475.0]), test)
     assert none["E_mvrms_percent"] >= 3 * paper["E_mvrms_percent"]
     assert paper["E_mvrms_percent"] < 8.0
     best = _e(
-        DynamicEstimator(damping="ls", friction="full", latency="identify").calibrate(cal0), test
+        paper_dynamic(damping="ls", friction="full", latency="identify").calibrate(cal0), test
     )
     assert best["E_mvrms_percent"] < paper["E_mvrms_percent"]
     assert best["valid_fraction"] > 0.9

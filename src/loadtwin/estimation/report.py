@@ -623,6 +623,166 @@ def format_report(rep: dict[str, list[Case]], source_name: str) -> str:
     return "\n".join(parts)
 
 
+ACCURACY_TWO_SIGMA = 0.90
+"""A sample counts as validly estimated only while at least this fraction of the judged valid
+samples' truths lie inside the estimate's own ±2σ (σ honest, not widened until all pass)."""
+
+
+def accuracy_rows(
+    machine: str = "reference",
+    builds: Sequence[int] = (1, 2, 3),
+    payloads: Sequence[float] | None = None,
+    cache: str | Path | None = None,
+    settings: dict[str, Any] | None = None,
+    preset: str | None = None,
+) -> list[dict[str, Any]]:
+    """The must-show accuracy table: per build (machine as built, its own sensors), the default
+    ``dynamic`` calibrated on ``calibration-carry`` empty and with a known load of 2/3 of the
+    rated payload, then ``estimate`` on ``work-cycle`` runs at each payload (default 0, 1/3,
+    2/3 and 1 × rated), never calibrated on.
+
+    Judged samples: the whole work cycle except while the payload changes (the ``fill`` and
+    ``dump``…``emptied`` phases, each plus the filter delay). Per row: ``valid`` (fraction of
+    the judged samples with a valid estimate), ``in_2sigma`` (fraction of those whose truth lies
+    within ±2σ), ``coverage`` (``valid`` if ``in_2sigma`` ≥ :data:`ACCURACY_TWO_SIGMA`, else 0),
+    ``extrapolated`` (fraction of valid samples flagged so), ``abs_error_kg`` /
+    ``abs_error_mvmean_kg`` (mean |M̂ − M| of the point estimate / the moving mean over the
+    valid judged samples; the moving mean only where its whole window is judged),
+    ``fs_percent`` (the same over the rated payload).
+    """
+    import numpy as np
+
+    from loadtwin.estimation.check import rated_payload
+    from loadtwin.machine import load_machine
+    from loadtwin.twin.simulate import simulate
+
+    m = load_machine(machine)
+    rated = rated_payload(m)
+    known = round(2.0 * rated / 3.0, -1)
+    pls = list(payloads) if payloads is not None else [0.0, rated / 3, 2 * rated / 3, rated]
+    memo: dict[Any, Log] = {}
+
+    def log(scenario: str, payload: float, seed: int, build: int, ov: Any = None) -> Log:
+        key = (scenario, payload, seed, build)
+        if key not in memo:
+            p = None
+            if cache is not None:
+                p = Path(cache) / (
+                    f"acc-{m.name}-{m.hash}-{scenario}-{payload:g}-s{seed}-b{build}.parquet"
+                )
+            if p is not None and p.exists():
+                memo[key] = read_log(p)
+            else:
+                if p is not None:
+                    p.parent.mkdir(parents=True, exist_ok=True)
+                res = simulate(
+                    scenario,
+                    m,
+                    payload=payload,
+                    seed=seed,
+                    build_seed=build,
+                    out=p,
+                    overrides=ov,
+                    progress=False,
+                )
+                memo[key] = read_log(p) if p is not None else Log(df=res.df, metadata=res.metadata)
+        return memo[key]
+
+    rows = []
+    for b in builds:
+        cal = [
+            log("calibration-carry", 0.0, 100 * b + 1, b),
+            log("calibration-carry", known, 100 * b + 3, b, {"start_loaded": True}),
+        ]
+        est = make_estimator("dynamic", m, preset=preset, **(settings or {}))
+        est.calibrate(cal, [0.0, known])
+        verdict = est.check().verdict
+        for i, pl in enumerate(pls):
+            lg = log("work-cycle", float(pl), 100 * b + 10 + i, b)
+            out = est.estimate(lg)
+            t = out["t"].to_numpy(float)
+            tr = lg.df["true_payload_mass"].to_numpy(float)
+            mm = out["payload_mass"].to_numpy(float)
+            sg = out["payload_sigma"].to_numpy(float)
+            mv = out["payload_mass_mvmean"].to_numpy(float)
+            ph = _phase_times(lg)
+            d = float(est.filter_delay)
+            judged = np.ones(t.size, dtype=bool)
+            spans = []
+            if "fill" in ph:
+                spans.append((ph["fill"][0], ph["fill"][1] + d))
+            if "dump" in ph:
+                end = ph["emptied"][1] if "emptied" in ph else ph["dump"][1]
+                spans.append((ph["dump"][0], end + d))
+            for a0, a1 in spans:
+                judged &= ~((t >= a0) & (t <= a1))
+            win_ok = judged.copy()  # the moving mean's whole window judged
+            w = float(est.window_s)
+            for a0, a1 in spans:
+                win_ok &= ~((t >= a0) & (t <= a1 + w))
+            v = out["valid"].to_numpy(bool) & judged & np.isfinite(mm)
+            n = max(int(judged.sum()), 1)
+            err = np.abs(mm - tr)
+            inside = float(np.mean(err[v] <= 2.0 * sg[v])) if v.any() else 0.0
+            vm = v & win_ok & np.isfinite(mv)
+            rows.append(
+                {
+                    "machine": m.name,
+                    "build": b,
+                    "payload_kg": float(pl),
+                    "verdict": verdict,
+                    "valid": float(v.sum() / n),
+                    "in_2sigma": inside,
+                    "coverage": float(v.sum() / n) if inside >= ACCURACY_TWO_SIGMA else 0.0,
+                    "extrapolated": float(np.mean(out["extrapolated"].to_numpy(bool)[v]))
+                    if v.any() and "extrapolated" in out
+                    else 0.0,
+                    "abs_error_kg": float(np.mean(err[v])) if v.any() else None,
+                    "abs_error_mvmean_kg": float(np.mean(np.abs(mv - tr)[vm]))
+                    if vm.any()
+                    else None,
+                    "rated_kg": rated,
+                }
+            )
+            r = rows[-1]
+            for k in ("abs_error_kg", "abs_error_mvmean_kg"):
+                r[k.replace("abs_error", "fs").replace("_kg", "_percent")] = (
+                    None if r[k] is None else 100.0 * r[k] / rated
+                )
+    return rows
+
+
+def format_accuracy(rows: Sequence[dict[str, Any]]) -> str:
+    """The accuracy table (Markdown) with its summary line per machine."""
+    import numpy as np
+
+    cols = [
+        ("machine", "machine", "s"),
+        ("build", "build", "d"),
+        ("payload_kg", "payload [kg]", ".0f"),
+        ("verdict", "calibration check", "s"),
+        ("abs_error_kg", "mean abs err M̂ [kg]", ".1f"),
+        ("fs_percent", "% of rated", ".2f"),
+        ("abs_error_mvmean_kg", "mean abs err M̂_MvMean [kg]", ".1f"),
+        ("fs_mvmean_percent", "% of rated", ".2f"),
+        ("valid", "valid", ".3f"),
+        ("in_2sigma", "truth in ±2σ", ".3f"),
+        ("coverage", "coverage", ".3f"),
+        ("extrapolated", "extrapolated", ".3f"),
+    ]
+    out = [table(list(rows), cols), ""]
+    for name in sorted({r["machine"] for r in rows}):
+        rs = [r for r in rows if r["machine"] == name]
+        e = np.mean([r["fs_percent"] for r in rs if r["fs_percent"] is not None])
+        emv = np.mean([r["fs_mvmean_percent"] for r in rs if r["fs_mvmean_percent"] is not None])
+        cov = np.mean([r["coverage"] for r in rs])
+        out.append(
+            f"{name}: mean over builds and payloads: M̂ {e:.2f} % of rated, M̂_MvMean "
+            f"{emv:.2f} % of rated (goal ≤ 1 %); coverage {100 * cov:.1f} % (goal ≥ 95 %)."
+        )
+    return "\n".join(out)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m loadtwin.estimation.report", description=__doc__.split("\n\n")[0]
@@ -632,7 +792,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--cache", default=None, metavar="DIR", help="cache twin logs here")
     p.add_argument("--sections", default="damping,options,payloads,methods,work-cycles")
     p.add_argument("--machine", default="reference")
+    p.add_argument(
+        "--accuracy",
+        action="store_true",
+        help="only the accuracy table of the default calibration on work cycles "
+        "(issue 14's must-show)",
+    )
+    p.add_argument("--builds", default="1,2,3", help="build seeds of the accuracy table")
+    p.add_argument(
+        "--payloads", default=None, help="payloads [kg] of the accuracy table (default 0..rated)"
+    )
+    p.add_argument("--preset", default=None, help="accuracy table: a preset instead of defaults")
     args = p.parse_args(argv)
+    if args.accuracy:
+        rows = accuracy_rows(
+            args.machine,
+            [int(b) for b in args.builds.split(",")],
+            None if args.payloads is None else [float(x) for x in args.payloads.split(",")],
+            args.cache,
+            preset=args.preset,
+        )
+        print(format_accuracy(rows))
+        return 0
     if args.source == "twin":
         src = twin_source(args.seed, args.cache, args.machine)
     else:
