@@ -111,7 +111,7 @@ def test_check_calibration_reports_parameters_and_refuses_absurd_values(logs):
     assert not rep.refused, rep.text()
     # absurd: a negative implement inertia, η far from 1
     est.pi_ = np.array(est.pi_, dtype=float)
-    est.pi_[0] = -abs(est.pi_[0])
+    est.pi_[0] = -(abs(est.pi_[0]) + 3.0 * est.report_["pi_se"][0])  # significantly negative
     est.report_ = {**est.report_, "eta_identified": [0.62, 1.0]}
     bad = est.check()
     assert bad.refused
@@ -120,18 +120,17 @@ def test_check_calibration_reports_parameters_and_refuses_absurd_values(logs):
 
 
 def test_static_boom_cog_outside_the_arm_is_refused(logs):
+    """The issue's absurd calibration: ``static`` on calibration-carry (sine excitation and
+    steady lifts, with the cylinders' damping the method neglects) puts the boom COG beyond
+    the arm's tip; the check refuses it, naming the COG."""
     est = make_estimator("static").calibrate([logs["cal500"]], [500.0])
-    assert 0.0 < est.r3_ <= est.machine.a3
-    assert not any(f.topic == "boom COG" and f.level == "refused" for f in est.check().findings)
-    est.r3_ = 3.0 * est.machine.a3  # where the fit's bound lies
+    a3 = est.machine.a3
+    assert est.r3_ > a3
     rep = est.check()
     assert rep.refused and "outside the arm" in _reasons(rep)
-    # a natural one: the sine excitation alone (no steady lift) puts the COG beyond the arm
-    df = logs["cal500"].df
-    sine = Log(df=df.loc[df["t"] < 30.0].reset_index(drop=True))
-    est = make_estimator("static").calibrate([sine], [500.0])
-    if est.r3_ > est.machine.a3:
-        assert est.check().refused
+    assert any(p.name == "r3" and p.se is not None for p in rep.parameters)
+    est.r3_ = 0.5 * a3  # inside the arm: that finding no longer refuses
+    assert not any(f.topic == "boom COG" and f.level == "refused" for f in est.check().findings)
 
 
 def _hold_error(est, log):
@@ -157,10 +156,10 @@ def test_zero_restores_the_error_after_a_one_bar_transducer_shift(logs, tmp_path
     fs = rated_payload(est.machine)
     base = _hold_error(est, logs["hold500"])
     shifted = _hold_error(est, _shift(logs["hold500"]))
-    assert abs(shifted - base) > 0.5e-2 * fs  # the shift matters: the test can fail
+    assert abs(shifted - base) > 2.0e-2 * fs  # the shift matters: the test can fail
     rec = est.zero(_shift(logs["hold0"]))
     after = _hold_error(est, _shift(logs["hold500"]))
-    assert abs(after - base) <= 0.5e-2 * fs, (base, shifted, after)
+    assert abs(after) <= 0.5e-2 * fs, (base, shifted, after)  # error against the truth
     assert rec["time"] and abs(rec["payload_before_kg"]) > 0.5e-2 * fs
     # recorded in the calibration file, with its time and size
     path = est.save(tmp_path / "cal.json")

@@ -408,12 +408,20 @@ def _check_dynamic(est: Any, rep: CalibrationReport, rated: float) -> None:
         rep.parameters.append(
             Parameter(name, float(v), None if s is None else float(s), unit, lo, None, meaning)
         )
-        if lo is not None and v <= 0:
+        if lo is not None and v <= 0 and (s is None or v + 2.0 * s < 0):
             rep.add(
                 "refused",
                 name,
                 f"{meaning} identified as {v:.4g} {unit}: it must be positive",
                 "the logs do not excite this joint enough or the machine file is wrong",
+            )
+        elif lo is not None and v <= 0:
+            rep.add(
+                "warning",
+                name,
+                f"{meaning} identified as {v:.4g} ± {s:.2g} {unit}: not determined by the logs "
+                "(negative, within two standard errors of 0)",
+                "more dynamic motion of this joint (faster strokes, quick reversals)",
             )
         elif abs(n) > 0 and k in (0, 1, 4) and not (0.5 <= v / n <= 2.0):
             rep.add(
