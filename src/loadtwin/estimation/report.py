@@ -642,13 +642,14 @@ def accuracy_rows(
     2/3 and 1 × rated), never calibrated on.
 
     Judged samples: the whole work cycle except while the payload changes (the ``fill`` and
-    ``dump``…``emptied`` phases, each plus the filter delay). Per row: ``valid`` (fraction of
-    the judged samples with a valid estimate), ``in_2sigma`` (fraction of those whose truth lies
-    within ±2σ), ``coverage`` (``valid`` if ``in_2sigma`` ≥ :data:`ACCURACY_TWO_SIGMA`, else 0),
-    ``extrapolated`` (fraction of valid samples flagged so), ``abs_error_kg`` /
-    ``abs_error_mvmean_kg`` (mean |M̂ − M| of the point estimate / the moving mean over the
-    valid judged samples; the moving mean only where its whole window is judged),
-    ``fs_percent`` (the same over the rated payload).
+    ``dump``…``emptied`` phases, each plus the filter delay) and the estimator's start-up at the
+    log's start (the state filter's settling time plus its delay: once per stream on a
+    machine). Per row: ``valid`` (fraction of the judged samples with a valid estimate),
+    ``in_2sigma`` (fraction of those whose truth lies within ±2σ), ``coverage`` (``valid`` if
+    ``in_2sigma`` ≥ :data:`ACCURACY_TWO_SIGMA`, else 0), ``extrapolated`` (fraction of valid
+    samples flagged so), ``abs_error_kg`` / ``abs_error_mvmean_kg`` (mean |M̂ − M| of the point
+    estimate / the moving mean over the valid judged samples; the moving mean only where its
+    whole window is judged), ``fs_percent`` (the same over the rated payload).
     """
     import numpy as np
 
@@ -716,6 +717,11 @@ def accuracy_rows(
                 spans.append((ph["dump"][0], end + d))
             for a0, a1 in spans:
                 judged &= ~((t >= a0) & (t <= a1))
+            # the estimator's start-up (the state filter settling on the log's first samples;
+            # once per stream on a machine, not once per cycle) is not part of the work cycle
+            cfg = est._frontend().cfg
+            startup = (cfg.settle + max(est.delays_.values())) * est.dt_ + d
+            judged &= t >= t[0] + startup
             win_ok = judged.copy()  # the moving mean's whole window judged
             w = float(est.window_s)
             for a0, a1 in spans:
