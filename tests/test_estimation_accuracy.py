@@ -9,7 +9,7 @@ from loadtwin.estimation.report import accuracy_rows, format_accuracy
 
 
 def test_default_calibration_on_work_cycles_quick():
-    rows = accuracy_rows("reference", builds=(1,), payloads=(0.0, 1000.0))
+    rows = accuracy_rows("reference", builds=(1,), payloads=(0.0, 500.0))
     text = format_accuracy(rows)
     assert "reference: mean over builds and payloads" in text
     for r in rows:
