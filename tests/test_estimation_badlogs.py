@@ -130,5 +130,6 @@ def test_stream_nan_samples(method, test_df):
     )
     np.testing.assert_array_equal(stream["valid"].to_numpy(), batch["valid"].to_numpy())
     if method == "dynamic":
-        assert not stream["valid"].iloc[3000:3101].any()
+        d = e.delays_["pressure"]  # the alignment delays the pressures (and their NaN) by d
+        assert not stream["valid"].iloc[3000 + d : 3101 + d].any()
     assert stream["valid"].iloc[5000:].any()  # back after the bad samples
