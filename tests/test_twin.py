@@ -606,15 +606,15 @@ def test_pressure_zero_offsets_belong_to_the_build_plus_a_small_run_drift():
     from loadtwin.twin.sensors import SensorSuite, zero_drift_max
 
     m = load_machine("reference")
-    ps = m.spec.sensors.pressure
+    ps, pn = m.spec.sensors.pressure, m.twin.sensors.pressure
     runs = [SensorSuite(m, 1e-3, seed, build_seed=5) for seed in range(20)]
     built = np.array([r.pressure_offsets_built for r in runs])
     drift = np.array([r.pressure_drift for r in runs])
     total = np.array([r.pressure_offsets for r in runs])
     assert np.ptp(built, axis=0).max() == 0.0  # one build: the same transducers
-    assert np.abs(built).max() <= ps.offset_max
+    assert np.abs(built).max() <= pn.offset_max
     dmax = zero_drift_max(ps.span)
-    assert 0.0 < np.abs(drift).max() <= dmax and dmax < 0.25 * ps.offset_max
+    assert 0.0 < np.abs(drift).max() <= dmax and dmax < 0.25 * pn.offset_max
     assert np.ptp(drift, axis=0).min() > 0.5 * dmax  # it does change from run to run
     np.testing.assert_allclose(total, built + drift)
     other = SensorSuite(m, 1e-3, 0, build_seed=6).pressure_offsets_built
