@@ -11,10 +11,10 @@ from typing import Any
 
 import pytest
 
-from loadtwin.bench.report import markdown, update_section
-from loadtwin.bench.runner import SECTIONS, _goal
 from loadtwin.cli import main
-from loadtwin.estimation.bench import CONFIGS
+from loadtwin.studies.bench.estimators import CONFIGS
+from loadtwin.studies.bench.report import markdown, update_section
+from loadtwin.studies.bench.runner import SECTIONS, _goal
 
 NUM = (int, float)
 METHODS = set(CONFIGS)
@@ -156,7 +156,7 @@ def test_goals_and_markdown_without_sections() -> None:
 
 
 def test_compare_flags_an_accuracy_loss() -> None:
-    from loadtwin.bench.report import compare_docs, comparison_markdown
+    from loadtwin.studies.bench.report import compare_docs, comparison_markdown
 
     old = {
         "created": "a",

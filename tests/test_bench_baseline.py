@@ -35,13 +35,13 @@ import math
 import numpy as np
 import pytest
 
-from loadtwin.bench.baseline import BaselinePipeline
-from loadtwin.bench.config import SIZES
-from loadtwin.bench.fixtures import Fixtures
-from loadtwin.bench.stream import compare, sample_rows
 from loadtwin.estimation import make_estimator
 from loadtwin.machine import load_machine
 from loadtwin.realtime.pipeline import AssessmentPipeline
+from loadtwin.studies.bench.baseline import BaselinePipeline
+from loadtwin.studies.bench.config import SIZES
+from loadtwin.studies.bench.fixtures import Fixtures
+from loadtwin.studies.bench.stream import compare, sample_rows
 
 pytestmark = pytest.mark.slow
 

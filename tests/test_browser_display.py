@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from loadtwin.display import TESTIDS, OperatorDisplay, parse_readout
-from loadtwin.display.demo import demo_frame
+from loadtwin.display.sample_frames import demo_frame
 
 pytestmark = pytest.mark.browser
 

@@ -23,8 +23,8 @@ from loadtwin.display import (
     readout_lines,
     status_color,
 )
-from loadtwin.display.demo import demo_frame
 from loadtwin.display.readout import numbers_html, status_html
+from loadtwin.display.sample_frames import demo_frame
 
 
 @pytest.fixture

@@ -162,7 +162,7 @@ def test_errors_exit_nonzero(files, capsys, tmp_path):
 
 def test_report_tables_are_computed():
     """The report runs end to end (synthetic source, one section) and states the fold."""
-    from loadtwin.estimation.report import build_report, format_report, synthetic_source
+    from loadtwin.studies.estimator_report import build_report, format_report, synthetic_source
 
     rep = build_report(synthetic_source(0), ["damping"])
     rows = [c.result for c in rep["damping"]]
@@ -173,7 +173,7 @@ def test_report_tables_are_computed():
 
 
 def test_bench_functions():
-    from loadtwin.estimation.bench import bench_batch, bench_stream, calibrated
+    from loadtwin.studies.bench.estimators import bench_batch, bench_stream, calibrated
 
     est, log = calibrated("dynamic", rate=500.0)
     assert bench_batch(est, log, n=50_000, repeat=1) > 1e5

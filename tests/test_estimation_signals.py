@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from loadtwin.estimation.signals import (
+from loadtwin.signals import (
     DelayLine,
     StateFilter,
     WindowStats,

@@ -21,7 +21,7 @@ from loadtwin.io.schema import SENSOR_CHANNELS
 from loadtwin.realtime.packets import RESULT_SIZE, decode_result, decode_sensor, encode_sensor
 from loadtwin.realtime.service import Service
 from loadtwin.realtime.stream import MALFORMED_REASONS, SensorWatchdog, SequenceTracker
-from loadtwin.realtime.testing import DummyPipeline
+from realtime_helpers import DummyPipeline
 
 N = len(SENSOR_CHANNELS)
 SIZE = 20 + 8 * N

@@ -17,7 +17,7 @@ from loadtwin.errors import LogFormatError
 from loadtwin.io.schema import SENSOR_NAMES
 from loadtwin.realtime.packets import decode_sensor
 from loadtwin.realtime.replay import load_log, parse_hostport, replay, run_replay
-from loadtwin.realtime.testing import plausible_samples
+from realtime_helpers import plausible_samples
 
 
 def log_df(n: int, dt: float, t0: float = 5.0) -> pd.DataFrame:

@@ -16,7 +16,7 @@ from loadtwin.realtime.packets import Fault, Status, encode_sensor
 from loadtwin.realtime.recorder import RESULTS_TOPIC, SENSORS_TOPIC, McapRecorder
 from loadtwin.realtime.service import Pipeline, PipelineResult, Service
 from loadtwin.realtime.stream import SensorWatchdog, SequenceTracker
-from loadtwin.realtime.testing import DummyPipeline, plausible_samples
+from realtime_helpers import DummyPipeline, plausible_samples
 
 VALS = plausible_samples(2000, seed=7)
 K_CAP = SENSOR_NAMES.index("p_arm_cap")

@@ -18,7 +18,7 @@ from loadtwin.realtime.stream import (
     SequenceTracker,
     SeqVerdict,
 )
-from loadtwin.realtime.testing import plausible_samples
+from realtime_helpers import plausible_samples
 
 A, L, D = SeqVerdict.ACCEPTED, SeqVerdict.LATE, SeqVerdict.DUPLICATE
 M32 = 2**32

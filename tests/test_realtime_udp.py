@@ -14,13 +14,13 @@ import pytest
 from mcap.reader import make_reader
 
 from loadtwin.errors import PacketError
-from loadtwin.realtime.latency import measure_latency
 from loadtwin.realtime.packets import Fault, ResultPacket, Status, decode_result, encode_sensor
 from loadtwin.realtime.recorder import RESULTS_TOPIC, SENSORS_TOPIC, McapRecorder
 from loadtwin.realtime.service import Service, ServiceUpdate
 from loadtwin.realtime.stream import SensorWatchdog, SequenceTracker
-from loadtwin.realtime.testing import DummyPipeline, plausible_samples
 from loadtwin.realtime.udp import UdpServer
+from loadtwin.studies.bench.roundtrip import measure_latency
+from realtime_helpers import DummyPipeline, plausible_samples
 
 VALS = plausible_samples(400, seed=11)
 

@@ -15,12 +15,12 @@ from pathlib import Path
 import pytest
 
 from loadtwin.cli import main
-from loadtwin.reproduce import LogCache, Settings, run_experiment
-from loadtwin.reproduce import docs as rdocs
-from loadtwin.reproduce import tuerlinckx2025 as tu
-from loadtwin.reproduce import yung2016 as yu
-from loadtwin.reproduce.data import Run
-from loadtwin.reproduce.tables import Table, fmt, parse_tables
+from loadtwin.studies.reproduce import LogCache, Settings, run_experiment
+from loadtwin.studies.reproduce import docs as rdocs
+from loadtwin.studies.reproduce import tuerlinckx2025 as tu
+from loadtwin.studies.reproduce import yung2016 as yu
+from loadtwin.studies.reproduce.data import Run
+from loadtwin.studies.reproduce.tables import Table, fmt, parse_tables
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS_MD = ROOT / "docs" / "results.md"
@@ -220,7 +220,7 @@ def test_cache_key_names_what_decides_the_log() -> None:
 
 
 def test_cache_is_reused(quick: dict, monkeypatch: pytest.MonkeyPatch) -> None:
-    import loadtwin.reproduce.data as data
+    import loadtwin.studies.reproduce.data as data
 
     def boom(*a: object, **k: object) -> None:
         raise AssertionError("the log should have come from the cache")

@@ -280,7 +280,8 @@ def test_benchmark_latency_1khz(runs: dict[str, Path], capsys: pytest.CaptureFix
     ``measure_latency``'s samples jitter every channel, the attitude too, so the stability
     helper's polygon cache misses on every packet: the worst case for the pipeline.
     """
-    from loadtwin.realtime import Service, measure_latency
+    from loadtwin.realtime import Service
+    from loadtwin.studies.bench.roundtrip import measure_latency
 
     def factory() -> Service:
         return Service(AssessmentPipeline(MACHINE, load_estimator(runs["cal"], MACHINE)))

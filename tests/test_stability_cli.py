@@ -205,7 +205,7 @@ def test_errors_name_the_problem(files, capsys):
 def test_weighing_option(files, capsys):
     """``--weighing RECORD``: the stability uses the machine file fitted to the record (the
     estimator keeps the calibration's machine); a bad record names its file and field."""
-    from loadtwin.stability.weighing import write_weighing
+    from loadtwin.machine.weighing import write_weighing
     from loadtwin.twin.weighbridge import weighbridge
 
     d = files

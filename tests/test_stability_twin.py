@@ -1,6 +1,6 @@
 """Stability validated on the MuJoCo twin: tip test, COG against the truth, Force-Angle with
 inertial forces. A representative subset; the full 18-case table is generated into
-docs/stability.md by ``python -m loadtwin.stability.validation --write docs/stability.md``."""
+docs/stability.md by ``python -m loadtwin.studies.stability_validation --write docs/stability.md``."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from loadtwin.machine import load_machine
 from loadtwin.stability import VehicleStability, support_polygon
 from loadtwin.stability.dynamic import DynamicStability
 from loadtwin.stability.report import cog_error, first_lift, lifted_wheels
-from loadtwin.stability.validation import TipCase, run_tip_case, tip_table, validate_tip
+from loadtwin.studies.stability_validation import TipCase, run_tip_case, tip_table, validate_tip
 from loadtwin.twin.simulate import Twin
 
 G = 9.81

@@ -17,8 +17,8 @@ from loadtwin.stability.compliance import (
     deflection,
     static_wheel_loads,
 )
-from loadtwin.stability.validation import RoundTyreStability, edge_tipping_masses
 from loadtwin.stability.vehicle import FastVehicleStability, VehicleStability
+from loadtwin.studies.stability_validation import RoundTyreStability, edge_tipping_masses
 
 
 @pytest.fixture(scope="module")

@@ -19,6 +19,7 @@ from loadtwin.errors import MachineFileError, ScenarioFileError, SimulationDiver
 from loadtwin.io import read_log
 from loadtwin.io.schema import SENSOR_NAMES, TRUTH_NAMES
 from loadtwin.machine import Machine, load_machine
+from loadtwin.studies.breakdown import eq13_payload, payload_error
 from loadtwin.twin import (
     BUILTIN,
     COLUMNS,
@@ -30,7 +31,6 @@ from loadtwin.twin import (
     perturb_with_deltas,
     simulate,
 )
-from loadtwin.twin.breakdown import eq13_payload, payload_error
 from loadtwin.twin.hydraulics import CylinderHydraulics
 from loadtwin.twin.mjcf import WHEELS
 

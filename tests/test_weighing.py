@@ -14,17 +14,19 @@ from loadtwin.dynamics.com import attitude_matrix, vehicle_com
 from loadtwin.kinematics.angles import arm_phi_from_reading, theta4_from_reading
 from loadtwin.machine import load_machine
 from loadtwin.machine.machine import Machine
-from loadtwin.stability.weighing import (
+from loadtwin.machine.weighing import (
     Weighing,
     WeighingFileError,
-    WeighingFitError,
     WeighingRecord,
-    fit_weighing,
     parse_weighing,
-    predicted_loads,
     read_weighing,
-    write_machine,
     write_weighing,
+)
+from loadtwin.stability.weighing import (
+    WeighingFitError,
+    fit_weighing,
+    predicted_loads,
+    write_machine,
 )
 from loadtwin.twin.simulate import Twin
 from loadtwin.twin.weighbridge import Scales, weighbridge

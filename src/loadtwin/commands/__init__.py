@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from loadtwin.machine.weighing import read_weighing
+from loadtwin.stability.weighing import fit_weighing
+
 
 def add_machine_option(p: argparse.ArgumentParser) -> None:
     """The ``--machine reference|FILE`` option every machine-aware command takes."""
@@ -33,6 +36,5 @@ def weighed(machine: Any, record: str | None) -> Any:
     ``record`` (a path), or ``machine`` itself without one."""
     if record is None:
         return machine
-    from loadtwin.stability.weighing import fit_weighing, read_weighing
 
     return fit_weighing(machine, read_weighing(record), source=record).machine

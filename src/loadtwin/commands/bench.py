@@ -6,7 +6,16 @@ from __future__ import annotations
 import argparse
 import sys
 
-from loadtwin.bench.config import SIZES
+from loadtwin.studies.bench.config import SIZES
+from loadtwin.studies.bench.report import (
+    compare_docs,
+    comparison_markdown,
+    markdown,
+    read_json,
+    update_section,
+    write_json,
+)
+from loadtwin.studies.bench.runner import run_bench
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
@@ -67,15 +76,6 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
 
 
 def run(args: argparse.Namespace) -> int:
-    from loadtwin.bench.report import (
-        compare_docs,
-        comparison_markdown,
-        markdown,
-        read_json,
-        update_section,
-        write_json,
-    )
-    from loadtwin.bench.runner import run_bench
 
     if args.from_json:
         doc = read_json(args.from_json)

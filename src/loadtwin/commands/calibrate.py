@@ -15,6 +15,9 @@ import sys
 from typing import Any
 
 from loadtwin.commands import add_machine_option
+from loadtwin.estimation import ESTIMATORS, make_estimator
+from loadtwin.estimation.calfile import to_json
+from loadtwin.machine import load_machine
 
 # option dest → (setting name, help)
 _OPTIONS: dict[str, tuple[str, str, Any]] = {
@@ -35,7 +38,6 @@ _OPTIONS: dict[str, tuple[str, str, Any]] = {
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
-    from loadtwin.estimation import ESTIMATORS
 
     p = sub.add_parser(
         "calibrate",
@@ -96,7 +98,6 @@ def _parse_set(items: list[str]) -> dict[str, Any]:
 
 def settings_from_args(method: str, args: argparse.Namespace) -> dict[str, Any]:
     """The estimator settings the options ask for (checked against the method's)."""
-    from loadtwin.estimation import ESTIMATORS
 
     cls = ESTIMATORS[method]
     allowed = set(inspect.signature(cls.__init__).parameters) - {"self", "machine"}
@@ -122,7 +123,6 @@ def settings_from_args(method: str, args: argparse.Namespace) -> dict[str, Any]:
 
 def summary(est: Any) -> dict[str, Any]:
     """A JSON-friendly summary of a calibrated estimator."""
-    from loadtwin.estimation.calfile import to_json
 
     learned = {n: getattr(est, n) for n in type(est).learned_names if n != "report_"}
     return to_json(
@@ -137,8 +137,6 @@ def summary(est: Any) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from loadtwin.estimation import make_estimator
-    from loadtwin.machine import load_machine
 
     machine = load_machine(args.machine)
     est = make_estimator(args.method, machine, **settings_from_args(args.method, args))

@@ -49,11 +49,17 @@ from loadtwin.commands.serve import (
     wait,
 )
 from loadtwin.errors import LoadtwinError
+from loadtwin.estimation import make_estimator
+from loadtwin.estimation.presets import ALL_OPTIONS
 from loadtwin.io.schema import SENSOR_NAMES
 from loadtwin.machine import Machine, load_machine
 from loadtwin.realtime.packets import SEQ_MOD, encode_sensor
 from loadtwin.realtime.pipeline import Estimator
 from loadtwin.realtime.udp import parse_hostport
+from loadtwin.stability.weighing import fit_weighing
+from loadtwin.twin import Twin, simulate
+from loadtwin.twin.scenario import parse_scenario_dict
+from loadtwin.twin.weighbridge import weighbridge
 
 __all__ = [
     "SEGMENTS",
@@ -76,7 +82,6 @@ def heavy_scenario(payload: float = 2400.0) -> Any:
     low, raised to the arm chord level (0 rad: the load furthest forward, the tipping limit
     closest: about 90 % of the tipping load on the reference machine), held there, lowered,
     dumped, back to the start pose (50 s)."""
-    from loadtwin.twin.scenario import parse_scenario_dict
 
     return parse_scenario_dict(
         {
@@ -148,10 +153,8 @@ RECIPE = "carry-options"
 
 def _new_estimator(machine: Machine) -> Any:
     """The estimator the demo calibrates: the dynamic method (Tuerlinckx et al. 2025) with the
-    options beyond the paper (``loadtwin.estimation.report.ALL_OPTIONS``), which need only an
+    options beyond the paper (``loadtwin.estimation.presets.ALL_OPTIONS``), which need only an
     empty-bucket run."""
-    from loadtwin.estimation import make_estimator
-    from loadtwin.estimation.report import ALL_OPTIONS
 
     return make_estimator("dynamic", machine, **ALL_OPTIONS)
 
@@ -201,7 +204,6 @@ def demo_calibration(
             return path
         except (LoadtwinError, ValueError, OSError) as e:
             log(f"{PROG}: cached calibration unusable ({e}); making a new one")
-    from loadtwin.twin import simulate
 
     log(f"{PROG}: calibrating the estimator on a twin calibration run (first start only)...")
     t0 = time.perf_counter()
@@ -264,7 +266,6 @@ class TwinSource(threading.Thread):
             self.join(timeout)
 
     def run(self) -> None:
-        from loadtwin.twin import Twin
 
         family = socket.AF_INET6 if ":" in self.dest[0] else socket.AF_INET
         sock = socket.socket(family, socket.SOCK_DGRAM)
@@ -349,8 +350,6 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
 
 def demo_weighing(machine: Machine, seed: int, log: Callable[[str], None]) -> Machine:
     """The machine file fitted to the twin's weighbridge readings (machine as built ``seed``)."""
-    from loadtwin.stability.weighing import fit_weighing
-    from loadtwin.twin.weighbridge import weighbridge
 
     fit = fit_weighing(machine, weighbridge(machine, seed=seed), source="twin weighbridge")
     log(

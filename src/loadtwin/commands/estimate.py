@@ -17,6 +17,9 @@ from pathlib import Path
 from typing import Any
 
 from loadtwin.commands import add_machine_option
+from loadtwin.estimation import evaluate, load_calibration
+from loadtwin.estimation.plotting import plot_estimate
+from loadtwin.io import read_log
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
@@ -70,8 +73,6 @@ def _write_table(df: Any, path: str | Path) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from loadtwin.estimation import evaluate, load_calibration
-    from loadtwin.io import read_log
 
     est = load_calibration(args.calibration, args.machine)
     log = read_log(args.log)
@@ -82,8 +83,6 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         _write_table(out, args.out)
     if args.plot:
-        from loadtwin.estimation.plotting import plot_estimate
-
         title = f"{est.method} on {Path(args.log).name}"
         plot_estimate(out, log.df, est.machine, args.plot, title=title)
     if args.json:

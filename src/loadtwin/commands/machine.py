@@ -14,6 +14,10 @@ import sys
 from loadtwin.kinematics import cylinder_geometry
 from loadtwin.machine import load_machine
 from loadtwin.machine.machine import Machine
+from loadtwin.machine.weighing import read_weighing, write_weighing
+from loadtwin.stability.weighing import fit_weighing, write_machine
+from loadtwin.twin.scenario import parse_override
+from loadtwin.twin.weighbridge import weighbridge
 
 UNITS = {
     "mass": "kg",
@@ -169,7 +173,6 @@ def describe(m: Machine) -> str:
 
 
 def _weigh(args: argparse.Namespace) -> int:
-    from loadtwin.stability.weighing import fit_weighing, read_weighing, write_machine
 
     m = load_machine(args.machine)
     rec = read_weighing(args.record)
@@ -212,9 +215,6 @@ def _weigh(args: argparse.Namespace) -> int:
 
 
 def _weighbridge(args: argparse.Namespace) -> int:
-    from loadtwin.stability.weighing import write_weighing
-    from loadtwin.twin.scenario import parse_override
-    from loadtwin.twin.weighbridge import weighbridge
 
     ov = dict(parse_override(s) for s in args.set)
     rec = weighbridge(args.machine, seed=args.seed, build_seed=args.build_seed, overrides=ov)

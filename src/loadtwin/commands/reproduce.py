@@ -16,6 +16,9 @@ import time
 from pathlib import Path
 
 from loadtwin.commands import add_machine_option
+from loadtwin.studies.reproduce import run_experiment
+from loadtwin.studies.reproduce.common import Settings
+from loadtwin.studies.reproduce.data import LogCache, default_cache_dir
 
 EXPERIMENTS = ("tuerlinckx2025", "yung2016", "crossover", "all")
 
@@ -73,9 +76,6 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
 
 
 def run(args: argparse.Namespace) -> int:
-    from loadtwin.reproduce import run_experiment
-    from loadtwin.reproduce.common import Settings
-    from loadtwin.reproduce.data import LogCache, default_cache_dir
 
     if args.docs and args.experiment != "all":
         print("loadtwin reproduce: --docs needs the experiment 'all'", file=sys.stderr)

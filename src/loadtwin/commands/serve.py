@@ -25,7 +25,10 @@ from types import FrameType, TracebackType
 from typing import Any
 
 from loadtwin.commands import add_machine_option, add_weighing_option, weighed
+from loadtwin.display import OperatorDisplay
+from loadtwin.display.adapter import DisplayBridge, geometry_from_machine
 from loadtwin.errors import LoadtwinError
+from loadtwin.estimation import load_calibration
 from loadtwin.machine import Machine, load_machine
 from loadtwin.realtime.pipeline import RULE_NAMES, AssessmentPipeline, Estimator
 from loadtwin.realtime.recorder import McapRecorder
@@ -43,7 +46,6 @@ def load_estimator(path: str | Path, machine: Machine) -> Estimator:
         LoadtwinError: Unreadable file, another machine, or an unknown method (from
             ``loadtwin.estimation``).
     """
-    from loadtwin.estimation import load_calibration
 
     est: Estimator = load_calibration(path, machine)
     return est
@@ -136,9 +138,6 @@ def start_service(
     display = bridge = None
     try:
         if http is not None:
-            from loadtwin.display import OperatorDisplay
-            from loadtwin.display.adapter import DisplayBridge, geometry_from_machine
-
             hh, hp = parse_hostport(http, allow_port_zero=True) if isinstance(http, str) else http
             display = OperatorDisplay(
                 hh, hp, geometry=geometry_from_machine(machine), max_rate_hz=display_rate_hz

@@ -7,10 +7,11 @@ import sys
 from typing import Any
 
 from loadtwin.commands import add_machine_option
+from loadtwin.twin.scenario import BUILTIN, parse_override
+from loadtwin.twin.simulate import simulate
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
-    from loadtwin.twin.scenario import BUILTIN
 
     p = sub.add_parser(
         "simulate",
@@ -79,8 +80,6 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
 
 
 def run(args: argparse.Namespace) -> int:
-    from loadtwin.twin.scenario import parse_override
-    from loadtwin.twin.simulate import simulate
 
     overrides: dict[str, Any] = dict(parse_override(s) for s in args.set)
     res = simulate(

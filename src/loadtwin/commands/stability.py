@@ -25,6 +25,9 @@ import numpy as np
 
 from loadtwin.commands import add_machine_option, add_weighing_option, weighed
 from loadtwin.errors import LoadtwinError
+from loadtwin.estimation import load_calibration
+from loadtwin.io.logs import read_log
+from loadtwin.machine import load_machine
 from loadtwin.stability.allowable import (
     RATED_CAPACITY_PRESETS,
     REAR_AXLE_SHARE_PRESETS,
@@ -33,6 +36,8 @@ from loadtwin.stability.allowable import (
     Rule,
     TippingRule,
 )
+from loadtwin.stability.report import plot_stability, stability_frame, summary
+from loadtwin.stability.vehicle import VehicleStability
 
 RULES = ("tipping", "rated-capacity", "rear-axle-share")
 
@@ -145,11 +150,6 @@ def _text(s: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from loadtwin.estimation import load_calibration
-    from loadtwin.io.logs import read_log
-    from loadtwin.machine import load_machine
-    from loadtwin.stability.report import plot_stability, stability_frame, summary
-    from loadtwin.stability.vehicle import VehicleStability
 
     if not (np.isfinite(args.k_sigma) and args.k_sigma >= 0.0):
         raise LoadtwinError(f"--k-sigma must be finite and >= 0, got {args.k_sigma}")

@@ -28,6 +28,7 @@ import numpy as np
 from loadtwin.dynamics import attitude_matrix
 from loadtwin.kinematics import arm_phi_from_reading, theta4_from_reading
 from loadtwin.machine import Machine
+from loadtwin.realtime.packets import Fault
 
 from .frame import DisplayFrame, DisplayGeometry, FloatArray
 
@@ -202,7 +203,6 @@ def frame_from(
 
 def fault_description(update: ServiceUpdate) -> str:
     """Plain words for the faults of a published result ("" when none)."""
-    from loadtwin.realtime.packets import Fault
 
     res = update.result
     parts = []
@@ -222,7 +222,6 @@ def frame_from_update(machine: Machine, update: ServiceUpdate) -> DisplayFrame |
     The status is the published one; stale, frozen and pipeline-error faults show the banner
     (an estimate that is not yet valid is shown as status ``unknown``, not as a sensor fault).
     """
-    from loadtwin.realtime.packets import Fault
 
     if update.pipeline is None:
         return None

@@ -8,7 +8,7 @@
   (``payload_mass_mvmedian`` [kg] with ``median=True``), ``window_count`` and each method's
   diagnostics.
 * ``update(sample) -> dict`` streams one sample and returns the same row ``estimate`` gives
-  for it (same kernels: :mod:`~loadtwin.estimation.signals`, :mod:`~loadtwin.estimation.model`).
+  for it (same kernels: :mod:`~loadtwin.signals`, :mod:`~loadtwin.estimation.model`).
 * Before calibration, all three raise :class:`~loadtwin.errors.NotCalibratedError`.
 * ``save(path)`` / ``load(path, machine)``: :mod:`~loadtwin.estimation.calfile`.
 
@@ -39,9 +39,9 @@ from loadtwin.errors import (
 )
 from loadtwin.estimation.calfile import read_calibration, write_calibration
 from loadtwin.estimation.frontend import INPUTS, Delays, Frontend, FrontendConfig
-from loadtwin.estimation.signals import StateFilter, WindowStats
 from loadtwin.io.logs import Log, read_log, validate_log
 from loadtwin.machine import Machine, load_machine
+from loadtwin.signals import StateFilter, WindowStats
 
 F64 = NDArray[np.float64]
 LogLike: TypeAlias = Log | pd.DataFrame | str | Path
@@ -97,7 +97,7 @@ class PayloadEstimator(abc.ABC):
         machine: The nominal machine (``"reference"``, a path or a Machine).
         cutoff_hz: Natural frequency of the state filter's sections [Hz].
         zeta: Damping ratio of the state filter's sections [-].
-        filter_order: 2, 4 or 6 (:class:`~loadtwin.estimation.signals.StateFilter`); the
+        filter_order: 2, 4 or 6 (:class:`~loadtwin.signals.StateFilter`); the
             estimates lag the sensors by ``filter_order·ζ/(2π·cutoff_hz)`` [s].
         window_s: Moving window of the post-processing (eq. 17) [s].
         median: Also output the moving median.

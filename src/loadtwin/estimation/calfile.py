@@ -25,39 +25,19 @@ mismatch).
 from __future__ import annotations
 
 import json
-import math
 import os
 from collections.abc import Mapping
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from loadtwin.errors import CalibrationFileError
+from loadtwin.io.jsonable import to_json
 from loadtwin.machine import Machine
 
 FORMAT = "loadtwin-calibration"
 SCHEMA_VERSION = 1
 """Version of the calibration file layout; bumped on any incompatible change."""
-
-
-def to_json(value: Any) -> Any:
-    """Plain JSON data from numbers, arrays, tuples and dicts (non-finite floats → None)."""
-    if isinstance(value, np.ndarray):
-        return to_json(value.tolist())
-    if isinstance(value, Mapping):
-        return {str(k): to_json(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [to_json(v) for v in value]
-    if isinstance(value, bool | np.bool_):
-        return bool(value)
-    if isinstance(value, int | np.integer):
-        return int(value)
-    if isinstance(value, float | np.floating):
-        f = float(value)
-        return f if math.isfinite(f) else None
-    return value
 
 
 def write_calibration(path: str | Path, doc: Mapping[str, Any]) -> Path:

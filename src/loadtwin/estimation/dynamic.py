@@ -46,7 +46,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from loadtwin.dynamics import physical_parameters
+from loadtwin.dynamics import loader_regressor, physical_parameters
 from loadtwin.errors import CalibrationError
 from loadtwin.estimation.base import PayloadEstimator
 from loadtwin.estimation.identify import (
@@ -67,9 +67,9 @@ from loadtwin.estimation.model import (
     payload_cog_kernel,
     payload_kernel,
 )
-from loadtwin.estimation.signals import WindowStats
 from loadtwin.kinematics import cylinder_geometry
 from loadtwin.machine import Machine
+from loadtwin.signals import WindowStats
 
 COG_CHUNK = 1 << 16
 """Samples per block of the payload-COG solve in batch (memory: its temporaries per block)."""
@@ -371,7 +371,6 @@ class DynamicEstimator(PayloadEstimator):
             np.concatenate(e23), np.concatenate(w23), np.concatenate(r34)
         )
         # parameter uncertainty, averaged over the calibration states (π block only)
-        from loadtwin.dynamics import loader_regressor
 
         m = self.machine
         q = np.concatenate([s.q for s in samples])

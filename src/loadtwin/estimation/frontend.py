@@ -13,7 +13,7 @@ Per sample, in this order:
    chamber pressures ``(p_cap + p_rod)/2`` (for pressure-dependent seal friction).
 3. **Alignment** (optional): integer delays per channel group (pitch, arm angle, implement
    angle, pressures) so that every channel refers to the same instant as the most-lagging one.
-4. **Filtering**: the same :class:`~loadtwin.estimation.signals.StateFilter` on every channel;
+4. **Filtering**: the same :class:`~loadtwin.signals.StateFilter` on every channel;
    angles give position, velocity and acceleration, forces their low-passed value. Filtering the
    forces exactly as the angles keeps torques and states aligned (same delay ``2ζ/ω``).
 5. **Validity**: ``ok`` is false from a bad sample (after its delay) until ``settle`` samples
@@ -29,10 +29,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from loadtwin.estimation.signals import Biquad, DelayLine, StateFilter, ffill
 from loadtwin.hydraulics import chamber_areas
 from loadtwin.io.schema import CHANNELS_BY_NAME
 from loadtwin.machine import Machine
+from loadtwin.signals import Biquad, DelayLine, StateFilter, ffill
 
 F64 = NDArray[np.float64]
 

@@ -29,7 +29,7 @@ from scipy.optimize import nnls
 
 from loadtwin.dynamics import PARAM_NAMES, loader_regressor
 from loadtwin.errors import CalibrationError
-from loadtwin.estimation.model import VECTOR, Cyl, friction_features, jacobian
+from loadtwin.estimation.model import VECTOR, Cyl, friction, friction_features, jacobian
 
 F64 = NDArray[np.float64]
 
@@ -142,7 +142,6 @@ def build_problem(
         eta: Identify one pressure factor per cylinder (``eta_arm``, ``eta_imp``).
         comp: Known friction coefficients (arm, imp) subtracted from the measured torques.
     """
-    from loadtwin.estimation.model import friction
 
     blocks_A, blocks_b, kinds = [], [], []
     names: list[str] = []

@@ -26,6 +26,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from loadtwin.errors import CalibrationError
+from loadtwin.estimation.base import PayloadEstimator
+from loadtwin.estimation.model import SCALAR, VECTOR
+
 F64 = NDArray[np.float64]
 B = NDArray[np.bool_]
 
@@ -190,8 +194,6 @@ class LiftStream:
 
 
 # --- the shared estimator skeleton ------------------------------------------------------------
-from loadtwin.estimation.base import PayloadEstimator  # noqa: E402
-from loadtwin.estimation.model import SCALAR, VECTOR  # noqa: E402
 
 
 class LiftEstimator(PayloadEstimator):
@@ -222,7 +224,6 @@ class LiftEstimator(PayloadEstimator):
     def _calibration_window(self, phis: list[F64]) -> tuple[float, float]:
         """The angle window: the setting, or the range every calibration log's lifts cover
         (5th to 95th percentile), checked to span at least ``min_lift_span``."""
-        from loadtwin.errors import CalibrationError
 
         aw = getattr(self, "angle_window", None)
         if aw is not None:

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from loadtwin.kinematics import arm_phi_from_reading, theta4_from_reading
 from loadtwin.machine import Machine
 
 
@@ -21,8 +22,6 @@ def plot_estimate(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from loadtwin.kinematics import arm_phi_from_reading, theta4_from_reading
 
     t = est["t"].to_numpy()
     truth = (

@@ -15,7 +15,7 @@ import numpy as np
 
 from loadtwin.errors import MachineFileError
 from loadtwin.machine.model import Cylinder, MachineSpec
-from loadtwin.machine.tomlfile import read_toml, validate
+from loadtwin.machine.tomlfile import line_of, locate_keys, read_toml, validate
 
 REFERENCE = "reference"
 """Name of the built-in reference machine."""
@@ -83,8 +83,6 @@ class Machine:
         try:
             _check_reach(spec)
         except MachineFileError as exc:
-            from loadtwin.machine.tomlfile import line_of, locate_keys
-
             line = line_of(exc.field or "", locate_keys(text)) if text else None
             raise MachineFileError(exc.detail, path=source, field=exc.field, line=line) from None
         return cls(spec=spec, source=source)

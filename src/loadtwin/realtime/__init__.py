@@ -6,10 +6,8 @@
 * :mod:`~loadtwin.realtime.service`: the socket-free service core (and its adapters,
   :mod:`~loadtwin.realtime.udp` and :mod:`~loadtwin.realtime.recorder`).
 * :mod:`~loadtwin.realtime.replay`: stream a log as packets.
-* :mod:`~loadtwin.realtime.latency`: round-trip latency measurement.
 """
 
-from loadtwin.realtime.latency import LatencyStats, measure_latency
 from loadtwin.realtime.packets import (
     Fault,
     ResultPacket,
@@ -30,7 +28,6 @@ from loadtwin.realtime.udp import UdpServer
 __all__ = [
     "Counters",
     "Fault",
-    "LatencyStats",
     "McapRecorder",
     "Pipeline",
     "PipelineResult",
@@ -49,7 +46,6 @@ __all__ = [
     "decode_sensor",
     "encode_result",
     "encode_sensor",
-    "measure_latency",
     "parse_hostport",
     "replay",
     "run_replay",

@@ -19,15 +19,13 @@ import threading
 import time
 from pathlib import Path
 from types import TracebackType
-from typing import IO, TYPE_CHECKING, Any
+from typing import IO, Any
 
 from mcap.writer import CompressionType, Writer
 
 from loadtwin.io.schema import SENSOR_CHANNELS
 from loadtwin.realtime.packets import Fault, ResultPacket, SensorPacket
-
-if TYPE_CHECKING:
-    from loadtwin.realtime.service import ServiceUpdate
+from loadtwin.realtime.service import ServiceUpdate
 
 __all__ = ["RESULTS_TOPIC", "SENSORS_TOPIC", "McapRecorder"]
 

@@ -7,7 +7,8 @@ result (status ``unknown`` plus fault bits when a sensor is stale or frozen). Th
 anything with ``process(sample) -> PipelineResult``; the physics lives there, not here.
 
 Adapters: :class:`~loadtwin.realtime.udp.UdpServer` (sockets and the watchdog tick) and
-:class:`~loadtwin.realtime.recorder.McapRecorder` (MCAP recording), re-exported here.
+:class:`~loadtwin.realtime.recorder.McapRecorder` (MCAP recording); both import this module,
+not the other way round.
 """
 
 from __future__ import annotations
@@ -30,7 +31,6 @@ from loadtwin.realtime.packets import (
     Status,
     decode_sensor,
 )
-from loadtwin.realtime.recorder import McapRecorder
 from loadtwin.realtime.stream import (
     MALFORMED_REASONS,
     Counters,
@@ -39,15 +39,12 @@ from loadtwin.realtime.stream import (
     SeqVerdict,
     WatchdogStatus,
 )
-from loadtwin.realtime.udp import UdpServer
 
 __all__ = [
-    "McapRecorder",
     "Pipeline",
     "PipelineResult",
     "Service",
     "ServiceUpdate",
-    "UdpServer",
 ]
 
 log = logging.getLogger(__name__)

@@ -20,11 +20,9 @@ import threading
 import time
 from collections.abc import Callable
 from types import TracebackType
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from loadtwin.realtime.recorder import McapRecorder
-    from loadtwin.realtime.service import Service, ServiceUpdate
+from loadtwin.realtime.recorder import McapRecorder
+from loadtwin.realtime.service import Service, ServiceUpdate
 
 __all__ = ["UdpServer", "parse_hostport"]
 

@@ -17,8 +17,8 @@ in ``docs/conventions.md`` (world x forward, y left, z up; contacts ordered fl, 
   :class:`ComplianceModel`, the decimation rule :class:`ComplianceRefresh`).
 * :class:`StatusMonitor` / :func:`status_sequence`: ok / warning / danger / unknown with
   hysteresis.
-* :func:`fit_weighing` / :func:`read_weighing` (:mod:`.weighing`): the machine file's chassis
-  mass and COG fitted to wheel-scale readings (:class:`WeighingRecord`), the machine as
+* :func:`fit_weighing` (:mod:`.weighing`): the machine file's chassis mass and COG fitted to
+  wheel-scale readings (a :class:`~loadtwin.machine.weighing.WeighingRecord`), the machine as
   weighed.
 """
 
@@ -45,13 +45,7 @@ from loadtwin.stability.vehicle import (
     VehicleAssessment,
     VehicleStability,
 )
-from loadtwin.stability.weighing import (
-    Weighing,
-    WeighingFit,
-    WeighingRecord,
-    fit_weighing,
-    read_weighing,
-)
+from loadtwin.stability.weighing import WeighingFit, fit_weighing
 
 __all__ = [
     "CONTACT_NAMES",
@@ -76,14 +70,11 @@ __all__ = [
     "TippingRule",
     "VehicleAssessment",
     "VehicleStability",
-    "Weighing",
     "WeighingFit",
-    "WeighingRecord",
     "allowable_weight",
     "assess",
     "fit_weighing",
     "force_angle",
-    "read_weighing",
     "static_margins",
     "status_sequence",
     "support_polygon",

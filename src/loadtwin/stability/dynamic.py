@@ -13,7 +13,7 @@ on the COG *excluding the support reactions*. Per sample of a log:
 * **Loader.** On top of that, each loader body ``i`` (arm, implement, payload) accelerates
   relative to the chassis by ``a_i``: from the arm chord angle ``φ`` and the implement's
   absolute angle ``ψ = φ + θ4`` differentiated by the estimators' state filter
-  (:class:`loadtwin.estimation.signals.StateFilter`, 4th order by default: a low-pass section,
+  (:class:`loadtwin.signals.StateFilter`, 4th order by default: a low-pass section,
   then a 2nd-order section with exact derivative outputs, so ``θ̈`` rolls off above the
   cut-off instead of passing the camera's angle noise), ``a_P = a_O + ψ̈·J·(P − O) −
   ψ̇²·(P − O)`` for a point ``P`` of a body turning about ``O`` (``J`` the +90° rotation in
@@ -42,9 +42,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from loadtwin.dynamics.com import attitude_matrix, vehicle_com
-from loadtwin.estimation.signals import StateFilter, ffill
 from loadtwin.kinematics.angles import arm_phi_from_reading, theta4_from_reading
 from loadtwin.kinematics.forward import loader_points
+from loadtwin.signals import StateFilter, ffill
 from loadtwin.stability._common import edge_name_of
 from loadtwin.stability.force_angle import force_angle
 from loadtwin.stability.vehicle import VehicleStability, attitude_groups
@@ -153,7 +153,7 @@ class DynamicStability:
         stability: The static assessment (machine, payload point) whose polygons and COG are
             used.
         cutoff_hz, zeta, order: State filter of the angle derivatives and of the IMU specific
-            force (:class:`~loadtwin.estimation.signals.StateFilter`).
+            force (:class:`~loadtwin.signals.StateFilter`).
         payload_inertia: Payload principal moment about the y axis per kg [m²] (a heap in a
             bucket ≈ 0.04); 0 treats the payload as a point mass.
     """

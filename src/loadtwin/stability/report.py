@@ -15,8 +15,7 @@ What ``loadtwin stability`` prints and draws, as plain functions:
 
 The compliance model (wheel loads, deflections, the compliant tipping payload) is in
 :mod:`loadtwin.stability.compliance`, the validation on the twin (tip test, COG check) in
-:mod:`loadtwin.stability.validation`; their former names here still resolve (lazily), and
-``python -m loadtwin.stability.report`` runs the validation's command.
+:mod:`loadtwin.studies.stability_validation`.
 """
 
 from __future__ import annotations
@@ -28,7 +27,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from loadtwin.estimation.calfile import to_json
+from loadtwin.io.jsonable import to_json
 from loadtwin.stability.dynamic import DynamicStability
 from loadtwin.stability.polygon import PIVOT_NAME, SupportPolygon
 from loadtwin.stability.status import Status, StatusThresholds, status_sequence
@@ -471,48 +470,3 @@ def plot_stability(
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
-
-
-_MOVED = {
-    "compliance": ("Deflection", "deflection", "static_wheel_loads", "compliant_tipping_mass"),
-    "validation": (
-        "ARM_HEIGHTS",
-        "BALLASTS",
-        "GROUNDS",
-        "RELIEF_MARGIN",
-        "SENSOR_WINDOW_S",
-        "TIE",
-        "TIP_WINDOW_S",
-        "RoundTyreStability",
-        "TipCase",
-        "TipResult",
-        "calibrated_estimator",
-        "cog_check",
-        "cog_table",
-        "edge_tipping_masses",
-        "main",
-        "replace_block",
-        "run_tip_case",
-        "tip_cases",
-        "tip_scenario",
-        "tip_table",
-        "validate_tip",
-    ),
-}
-
-
-def __getattr__(name: str) -> Any:
-    """The names that moved to :mod:`~loadtwin.stability.compliance` and
-    :mod:`~loadtwin.stability.validation` (imported on first use: no import cycle)."""
-    import importlib
-
-    for mod, names in _MOVED.items():
-        if name in names:
-            return getattr(importlib.import_module(f"loadtwin.stability.{mod}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-if __name__ == "__main__":  # pragma: no cover
-    from loadtwin.stability.validation import main
-
-    raise SystemExit(main())

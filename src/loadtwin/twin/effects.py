@@ -2,7 +2,7 @@
 
 Every effect that makes the real machine differ from the estimators' planar 3R model
 (Tuerlinckx 2025 eq. 6-13) can be switched off on its own, so that its cost to the payload
-estimate can be measured (:mod:`loadtwin.twin.breakdown`).
+estimate can be measured (:mod:`loadtwin.studies.breakdown`).
 """
 
 from __future__ import annotations

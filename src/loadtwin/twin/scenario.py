@@ -40,7 +40,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
 from loadtwin.errors import ScenarioFileError
-from loadtwin.machine.tomlfile import read_toml, validate
+from loadtwin.machine.tomlfile import line_of, locate_keys, read_toml, validate
 
 Real = Annotated[float, Field(allow_inf_nan=False)]
 Pos = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
@@ -177,8 +177,6 @@ def _substitute(data: dict[str, Any], source: str, text: str | None) -> dict[str
         for k, v in list(ph.items()):
             if isinstance(v, str) and v.startswith("$"):
                 if v[1:] not in params:
-                    from loadtwin.machine.tomlfile import line_of, locate_keys
-
                     f = f"phases[{i}].{k}"
                     line = line_of(f, locate_keys(text)) if text else None
                     raise ScenarioFileError(

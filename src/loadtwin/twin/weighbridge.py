@@ -23,8 +23,9 @@ from typing import Any
 import numpy as np
 
 from loadtwin.machine import Machine
-from loadtwin.stability.weighing import Weighing, WeighingRecord
+from loadtwin.machine.weighing import Weighing, WeighingRecord
 from loadtwin.twin.perturb import field_rng
+from loadtwin.twin.simulate import Twin
 
 WHEELS = ("fl", "fr", "rl", "rr")
 
@@ -82,7 +83,6 @@ def weighbridge(
     Returns:
         The record (scale readings per wheel [kg]).
     """
-    from loadtwin.twin.simulate import Twin
 
     gains = {
         w: 1.0

@@ -25,7 +25,7 @@ import pandas as pd
 from loadtwin.dynamics import loader_regressor, physical_parameters
 from loadtwin.io.logs import Log
 from loadtwin.machine import Machine
-from loadtwin.reproduce.common import T0, lowpass, measured_torques
+from loadtwin.studies.reproduce.common import T0, lowpass, measured_torques
 
 C_MEAS = "tab:blue"
 C_IDEAL = "tab:orange"

@@ -40,9 +40,10 @@ from loadtwin.estimation import make_estimator
 from loadtwin.estimation.base import PayloadEstimator
 from loadtwin.io.logs import Log
 from loadtwin.machine import load_machine
-from loadtwin.reproduce.common import Result, Settings, phase_windows
-from loadtwin.reproduce.data import LogCache, Run
-from loadtwin.reproduce.tables import Table
+from loadtwin.studies.reproduce import figures
+from loadtwin.studies.reproduce.common import Result, Settings, phase_windows
+from loadtwin.studies.reproduce.data import LogCache, Run
+from loadtwin.studies.reproduce.tables import Table
 
 PAYLOADS = (0.0, 292.0, 392.0, 1016.0)
 FULL_SCALE = 1016.0
@@ -411,8 +412,6 @@ def run(cache: LogCache, s: Settings, out: Path | None = None) -> Result:
     }
     res.data["_vals"] = vals  # for the crossover and the docs (not written to JSON)
     if out is not None:
-        from loadtwin.reproduce import figures
-
         panels = [
             (
                 f"{label}",

@@ -18,11 +18,11 @@ from typing import Any
 
 import numpy as np
 
-from loadtwin.reproduce import tuerlinckx2025 as tu
-from loadtwin.reproduce import yung2016 as yu
-from loadtwin.reproduce.common import T0, Result, Settings, metrics
-from loadtwin.reproduce.data import LogCache
-from loadtwin.reproduce.tables import Table
+from loadtwin.studies.reproduce import tuerlinckx2025 as tu
+from loadtwin.studies.reproduce import yung2016 as yu
+from loadtwin.studies.reproduce.common import T0, Result, Settings, metrics
+from loadtwin.studies.reproduce.data import LogCache
+from loadtwin.studies.reproduce.tables import Table
 
 METHODS = ("static", "interpolation", "dynamic_comp", "dynamic_none")
 

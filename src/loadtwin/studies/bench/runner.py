@@ -11,8 +11,14 @@ from pathlib import Path
 from typing import Any
 
 import loadtwin
-from loadtwin.bench.config import ONE_HOUR, SIZES, Size
-from loadtwin.bench.machine import describe_machine
+from loadtwin.studies.bench.accuracy import bench_accuracy
+from loadtwin.studies.bench.batch import bench_batch
+from loadtwin.studies.bench.config import ONE_HOUR, SIZES, Size
+from loadtwin.studies.bench.fixtures import Fixtures
+from loadtwin.studies.bench.latency import bench_latency
+from loadtwin.studies.bench.machine import describe_machine
+from loadtwin.studies.bench.stream import bench_stream
+from loadtwin.studies.bench.twin import bench_twin
 
 SECTIONS = ("setup", "twin", "batch", "stream", "latency", "accuracy")
 """Sections in run order (``setup``: twin logs and calibrations, used by the last three)."""
@@ -132,18 +138,13 @@ def run_bench(
     """Run the benchmark and return its JSON document (see ``docs/performance.md``).
 
     Args:
-        size: ``"full"``, ``"quick"``, ``"smoke"`` or a :class:`~loadtwin.bench.config.Size`.
+        size: ``"full"``, ``"quick"``, ``"smoke"`` or a
+            :class:`~loadtwin.studies.bench.config.Size`.
         sections: Subset of :data:`SECTIONS` (``setup`` is added when a later one needs it).
         cache: Folder of the cached twin logs (default: the reproductions' cache).
         seed: Seed of the twin runs.
         log: Progress lines (default: stderr).
     """
-    from loadtwin.bench.accuracy import bench_accuracy
-    from loadtwin.bench.batch import bench_batch
-    from loadtwin.bench.fixtures import Fixtures
-    from loadtwin.bench.latency import bench_latency
-    from loadtwin.bench.stream import bench_stream
-    from loadtwin.bench.twin import bench_twin
 
     sz = SIZES[size] if isinstance(size, str) else size
     say = log if log is not None else (lambda s: print(s, file=sys.stderr, flush=True))

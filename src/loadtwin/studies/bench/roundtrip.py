@@ -20,20 +20,39 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from loadtwin.errors import PacketError
+from loadtwin.io.schema import SENSOR_CHANNELS
 from loadtwin.realtime.packets import decode_result, encode_sensor
 from loadtwin.realtime.ratelimit import RateLimiter
-from loadtwin.realtime.testing import plausible_samples
+from loadtwin.realtime.service import Service
 from loadtwin.realtime.udp import UdpServer
 
-if TYPE_CHECKING:
-    from loadtwin.realtime.service import Service
+__all__ = ["LatencyStats", "measure_latency", "plausible_samples"]
 
-__all__ = ["LatencyStats", "measure_latency"]
+_TYPICAL = {
+    "acc_z": 9.81,
+    "p_arm_cap": 80.0e5,
+    "p_arm_rod": 10.0e5,
+    "p_imp_cap": 40.0e5,
+    "p_imp_rod": 8.0e5,
+    "arm_angle": 0.3,
+    "implement_angle": -0.2,
+}
+"""Typical readings [SI] around which :func:`plausible_samples` jitters (other channels: 0)."""
+
+
+def plausible_samples(n: int, seed: int = 0) -> np.ndarray:
+    """``n`` in-range sensor samples with small noise on every channel, shape (n, N) [SI]."""
+    rng = np.random.default_rng(seed)
+    base = np.array([_TYPICAL.get(c.name, 0.0) for c in SENSOR_CHANNELS])
+    scale = np.array([1e-3 * (c.hi - c.lo) for c in SENSOR_CHANNELS])
+    lo = np.array([c.lo for c in SENSOR_CHANNELS])
+    hi = np.array([c.hi for c in SENSOR_CHANNELS])
+    out: np.ndarray = np.clip(base + scale * rng.standard_normal((n, len(base))), lo, hi)
+    return out
 
 
 @dataclass(frozen=True)

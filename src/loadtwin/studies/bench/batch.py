@@ -1,10 +1,11 @@
 """Batch estimation throughput on a 1-hour, 1 kHz log, and its peak memory, per estimator.
 
-Each configuration of :data:`loadtwin.estimation.bench.CONFIGS` runs in a **fresh Python
-process** (``python -m loadtwin.bench.batch NAME SAMPLES REPEAT STREAM``) so that
+Each configuration of :data:`loadtwin.studies.bench.estimators.CONFIGS` runs in a **fresh Python
+process** (``python -m loadtwin.studies.bench.batch NAME SAMPLES REPEAT STREAM``) so that
 ``ru_maxrss`` is its own. In that process:
 
-1. the estimator is calibrated on synthetic logs (:func:`loadtwin.estimation.bench.calibrated`,
+1. the estimator is calibrated on synthetic logs
+   (:func:`loadtwin.studies.bench.estimators.calibrated`,
    the estimator's own model: throughput does not depend on the data's realism);
 2. the baseline: the same estimator's streaming ``update`` loop on a slice of the same log
    (:func:`stream_cost`, CPU time) [samples/s];
@@ -34,9 +35,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from loadtwin.bench.config import Size
 from loadtwin.io.logs import Log
 from loadtwin.io.schema import REQUIRED_COLUMNS
+from loadtwin.studies.bench.config import Size
+from loadtwin.studies.bench.estimators import CONFIGS, calibrated
+from loadtwin.studies.bench.stream import sample_rows
 
 
 def tiled_log(log: Log, n: int) -> Log:
@@ -69,7 +72,6 @@ def _peak_mb() -> float:
 def stream_cost(est: Any, log: Log, n: int, warmup: int = 1000) -> float:
     """CPU time per sample [µs] of ``est.update`` over ``n`` samples of ``log`` (tiled, sensor
     channels only, as the service passes them), after ``warmup`` samples."""
-    from loadtwin.bench.stream import sample_rows
 
     rows = sample_rows(tiled_log(log, n + warmup))
     est.reset()
@@ -85,7 +87,6 @@ def stream_cost(est: Any, log: Log, n: int, warmup: int = 1000) -> float:
 
 def child(name: str, n: int, repeat: int, stream_n: int) -> dict[str, Any]:
     """One configuration in this (fresh) process: module docstring, steps 1-5."""
-    from loadtwin.estimation.bench import calibrated
 
     rss_imports = _rss_now_mb()
     est, lg = calibrated(name)
@@ -142,7 +143,15 @@ def run_child(
     name: str, n: int, repeat: int, stream_n: int, timeout: float = 900.0
 ) -> dict[str, Any]:
     """:func:`child` in a fresh interpreter; its JSON line parsed."""
-    cmd = [sys.executable, "-m", "loadtwin.bench.batch", name, str(n), str(repeat), str(stream_n)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "loadtwin.studies.bench.batch",
+        name,
+        str(n),
+        str(repeat),
+        str(stream_n),
+    ]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
     lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
     if p.returncode != 0 or not lines:
@@ -156,7 +165,6 @@ def run_child(
 
 def bench_batch(size: Size, names: list[str] | None = None, progress: Any = None) -> dict[str, Any]:
     """The batch section: every configuration in its own process (module docstring)."""
-    from loadtwin.estimation.bench import CONFIGS
 
     per: dict[str, Any] = {}
     for name in names or list(CONFIGS):
@@ -176,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     a = sys.argv[1:] if argv is None else argv
     if len(a) != 4:
         print(
-            "usage: python -m loadtwin.bench.batch NAME SAMPLES REPEAT STREAM_SAMPLES",
+            "usage: python -m loadtwin.studies.bench.batch NAME SAMPLES REPEAT STREAM_SAMPLES",
             file=sys.stderr,
         )
         return 2

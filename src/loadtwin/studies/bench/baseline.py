@@ -52,12 +52,12 @@ from loadtwin.dynamics import loader_regressor, payload_denominator
 from loadtwin.estimation.base import GAP_FACTOR, PayloadEstimator
 from loadtwin.estimation.frontend import INPUTS
 from loadtwin.estimation.model import VECTOR, friction
-from loadtwin.estimation.signals import StateFilter
 from loadtwin.hydraulics import piston_force
 from loadtwin.io.schema import CHANNELS_BY_NAME
 from loadtwin.kinematics import arm_phi_from_reading, cylinder_geometry, theta4_from_reading
 from loadtwin.machine import Machine
 from loadtwin.realtime.pipeline import make_rule
+from loadtwin.signals import StateFilter
 from loadtwin.stability import (
     RatedCapacityRule,
     RearAxleShareRule,

@@ -32,10 +32,12 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import loadtwin.twin as tw
 from loadtwin import __version__
 from loadtwin.io.logs import Log, read_log, write_log
 from loadtwin.io.schema import REQUIRED_COLUMNS
 from loadtwin.machine import load_machine
+from loadtwin.twin import Effects, load_scenario, simulate
 
 KEEP_TRUTH = (
     "true_payload_mass",
@@ -64,8 +66,6 @@ def twin_code_hash() -> str:
     """SHA-256 (16 hex) over the twin package's Python sources and built-in scenarios."""
     global _TWIN_HASH
     if _TWIN_HASH is None:
-        import loadtwin.twin as tw
-
         root = Path(tw.__file__).parent
         h = hashlib.sha256()
         for p in sorted([*root.glob("*.py"), *root.glob("scenarios/*.toml")]):
@@ -127,7 +127,6 @@ class Run:
         return ov
 
     def resolved_scenario(self) -> Any:
-        from loadtwin.twin import load_scenario
 
         sc = load_scenario(self.scenario)
         ov = self.override_dict()
@@ -136,7 +135,6 @@ class Run:
     def effects(self) -> Any:
         if not self.effects_off:
             return None
-        from loadtwin.twin import Effects
 
         return Effects().with_(**dict.fromkeys(self.effects_off, False))
 
@@ -171,7 +169,6 @@ class Run:
 
 def _simulate_to(run: Run, path: Path) -> tuple[str, float]:
     """Simulate one run and write the trimmed log (runs in a worker process)."""
-    from loadtwin.twin import simulate
 
     t0 = time.perf_counter()
     res = simulate(

@@ -3,7 +3,7 @@
 :func:`loadtwin.twin.measure_rtf` on the realistic twin (every effect, ``work-cycle``): best of
 the repeats on this process's CPU time (what one core does, whatever else loads the machine),
 one run on the wall clock. Where a step goes: MuJoCo's ``mj_step1`` + ``mj_step2`` alone on
-the twin's own model and state (as ``benchmarks/bench_twin.py``), the rest is the twin's
+the twin's own model and state (as ``python -m loadtwin.studies.bench.rtf``), the rest is the twin's
 Python per-step work (hydraulics, sensors, ground truth with the companion ``mj_inverse``, the
 log row).
 """
@@ -13,7 +13,8 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from loadtwin.bench.config import Size
+from loadtwin.studies.bench.config import Size
+from loadtwin.twin import Twin, measure_rtf
 
 SCENARIO = "work-cycle"
 BASELINE_RTF = 1.0
@@ -22,8 +23,6 @@ BASELINE_RTF = 1.0
 def mujoco_step_us(duration_s: float, scenario: str = SCENARIO) -> float:
     """CPU time per ``mj_step1`` + ``mj_step2`` [µs] on the twin's model, mid-scenario."""
     import mujoco
-
-    from loadtwin.twin import Twin
 
     tw = Twin("reference", scenario, seed=0)
     it = tw.samples(duration_s)
@@ -40,7 +39,6 @@ def mujoco_step_us(duration_s: float, scenario: str = SCENARIO) -> float:
 
 def bench_twin(size: Size) -> dict[str, Any]:
     """The twin section (module docstring)."""
-    from loadtwin.twin import measure_rtf
 
     d = size.twin_duration_s
     cpu = [measure_rtf(d, SCENARIO, clock="cpu") for _ in range(max(1, size.twin_repeat))]

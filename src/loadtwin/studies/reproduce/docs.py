@@ -17,10 +17,10 @@ from typing import Any
 
 from loadtwin import __version__
 from loadtwin.machine import load_machine
-from loadtwin.reproduce import tuerlinckx2025 as tu
-from loadtwin.reproduce import yung2016 as yu
-from loadtwin.reproduce.common import T0, Result
-from loadtwin.reproduce.data import LogCache, twin_code_hash
+from loadtwin.studies.reproduce import tuerlinckx2025 as tu
+from loadtwin.studies.reproduce import yung2016 as yu
+from loadtwin.studies.reproduce.common import T0, Result
+from loadtwin.studies.reproduce.data import LogCache, twin_code_hash
 
 
 def f(x: Any, spec: str = ".1f") -> str:
@@ -132,7 +132,7 @@ def render(
             f"Wall times include simulating the twin logs that were not cached yet "
             f"({len(cache.generated)} in this run); the cache key is the nominal machine's hash, "
             "the resolved scenario, payload, seed, duration, twin effects, package version and "
-            "a hash of the twin's sources (`loadtwin.reproduce.data`)."
+            "a hash of the twin's sources (`loadtwin.studies.reproduce.data`)."
         )
     a("")
     a("## The papers' orderings on the twin")

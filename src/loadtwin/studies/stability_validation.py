@@ -1,6 +1,6 @@
 """Validation of the stability model on the twin: the tip test and the COG check.
 
-The tables of ``docs/stability.md``; ``python -m loadtwin.stability.validation --write
+The tables of ``docs/stability.md``; ``python -m loadtwin.studies.stability_validation --write
 docs/stability.md`` regenerates them (about 1.5 min on one core).
 
 * :func:`validate_tip` runs the twin's ``tip-test`` (:func:`tip_cases`: 3 arm heights × 3
@@ -27,12 +27,16 @@ import numpy as np
 import pandas as pd
 
 from loadtwin.dynamics.com import attitude_matrix, vehicle_com
+from loadtwin.estimation import make_estimator
 from loadtwin.kinematics.angles import arm_phi_from_reading, theta4_from_reading
 from loadtwin.kinematics.forward import loader_points
 from loadtwin.stability.compliance import compliant_tipping_mass
 from loadtwin.stability.report import WHEELS, cog_error, first_lift, lifted_wheels
 from loadtwin.stability.vehicle import VehicleStability
 from loadtwin.stability.weighing import WeighingFit, fit_weighing
+from loadtwin.twin.scenario import builtin_text, load_scenario, parse_scenario_dict
+from loadtwin.twin.simulate import Twin, simulate
+from loadtwin.twin.weighbridge import weighbridge
 
 # --- validation on the twin: the tip test ---------------------------------------------------
 # The tip test (twin scenario ``tip-test``): a load raised to an arm height, then grown at a
@@ -272,8 +276,6 @@ def tip_scenario(lock: bool = True) -> Any:
     (not by a joint lock) while the load grows, so that the pressures carry the load."""
     import tomllib
 
-    from loadtwin.twin.scenario import builtin_text, load_scenario, parse_scenario_dict
-
     if lock:
         return load_scenario("tip-test")
     data = tomllib.loads(builtin_text("tip-test"))
@@ -294,8 +296,6 @@ def calibrated_estimator(
     """An estimator calibrated on the twin's ``calibration`` scenario (empty bucket) for the
     machine as built with ``seed`` (and the scenario ballast ``rear_ballast`` [kg]: the ballast
     changes the twin's perturbation draws, hence the as-built loader)."""
-    from loadtwin.estimation import make_estimator
-    from loadtwin.twin.simulate import simulate
 
     res = simulate("calibration", machine, seed=seed, overrides={"rear_ballast": rear_ballast})
     return make_estimator(method, machine).calibrate([res.df], [0.0])
@@ -308,8 +308,6 @@ def weighed_machine(
     ballast ``rear_ballast`` [kg]) on the twin's wheel scales
     (:func:`loadtwin.twin.weighbridge.weighbridge`: level and ±10° nose, scale errors), fitted
     into the nominal file (with that ballast) by :func:`fit_weighing`."""
-    from loadtwin.twin.simulate import Twin
-    from loadtwin.twin.weighbridge import weighbridge
 
     ov = {"rear_ballast": float(rear_ballast)}
     rec = weighbridge(machine, seed=seed, overrides=ov)
@@ -338,7 +336,6 @@ def run_tip_case(
     Returns:
         ``(result, log)``.
     """
-    from loadtwin.twin.simulate import Twin
 
     if weighing is None:
         weighing = weighed_machine(machine, seed=seed, rear_ballast=case.rear_ballast)
@@ -603,7 +600,6 @@ def cog_check(
     get), with it as weighed on the twin's scales (:func:`weighed_machine`, what the operator's
     stability uses) and with the twin's as-built machine (what is left is not the
     perturbation)."""
-    from loadtwin.twin.simulate import Twin
 
     out = []
     for name in scenarios:
@@ -649,13 +645,13 @@ def replace_block(text: str, name: str, body: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m loadtwin.stability.validation [--write docs/stability.md]``: run the full
+    """``python -m loadtwin.studies.stability_validation [--write docs/stability.md]``: run the full
     validation (18 tip tests with the estimator, 36 more for two other machines as built, the
     COG check) and print or write the tables (about 1.5 min)."""
     import argparse
 
     p = argparse.ArgumentParser(
-        prog="python -m loadtwin.stability.validation", description=main.__doc__
+        prog="python -m loadtwin.studies.stability_validation", description=main.__doc__
     )
     p.add_argument("--write", metavar="DOC", help="replace the tables in this Markdown file")
     p.add_argument("--seed", type=int, default=0, help="the full table's machine (seed)")

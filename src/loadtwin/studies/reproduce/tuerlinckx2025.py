@@ -32,9 +32,10 @@ import numpy as np
 from loadtwin.estimation import make_estimator
 from loadtwin.estimation.base import PayloadEstimator
 from loadtwin.machine import load_machine
-from loadtwin.reproduce.common import T0, Result, Settings, metrics
-from loadtwin.reproduce.data import LogCache, Run
-from loadtwin.reproduce.tables import Table
+from loadtwin.studies.reproduce import figures
+from loadtwin.studies.reproduce.common import T0, Result, Settings, measured_torques, metrics
+from loadtwin.studies.reproduce.data import LogCache, Run
+from loadtwin.studies.reproduce.tables import Table
 
 PAYLOADS = (0.0, 100.0, 200.0, 475.0)
 FIT_PAYLOAD = 475.0
@@ -340,8 +341,6 @@ def run(cache: LogCache, s: Settings, out: Path | None = None) -> Result:
     }
 
     if out is not None:
-        from loadtwin.reproduce import figures
-
         out.mkdir(parents=True, exist_ok=True)
         res.figures["fig10"] = figures.fig10(
             machine, fit_log, comp, out / "tuerlinckx2025_fig10.png"
@@ -377,7 +376,6 @@ def _speeds(est: PayloadEstimator, log: Any) -> dict[str, float]:
     ok = o["valid"].to_numpy(bool) & np.isfinite(v)
     vi = o["v_imp"].to_numpy(float)
     c = float(est.machine.arm_cylinder.damping)
-    from loadtwin.reproduce.common import measured_torques
 
     mt = measured_torques(est.machine, log)
     damp_kg = np.abs(c * mt.v_arm * mt.j3) / np.maximum(np.abs(den), 1e-9)

@@ -1,6 +1,6 @@
 """Tables of the estimators' accuracy, computed (never written by hand).
 
-``python -m loadtwin.estimation.report [--source twin|synthetic] [--seed N] [--cache DIR]``
+``python -m loadtwin.studies.estimator_report [--source twin|synthetic] [--seed N] [--cache DIR]``
 prints, as Markdown:
 
 1. **Damping compensation** (the 2025 paper's §4.2 claim): ``dynamic`` at 475 kg without and
@@ -34,7 +34,11 @@ from typing import Any
 
 from loadtwin.estimation import make_estimator
 from loadtwin.estimation.metrics import evaluate, table
+from loadtwin.estimation.presets import ALL_OPTIONS, CARRY, PAPER
+from loadtwin.estimation.synthetic import synthetic_log
 from loadtwin.io.logs import Log, read_log
+from loadtwin.studies.reproduce.data import Run
+from loadtwin.twin.simulate import simulate
 
 LogSource = Callable[[str, float], Log]
 """(scenario, payload [kg]) → log."""
@@ -50,7 +54,6 @@ def twin_source(
     starts loaded (the scenario's ``start_loaded``), so that its known payload is in the
     implement from the first sample; except the scenarios in ``FILLS_ITSELF`` (work cycles),
     which fill and dump as written (the truth then varies per sample)."""
-    from loadtwin.twin.simulate import simulate
 
     memo: dict[tuple[str, float], Log] = {}
 
@@ -80,10 +83,9 @@ def twin_source(
 def _cache_name(
     scenario: str, payload: float, seed: int, machine: str, overrides: dict[str, Any] | None
 ) -> str:
-    """File name of a cached twin log: the key of :class:`loadtwin.reproduce.data.Run` (the
+    """File name of a cached twin log: the key of :class:`loadtwin.studies.reproduce.data.Run` (the
     machine file's content, the resolved scenario, payload, seed, the twin's code and the
     package version), so that a changed twin or machine never reuses a log."""
-    from loadtwin.reproduce.data import Run
 
     if overrides is None and payload > 0:  # a work cycle fills itself: Run would start loaded
         overrides = {"start_loaded": False}
@@ -109,7 +111,6 @@ def same_machine(logs: Sequence[Log], names: Sequence[str]) -> None:
 def synthetic_source(seed: int = 0) -> LogSource:
     """Synthetic logs: ``calibration`` → random excitation, ``yung2016`` → lifts at two
     speeds, anything else → random excitation of another seed."""
-    from loadtwin.estimation.synthetic import synthetic_log
 
     memo: dict[tuple[str, float], Log] = {}
 
@@ -181,22 +182,6 @@ def _phase_slice(lg: Log, phase: str) -> Log:
 
 def _lift_phases(lg: Log) -> list[dict[str, Any]]:
     return [p for p in lg.metadata.get("phases") or [] if p["name"].endswith(": lift")]
-
-
-PAPER = {"damping": "ideal"}
-"""The 2025 paper's method: π from the no-payload log, C_HC against the ideal torque."""
-
-ALL_OPTIONS = {
-    "damping": "ls",
-    "friction": "full",
-    "latency": "identify",
-    "payload_point": "nominal",
-    "median": True,
-}
-
-CARRY = {**ALL_OPTIONS, "friction": "full_seal", "eta": "identify"}
-"""All options with the pressure-dependent seal friction and identified pressure factors η_P,
-for a calibration on ``calibration-carry`` empty and with a known load."""
 
 
 def damping_cases() -> list[Case]:
@@ -619,7 +604,7 @@ def format_report(rep: dict[str, list[Case]], source_name: str) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m loadtwin.estimation.report", description=__doc__.split("\n\n")[0]
+        prog="python -m loadtwin.studies.estimator_report", description=__doc__.split("\n\n")[0]
     )
     p.add_argument("--source", choices=("twin", "synthetic"), default="twin")
     p.add_argument("--seed", type=int, default=0, help="machine-as-built seed of every run")

@@ -1,12 +1,17 @@
 """Throughput of the estimators: batch [samples/s] and streaming [µs/sample] per method.
 
-:func:`bench_estimators` is what ``benchmarks/bench_estimators.py`` prints and what
-``loadtwin bench`` can call. Logs are synthetic (:mod:`~loadtwin.estimation.synthetic`, 1 kHz),
-tiled to the asked length; each method is calibrated once outside the timing.
+:func:`bench_estimators` is what ``python -m loadtwin.studies.bench.estimators [--batch N]
+[--stream N] [--json] [NAME ...]`` prints (names: interpolation, static, dynamic,
+dynamic+options, dynamic+median) and what ``loadtwin bench`` calls. Logs are synthetic
+(:mod:`~loadtwin.estimation.synthetic`, 1 kHz), tiled to the asked length; each method is
+calibrated once outside the timing.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -134,4 +139,24 @@ def format_results(rows: Sequence[BenchResult]) -> str:
 
 
 def as_dicts(rows: Sequence[BenchResult]) -> list[dict[str, Any]]:
+    """The results as plain dicts (JSON-ready)."""
     return [asdict(r) for r in rows]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m loadtwin.studies.bench.estimators``: print the table (or JSON)."""
+    p = argparse.ArgumentParser(
+        prog="python -m loadtwin.studies.bench.estimators", description=__doc__.split("\n\n")[0]
+    )
+    p.add_argument("names", nargs="*", choices=[*CONFIGS, []], metavar="NAME")
+    p.add_argument("--batch", type=int, default=1_000_000, help="samples of the batch run")
+    p.add_argument("--stream", type=int, default=20_000, help="samples of the streaming run")
+    p.add_argument("--json", action="store_true")
+    a = p.parse_args(argv)
+    rows = bench_estimators(a.names or None, a.batch, a.stream)
+    print(json.dumps(as_dicts(rows)) if a.json else format_results(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,8 +1,8 @@
 """Accuracy of every benchmarked configuration on the reproduction data, so that a speed change
 cannot quietly cost accuracy.
 
-Each configuration of :data:`loadtwin.estimation.bench.CONFIGS` (the ones the batch section
-times) is calibrated and tested on twin logs (:mod:`loadtwin.bench.fixtures`: the cases, the
+Each configuration of :data:`loadtwin.studies.bench.estimators.CONFIGS` (the ones the batch section
+times) is calibrated and tested on twin logs (:mod:`loadtwin.studies.bench.fixtures`: the cases, the
 cache) and scored by :func:`loadtwin.estimation.evaluate` against the log's true payload from
 ``T0`` = 2 s: ``E_percent`` (Ē, eq. 16) and ``E_mvrms_percent`` (Ē_MvRMS, eq. 18).
 
@@ -17,8 +17,8 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from loadtwin.bench.fixtures import LIFT_HIGH, T0, cases
 from loadtwin.estimation import evaluate
+from loadtwin.studies.bench.fixtures import LIFT_HIGH, T0, cases
 
 REFERENCE: dict[str, dict[str, Any]] = {
     "dynamic": {

@@ -1,6 +1,6 @@
 """Real-time factor of the twin at a 1 ms step on one core.
 
-    python benchmarks/bench_twin.py [--duration S] [--repeat N] [--scenario NAME]
+    python -m loadtwin.studies.bench.rtf [--duration S] [--repeat N] [--scenario NAME]
                                     [--baseline GITREF]
 
 Prints the real-time factor (simulated seconds per second; 1x is real time, the paper's
@@ -34,7 +34,11 @@ from types import ModuleType
 
 import mujoco
 
-ROOT = Path(__file__).resolve().parents[1]
+import loadtwin.twin as cur
+from loadtwin.twin import Twin
+from loadtwin.twin.simulate import STREAM_BLOCK
+
+ROOT = Path(__file__).resolve().parents[4]  # the source tree (for --baseline GITREF)
 
 
 def _baseline(ref: str) -> ModuleType:
@@ -81,8 +85,6 @@ def _rtf_run(pkg: ModuleType, duration: float, scenario: str) -> float:
 
 def _breakdown(duration: float, scenario: str) -> tuple[float, float, float]:
     """Per step [s]: MuJoCo alone, the physics loop, the log rows (current code)."""
-    from loadtwin.twin import Twin
-    from loadtwin.twin.simulate import STREAM_BLOCK
 
     def fresh() -> Twin:
         tw = Twin("reference", scenario, seed=0)
@@ -128,7 +130,6 @@ def main(argv: list[str] | None = None) -> int:
     if hasattr(os, "sched_setaffinity"):
         with contextlib.suppress(OSError):
             os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core
-    import loadtwin.twin as cur
 
     pkgs: dict[str, ModuleType] = {"current": cur}
     if a.baseline:

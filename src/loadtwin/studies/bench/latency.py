@@ -1,12 +1,13 @@
 """The service's latency from a packet's send to its published result, and its CPU share.
 
-Measured in a fresh Python process (``python -m loadtwin.bench.latency CAL.json MACHINE S S0``),
-as ``loadtwin serve`` runs: the service's own heap, not the benchmark's.
+Measured in a fresh Python process
+(``python -m loadtwin.studies.bench.latency CAL.json MACHINE S S0``), as ``loadtwin serve``
+runs: the service's own heap, not the benchmark's.
 
-:func:`loadtwin.realtime.measure_latency` at 1 kHz on 127.0.0.1 with the real service
+:func:`loadtwin.studies.bench.roundtrip.measure_latency` at 1 kHz on 127.0.0.1 with the real service
 (:class:`~loadtwin.realtime.service.Service` around
 :class:`~loadtwin.realtime.pipeline.AssessmentPipeline` and the ``dynamic`` calibration file),
-then the same with :class:`~loadtwin.realtime.testing.DummyPipeline` (no physics): the baseline
+then the same with :class:`TransportPipeline` (no physics): the baseline
 is the transport itself (encode, two UDP hops, decode, result encoding, the load generator and
 receiver threads), so ``p99_ratio`` is what the pipeline adds.
 
@@ -37,10 +38,15 @@ import time
 from collections.abc import Mapping
 from typing import Any
 
-from loadtwin.bench.config import Size
+import numpy as np
+
+from loadtwin.estimation import load_calibration
 from loadtwin.machine import load_machine
 from loadtwin.realtime.pipeline import AssessmentPipeline
-from loadtwin.realtime.service import PipelineResult
+from loadtwin.realtime.service import PipelineResult, Service
+from loadtwin.studies.bench.config import Size
+from loadtwin.studies.bench.report import jsonable
+from loadtwin.studies.bench.roundtrip import measure_latency
 
 RATE_HZ = 1000.0
 
@@ -61,6 +67,36 @@ class _Counting:
         return r
 
 
+_POLYGON = np.array([(2.5, 0.9), (2.5, -0.9), (0.0, -0.9), (0.0, 0.9)])  # [m]
+
+
+class TransportPipeline:
+    """The baseline's pipeline: a result of the same shape as the real one, made from the
+    sample's readings without any physics (so the baseline is the transport and the result
+    encoding)."""
+
+    def process(self, sample: Mapping[str, float]) -> PipelineResult:
+        """A result echoing ``sample`` (``payload_mass = p_arm_cap / 1e4``, margins fixed)."""
+        mass = sample["p_arm_cap"] / 1e4
+        return PipelineResult(
+            payload_mass=mass,
+            payload_mvrms=mass,
+            payload_sigma=10.0,
+            valid=True,
+            min_margin=0.5,
+            allowable_kg=1000.0,
+            cog=np.array([1.0, 0.0, 1.2]),
+            status="ok",
+            margins={"front": 0.5, "left": 0.8, "right": 0.8},
+            arm_angle=sample["arm_angle"],
+            implement_angle=sample["implement_angle"],
+            pitch=sample["pitch"],
+            roll=sample["roll"],
+            axle_roll=sample["axle_roll"],
+            support_polygon=_POLYGON,
+        )
+
+
 def _stats(st: Any) -> dict[str, Any]:
     return {
         "p50_ms": st.p50_ms,
@@ -76,10 +112,6 @@ def measure(
     calibration: str, machine_name: str, latency_s: float, dummy_s: float
 ) -> dict[str, Any]:
     """Both runs in this process (:func:`bench_latency` calls it in a fresh one)."""
-    from loadtwin.estimation import load_calibration
-    from loadtwin.realtime import Service, measure_latency
-    from loadtwin.realtime.testing import DummyPipeline
-
     machine = load_machine(machine_name)
     made: list[_Counting] = []
 
@@ -106,14 +138,16 @@ def measure(
     finally:
         gc.callbacks.remove(on_gc)
     ru1 = resource.getrusage(resource.RUSAGE_SELF)
-    dummy = measure_latency(lambda: Service(DummyPipeline()), rate_hz=RATE_HZ, duration_s=dummy_s)
+    dummy = measure_latency(
+        lambda: Service(TransportPipeline()), rate_hz=RATE_HZ, duration_s=dummy_s
+    )
     calls = sum(p.calls for p in made)
     out = _stats(st)
     out.update(
         {
             "rate_hz": RATE_HZ,
             "duration_s": latency_s,
-            "process": "fresh Python process (python -m loadtwin.bench.latency)",
+            "process": "fresh Python process (python -m loadtwin.studies.bench.latency)",
             "samples": "measure_latency's plausible_samples (attitude jittered on every packet)",
             "load_average_1min": load,
             "gc_collections": len(pauses),
@@ -124,7 +158,7 @@ def measure(
             "stability_evaluated_fraction": (sum(p.evaluated for p in made) / calls)
             if calls
             else None,
-            "baseline": "transport only: Service(DummyPipeline()), same rate",
+            "baseline": "transport only: Service(TransportPipeline()), same rate",
             "baseline_stats": _stats(dummy),
             "p50_ratio": st.p50_ms / dummy.p50_ms if dummy.p50_ms > 0 else None,
             "p99_ratio": st.p99_ms / dummy.p99_ms if dummy.p99_ms > 0 else None,
@@ -141,7 +175,7 @@ def bench_latency(fx: Any, size: Size, timeout: float = 300.0) -> dict[str, Any]
     cmd = [
         sys.executable,
         "-m",
-        "loadtwin.bench.latency",
+        "loadtwin.studies.bench.latency",
         str(cal),
         str(fx.machine),
         repr(size.latency_s),
@@ -160,12 +194,11 @@ def main(argv: list[str] | None = None) -> int:
     a = sys.argv[1:] if argv is None else argv
     if len(a) != 4:
         print(
-            "usage: python -m loadtwin.bench.latency CAL.json MACHINE SECONDS DUMMY_SECONDS",
+            "usage: python -m loadtwin.studies.bench.latency CAL.json MACHINE SECONDS "
+            "DUMMY_SECONDS",
             file=sys.stderr,
         )
         return 2
-    from loadtwin.bench.report import jsonable
-
     res = measure(a[0], a[1], float(a[2]), float(a[3]))
     print(json.dumps(jsonable(res), allow_nan=False), flush=True)
     return 0

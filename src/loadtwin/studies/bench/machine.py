@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import loadtwin
+
 
 def _cpu_model() -> str:
     try:
@@ -44,7 +46,6 @@ def describe_machine() -> dict[str, Any]:
     (this process's affinity), ``ram_gb``, ``os``, ``python``, ``numpy``, ``scipy``, ``pandas``,
     ``mujoco``, ``loadtwin``, ``load_average`` (1, 5, 15 min at the start of the run).
     """
-    import loadtwin
 
     usable: int | None
     try:

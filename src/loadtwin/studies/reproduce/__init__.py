@@ -1,15 +1,16 @@
 """Reproductions of the two papers' experiments on the twin (``loadtwin reproduce``).
 
-* :mod:`~loadtwin.reproduce.tuerlinckx2025` — Tuerlinckx et al. 2025: Fig. 10-12, Table 2
+* :mod:`~loadtwin.studies.reproduce.tuerlinckx2025` — Tuerlinckx et al. 2025: Fig. 10-12, Table 2
   (dynamic estimator with and without the damping model), and where the remaining error comes
   from.
-* :mod:`~loadtwin.reproduce.yung2016` — Yung et al. 2016: Table 1 and Fig. 4 (the proposed
+* :mod:`~loadtwin.studies.reproduce.yung2016` — Yung et al. 2016: Table 1 and Fig. 4 (the proposed
   static method against linear interpolation), on the realistic twin and without its
   dissipative effects.
-* :mod:`~loadtwin.reproduce.crossover` — the three methods on each other's data.
-* :mod:`~loadtwin.reproduce.docs` — ``docs/results.md`` from those results.
+* :mod:`~loadtwin.studies.reproduce.crossover` — the three methods on each other's data.
+* :mod:`~loadtwin.studies.reproduce.docs` — ``docs/results.md`` from those results.
 
-Twin logs come from :class:`~loadtwin.reproduce.data.LogCache` (generated once, cached on disk).
+Twin logs come from :class:`~loadtwin.studies.reproduce.data.LogCache` (generated once, cached
+on disk).
 """
 
 from __future__ import annotations
@@ -17,8 +18,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from loadtwin.reproduce.common import Result, Settings
-from loadtwin.reproduce.data import LogCache, Run
+from loadtwin.studies.reproduce import crossover, tuerlinckx2025, yung2016
+from loadtwin.studies.reproduce.common import Result, Settings
+from loadtwin.studies.reproduce.data import LogCache, Run
+from loadtwin.studies.reproduce.docs import write_results
 
 EXPERIMENTS = ("tuerlinckx2025", "yung2016", "crossover")
 
@@ -33,7 +36,6 @@ def run_experiment(
 ) -> list[Result]:
     """Run one experiment (or ``"all"``), write its outputs to ``out``; with ``docs`` (only
     for ``"all"``) also the results page. Returns the results in order."""
-    from loadtwin.reproduce import crossover, tuerlinckx2025, yung2016
 
     mods = {"tuerlinckx2025": tuerlinckx2025, "yung2016": yung2016, "crossover": crossover}
     names = list(EXPERIMENTS) if name == "all" else [name]
@@ -54,7 +56,6 @@ def run_experiment(
     if docs is not None:
         if name != "all":
             raise ValueError("the results page needs every experiment ('all')")
-        from loadtwin.reproduce.docs import write_results
 
         write_results(docs, {r.name: r for r in results}, cache)
     return results

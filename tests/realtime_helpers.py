@@ -1,8 +1,9 @@
-"""Stand-ins for tests, demos and benchmarks of the real-time glue (no physics).
+"""Stand-ins for the tests of the real-time glue (no physics).
 
 :class:`DummyPipeline` satisfies :class:`~loadtwin.realtime.service.Pipeline` with cheap,
 deterministic numbers derived from the sample, so a service can run end to end before the
-real estimators exist. :func:`plausible_samples` makes in-range, noisy sensor samples.
+real estimators exist. ``plausible_samples`` (in-range, noisy sensor samples) is the latency benchmark's
+(:mod:`loadtwin.studies.bench.roundtrip`), re-exported here.
 """
 
 from __future__ import annotations
@@ -11,33 +12,12 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from loadtwin.io.schema import SENSOR_CHANNELS
 from loadtwin.realtime.service import PipelineResult
+from loadtwin.studies.bench.roundtrip import plausible_samples
 
 __all__ = ["DummyPipeline", "plausible_samples"]
 
-_TYPICAL = {
-    "acc_z": 9.81,
-    "p_arm_cap": 80.0e5,
-    "p_arm_rod": 10.0e5,
-    "p_imp_cap": 40.0e5,
-    "p_imp_rod": 8.0e5,
-    "arm_angle": 0.3,
-    "implement_angle": -0.2,
-}
-
 _POLYGON = np.array([(2.5, 0.9), (2.5, -0.9), (0.0, -0.9), (0.0, 0.9)])  # [m]
-
-
-def plausible_samples(n: int, seed: int = 0) -> np.ndarray:
-    """``n`` in-range sensor samples with small noise on every channel, shape (n, N) [SI]."""
-    rng = np.random.default_rng(seed)
-    base = np.array([_TYPICAL.get(c.name, 0.0) for c in SENSOR_CHANNELS])
-    scale = np.array([1e-3 * (c.hi - c.lo) for c in SENSOR_CHANNELS])
-    lo = np.array([c.lo for c in SENSOR_CHANNELS])
-    hi = np.array([c.hi for c in SENSOR_CHANNELS])
-    out: np.ndarray = np.clip(base + scale * rng.standard_normal((n, len(base))), lo, hi)
-    return out
 
 
 class DummyPipeline:

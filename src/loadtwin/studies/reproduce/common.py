@@ -15,12 +15,12 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from loadtwin.estimation import evaluate
-from loadtwin.estimation.signals import StateFilter
 from loadtwin.hydraulics import piston_force
 from loadtwin.io.logs import Log
 from loadtwin.kinematics import cylinder_geometry
 from loadtwin.machine import Machine
-from loadtwin.reproduce.tables import Table, render
+from loadtwin.signals import StateFilter
+from loadtwin.studies.reproduce.tables import Table, render
 
 F64 = NDArray[np.float64]
 

@@ -1,19 +1,18 @@
 """Twin logs and calibrated estimators shared by the sections of ``loadtwin bench``.
 
-The logs are the reproductions' twin runs (``loadtwin.reproduce.data``: cached as Parquet,
+The logs are the reproductions' twin runs (``loadtwin.studies.reproduce.data``: cached as Parquet,
 keyed by machine, scenario, payload, seed, duration and the twin's own source code, so a changed
-twin never serves a stale log). Without that package the logs are simulated in memory
-(:func:`loadtwin.twin.simulate`), uncached.
+twin never serves a stale log).
 
-Accuracy cases, one per benchmark configuration of :data:`loadtwin.estimation.bench.CONFIGS`
+Accuracy cases, one per benchmark configuration of :data:`loadtwin.studies.bench.estimators.CONFIGS`
 (the same configurations the batch section times):
 
 * ``dynamic*`` — calibrated on ``calibration`` at 0 kg and 475 kg (the 2025 paper's method with
   its damping fit; the options' LS variants fit over both logs), tested on ``tuerlinckx2025`` at
   475 kg (the paper's Table 2 row).
 * ``interpolation`` — curves from Yung et al.'s calibration lift (``yung2016``, the lift phase of
-  :attr:`~loadtwin.bench.config.Size.lift_phase`) at 0 and 1016 kg; ``static`` — the same lift at
-  1016 kg; both tested on ``yung2016`` at 392 kg (one of Yung et al.'s payloads).
+  :attr:`~loadtwin.studies.bench.config.Size.lift_phase`) at 0 and 1016 kg; ``static`` — the
+  same lift at 1016 kg; both tested on ``yung2016`` at 392 kg (one of Yung et al.'s payloads).
 
 The ``dynamic`` estimator is also saved as a calibration file and loaded back
 (:meth:`Fixtures.calibration_file`): the streaming and latency sections run what
@@ -23,17 +22,17 @@ The ``dynamic`` estimator is also saved as a calibration file and loaded back
 from __future__ import annotations
 
 import shutil
-import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from loadtwin.bench.config import Size
 from loadtwin.estimation import load_calibration, make_estimator
 from loadtwin.estimation.base import PayloadEstimator
-from loadtwin.estimation.bench import CONFIGS
 from loadtwin.io.logs import Log
+from loadtwin.studies.bench.config import Size
+from loadtwin.studies.bench.estimators import CONFIGS
+from loadtwin.studies.reproduce.data import LogCache, Run, default_cache_dir
 
 T0 = 2.0
 """Start of the error averages, eq. (16)/(18)'s T0 [s] (after the scenarios' settle phase)."""
@@ -127,17 +126,9 @@ class Fixtures:
         self._logs: dict[tuple[str, float], Log] = {}
         self._est: dict[str, PayloadEstimator] = {}
         self._tmp: Path | None = None
-        self.log_source = "loadtwin.twin.simulate (in memory, not cached)"
-        self._cache: Any = None
-        self._run: Any = None
-        try:
-            from loadtwin.reproduce.data import LogCache, Run, default_cache_dir
-        except ImportError:  # the reproductions are not installed: simulate in memory
-            return
         root = Path(cache) if cache is not None else default_cache_dir()
         self._cache = LogCache(root=root, verbose=verbose)
-        self._run = Run
-        self.log_source = f"loadtwin.reproduce.data.LogCache ({root})"
+        self.log_source = f"loadtwin.studies.reproduce.data.LogCache ({root})"
 
     # --- logs --------------------------------------------------------------------------------
     def _duration(self, scenario: str) -> float | None:
@@ -154,22 +145,9 @@ class Fixtures:
         if key in self._logs:
             return self._logs[key]
         dur = self._duration(scenario)
-        if self._cache is not None:
-            lg: Log = self._cache.get(
-                self._run.make(
-                    scenario, payload, seed=self.seed, duration=dur, machine=self.machine
-                )
-            )
-        else:
-            from loadtwin.twin import simulate
-
-            if self.verbose:
-                print(f"bench: simulating {scenario} {payload:g} kg", file=sys.stderr, flush=True)
-            ov = {"start_loaded": True} if payload > 0 else None
-            res = simulate(
-                scenario, self.machine, payload=payload, seed=self.seed, duration=dur, overrides=ov
-            )
-            lg = Log(df=res.df, metadata=res.metadata)
+        lg = self._cache.get(
+            Run.make(scenario, payload, seed=self.seed, duration=dur, machine=self.machine)
+        )
         self._logs[key] = lg
         return lg
 
@@ -182,20 +160,15 @@ class Fixtures:
                     need.append((s, p))
             if c.test not in need:
                 need.append(c.test)
-        before = len(self._cache.generated) if self._cache is not None else 0
-        if self._cache is not None:
-            self._cache.prefetch(
-                [
-                    self._run.make(
-                        s, p, seed=self.seed, duration=self._duration(s), machine=self.machine
-                    )
-                    for s, p in need
-                ]
-            )
+        before = len(self._cache.generated)
+        self._cache.prefetch(
+            [
+                Run.make(s, p, seed=self.seed, duration=self._duration(s), machine=self.machine)
+                for s, p in need
+            ]
+        )
         for s, p in need:
             self.log(s, p)
-        if self._cache is None:
-            return [f"{s} {p:g} kg" for s, p in need]
         return [d for d, _ in self._cache.generated[before:]]
 
     # --- estimators --------------------------------------------------------------------------

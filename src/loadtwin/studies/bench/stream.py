@@ -14,8 +14,8 @@ status monitor). ``*_alone`` are the estimator's ``update`` and the helper's ``e
 each in a loop of its own, cache-warm: lower than inside the pipeline, where the two alternate
 sample by sample.
 
-:class:`~loadtwin.bench.baseline.BaselinePipeline` runs the first ``baseline_samples`` of the
-same samples; its numbers are compared with the pipeline's (``max_rel_diff`` per quantity).
+:class:`~loadtwin.studies.bench.baseline.BaselinePipeline` runs the first ``baseline_samples``
+of the same samples; its numbers are compared with the pipeline's (``max_rel_diff`` per quantity).
 """
 
 from __future__ import annotations
@@ -28,13 +28,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from loadtwin.bench.baseline import BaselinePipeline
-from loadtwin.bench.config import Size
 from loadtwin.io.logs import Log
 from loadtwin.io.schema import REQUIRED_COLUMNS
 from loadtwin.machine import load_machine
 from loadtwin.realtime.pipeline import AssessmentPipeline, make_rule
 from loadtwin.stability import FastVehicleStability
+from loadtwin.studies.bench.baseline import BaselinePipeline
+from loadtwin.studies.bench.config import Size
 
 COMPARED = ("payload_mass", "payload_mvrms", "payload_sigma", "min_margin", "allowable_kg")
 """Quantities the pipeline and the baseline must agree on."""

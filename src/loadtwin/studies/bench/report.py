@@ -9,7 +9,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from loadtwin.bench.machine import machine_line
+from loadtwin.studies.bench.machine import machine_line
 
 
 def jsonable(x: Any) -> Any:
