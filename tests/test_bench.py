@@ -93,8 +93,9 @@ def test_smoke_json_is_complete(smoke: tuple[dict[str, Any], Path, str]) -> None
     assert set(r["batch_vs_stream"]) == METHODS and set(r["peak_rss_over_log"]) == METHODS
     # goals: measured, or marked not applicable at this size (the 1-hour ones)
     g = doc["goals"]
-    assert set(g) == {"twin_rtf", "batch_dynamic", "stream", "latency_p99", "peak_rss"}
-    for k in ("twin_rtf", "stream", "latency_p99"):
+    startup = {"startup_help", "startup_version", "startup_machine_check"}
+    assert set(g) == {"twin_rtf", "batch_dynamic", "stream", "latency_p99", "peak_rss", *startup}
+    for k in ("twin_rtf", "stream", "latency_p99", *startup):
         assert isinstance(g[k]["met"], bool), k
     assert g["batch_dynamic"]["met"] is None and g["peak_rss"]["met"] is None
     # wall time of every section
@@ -114,6 +115,13 @@ def test_smoke_json_is_complete(smoke: tuple[dict[str, Any], Path, str]) -> None
         assert agree[q]["compared"] > 0, q
     assert s["latency"]["received"] > 0 and s["latency"]["baseline_stats"]["received"] > 0
     assert s["twin"]["mujoco_step_us"] > 0
+    su = s["startup"]
+    assert su["baseline_s"] > 0 and len(su["baseline_runs_s"]) == su["runs"] >= 1
+    assert set(su["commands"]) == {"help", "version", "machine_check"}
+    for k, c in su["commands"].items():
+        assert c["median_s"] > 0 and len(c["runs_s"]) == su["runs"], k
+        assert c["ratio_vs_baseline"] == pytest.approx(c["median_s"] / su["baseline_s"]), k
+        assert doc["startup_s"][k] == c["median_s"], k
 
 
 @pytest.mark.slow
@@ -125,6 +133,10 @@ def test_smoke_readme_section(smoke: tuple[dict[str, Any], Path, str]) -> None:
     assert "| measure | result | baseline (same run) | ratio | goal |" in body
     assert doc["machine"]["cpu"] in body
     assert "`dynamic`" in body and "Wall time" in body
+    # the start-up rows, with their same-run baseline and goal
+    for cmd, goal in (("--help", "0.5 s"), ("--version", "0.5 s"), ("machine check", "1 s")):
+        row = next(ln for ln in body.splitlines() if f"start-up `loadtwin {cmd}" in ln)
+        assert "`python -c pass`" in row and goal in row, row
     # --from-json re-renders the same table without measuring
     assert (
         main(["bench", "--from-json", str(readme.with_name("bench.json")), "--readme", str(readme)])
@@ -153,6 +165,24 @@ def test_goals_and_markdown_without_sections() -> None:
     assert _goal("peak_rss", None)["met"] is None
     text = markdown({"machine": {}, "sections": {}, "goals": {}})
     assert text.startswith("## Performance")
+
+
+def test_startup_section_produces_its_rows() -> None:
+    """The start-up section alone (one run each: ``python -c pass`` and three commands)."""
+    from loadtwin.studies.bench.report import summary_rows
+    from loadtwin.studies.bench.runner import run_bench
+
+    doc = run_bench("smoke", sections=["startup"], log=lambda _: None)
+    assert doc["errors"] == {} and set(doc["sections"]) == {"startup"}
+    rows = [r for r in summary_rows(doc) if r[0].startswith("start-up")]
+    assert [r[0].split("`")[1] for r in rows] == [
+        "loadtwin --help",
+        "loadtwin --version",
+        "loadtwin machine check reference.toml",
+    ]
+    for r in rows:
+        assert float(r[1]) > 0 and r[2].startswith("`python -c pass`") and r[4], r
+    assert isinstance(doc["goals"]["startup_machine_check"]["met"], bool)
 
 
 def test_compare_flags_an_accuracy_loss() -> None:

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
+from loadtwin.machine import Machine
 from loadtwin.machine.weighing import read_weighing
 from loadtwin.stability.weighing import fit_weighing
 
@@ -31,10 +31,9 @@ def add_weighing_option(p: argparse.ArgumentParser) -> None:
     )
 
 
-def weighed(machine: Any, record: str | None) -> Any:
+def weighed(machine: Machine, record: str | None) -> Machine:
     """The machine for the stability assessment: ``machine`` fitted to the weighing
     ``record`` (a path), or ``machine`` itself without one."""
     if record is None:
         return machine
-
     return fit_weighing(machine, read_weighing(record), source=record).machine

@@ -62,7 +62,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         "--sections",
         default=None,
         metavar="LIST",
-        help="comma-separated subset of setup,twin,batch,stream,latency,accuracy",
+        help="comma-separated subset of startup,setup,twin,batch,stream,latency,accuracy",
     )
     p.add_argument(
         "--cache",

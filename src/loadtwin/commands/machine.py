@@ -16,8 +16,6 @@ from loadtwin.machine import load_machine
 from loadtwin.machine.machine import Machine
 from loadtwin.machine.weighing import read_weighing, write_weighing
 from loadtwin.stability.weighing import fit_weighing, write_machine
-from loadtwin.twin.scenario import parse_override
-from loadtwin.twin.weighbridge import weighbridge
 
 UNITS = {
     "mass": "kg",
@@ -215,6 +213,10 @@ def _weigh(args: argparse.Namespace) -> int:
 
 
 def _weighbridge(args: argparse.Namespace) -> int:
+    # Imported here for start-up: the twin loads mujoco and pandas, which ``machine show``,
+    # ``check`` and ``weigh`` do not need.
+    from loadtwin.twin.scenario import parse_override
+    from loadtwin.twin.weighbridge import weighbridge
 
     ov = dict(parse_override(s) for s in args.set)
     rec = weighbridge(args.machine, seed=args.seed, build_seed=args.build_seed, overrides=ov)

@@ -35,6 +35,7 @@ class Size:
             ``tuerlinckx2025`` scenarios (None: the scenario's own, 60 s).
         lift_duration_s: ``yung2016`` logs (None: the scenario's own).
         lift_phase: The lift the lift methods calibrate on (Yung et al.: high speed, mid angle).
+        startup_runs: Runs of each command of the start-up section (median).
     """
 
     name: str
@@ -52,6 +53,7 @@ class Size:
     test_duration_s: float | None
     lift_duration_s: float | None
     lift_phase: str
+    startup_runs: int
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -77,6 +79,7 @@ SIZES: dict[str, Size] = {
         test_duration_s=None,
         lift_duration_s=None,
         lift_phase=YUNG_PHASE,
+        startup_runs=9,
     ),
     "quick": Size(
         name="quick",
@@ -94,6 +97,7 @@ SIZES: dict[str, Size] = {
         test_duration_s=34.0,
         lift_duration_s=None,
         lift_phase=YUNG_PHASE,
+        startup_runs=5,
     ),
     "smoke": Size(
         name="smoke",
@@ -111,5 +115,6 @@ SIZES: dict[str, Size] = {
         test_duration_s=12.0,
         lift_duration_s=18.0,
         lift_phase=YUNG_FIRST_PHASE,
+        startup_runs=1,
     ),
 }

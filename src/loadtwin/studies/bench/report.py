@@ -153,6 +153,19 @@ def summary_rows(doc: dict[str, Any]) -> list[list[str]]:
                 "",
             ]
         )
+    su = doc.get("sections", {}).get("startup")
+    if su:
+        for k, c in su["commands"].items():
+            rows.append(
+                [
+                    f"start-up `{' '.join(c['argv'])}`, fresh process [s, wall, median of "
+                    f"{su['runs']}]",
+                    _num(c["median_s"], ".2f"),
+                    f"`python -c pass` {_num(su['baseline_s'], '.2f')}",
+                    f"{_num(c['ratio_vs_baseline'], '.1f')}×",
+                    _goal_cell(g.get(f"startup_{k}")),
+                ]
+            )
     return rows
 
 

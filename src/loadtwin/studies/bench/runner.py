@@ -17,10 +17,11 @@ from loadtwin.studies.bench.config import ONE_HOUR, SIZES, Size
 from loadtwin.studies.bench.fixtures import Fixtures
 from loadtwin.studies.bench.latency import bench_latency
 from loadtwin.studies.bench.machine import describe_machine
+from loadtwin.studies.bench.startup import bench_startup
 from loadtwin.studies.bench.stream import bench_stream
 from loadtwin.studies.bench.twin import bench_twin
 
-SECTIONS = ("setup", "twin", "batch", "stream", "latency", "accuracy")
+SECTIONS = ("startup", "setup", "twin", "batch", "stream", "latency", "accuracy")
 """Sections in run order (``setup``: twin logs and calibrations, used by the last three)."""
 
 SCHEMA = "loadtwin-bench/1"
@@ -31,6 +32,9 @@ GOALS = {
     "stream": ("<=", 20.0, "≤ 20 µs/sample"),
     "latency_p99": ("<=", 5.0, "p99 ≤ 5 ms"),
     "peak_rss": ("<", 2048.0, "< 2 GB"),
+    "startup_help": ("<=", 0.5, "≤ 0.5 s"),
+    "startup_version": ("<=", 0.5, "≤ 0.5 s"),
+    "startup_machine_check": ("<=", 1.0, "≤ 1 s"),
 }
 """Goals (not assertions): key → (comparison, value, text)."""
 
@@ -66,6 +70,7 @@ def assemble(
     st = sections.get("stream") or {}
     la = sections.get("latency") or {}
     ac = sections.get("accuracy") or {}
+    su = (sections.get("startup") or {}).get("commands") or {}
     peak = {k: v["peak_rss_mb"] for k, v in ba.items()}
     doc: dict[str, Any] = {
         "schema": SCHEMA,
@@ -83,6 +88,7 @@ def assemble(
         "latency_p50_ms": la.get("p50_ms"),
         "latency_p99_ms": la.get("p99_ms"),
         "cpu_share": la.get("cpu_share"),
+        "startup_s": {k: v["median_s"] for k, v in su.items()},
         "accuracy": {
             k: {"E_percent": v["E_percent"], "E_mvrms_percent": v["E_mvrms_percent"]}
             for k, v in ac.items()
@@ -95,6 +101,7 @@ def assemble(
             "latency_transport_p50_ms": (la.get("baseline_stats") or {}).get("p50_ms"),
             "latency_transport_p99_ms": (la.get("baseline_stats") or {}).get("p99_ms"),
             "cpu_share_transport": (la.get("baseline_stats") or {}).get("cpu_share"),
+            "startup_python_s": (sections.get("startup") or {}).get("baseline_s"),
             "accuracy_reference": {k: v["reference"] for k, v in ac.items() if v.get("reference")},
         },
         "ratios": {
@@ -104,6 +111,7 @@ def assemble(
             "stream_speedup_vs_baseline": st.get("speedup_vs_baseline"),
             "latency_p99_vs_transport": la.get("p99_ratio"),
             "cpu_share_vs_transport": la.get("cpu_share_ratio"),
+            "startup_vs_python": {k: v["ratio_vs_baseline"] for k, v in su.items()},
         },
         "goals": {
             "twin_rtf": _goal("twin_rtf", tw.get("rtf_cpu")),
@@ -117,6 +125,10 @@ def assemble(
             "peak_rss": _goal(
                 "peak_rss", max(peak.values()) if peak else None, size.batch_samples >= ONE_HOUR
             ),
+            **{
+                f"startup_{k}": _goal(f"startup_{k}", (su.get(k) or {}).get("median_s"))
+                for k in ("help", "version", "machine_check")
+            },
         },
         "settings": size.as_dict(),
         "wall_time_s": wall,
@@ -165,6 +177,7 @@ def run_bench(
         return {"log_source": fx.log_source, "simulated": generated, "seed": seed}
 
     steps: dict[str, Callable[[], Any]] = {
+        "startup": lambda: bench_startup(sz),
         "setup": setup,
         "twin": lambda: bench_twin(sz),
         "batch": lambda: bench_batch(sz, progress=say),
