@@ -13,7 +13,7 @@ feeds the browser display. The script, repeated until Ctrl-C or ``--duration``:
 The estimator (``dynamic`` with the options beyond the paper: friction terms by one least
 squares, identified latency, moving median) is calibrated on the fly at the first start from a
 twin run of the ``calibration-carry`` scenario (empty bucket: the calibration excitation and
-steady lifts at the carry pose; Ē_MvRMS 0.7 – 2.0 % at 475 kg on three machines as built,
+steady lifts at the carry pose; its accuracy on three machines as built is in
 docs/estimators.md) and cached in ``$XDG_CACHE_HOME/loadtwin/`` (else
 ``~/.cache/loadtwin/``), keyed by the machine's hash, the seed, the package version and a hash
 of the estimation code, so that
@@ -80,7 +80,7 @@ def heavy_scenario(payload: float = 2400.0) -> Any:
     """A heavy load: filled over 2.5 s at the work cycle's start pose (arm −0.6 rad, bucket
     level; a load dropped in at once would bounce the rear wheels off the ground), carried
     low, raised to the arm chord level (0 rad: the load furthest forward, the tipping limit
-    closest: about 90 % of the tipping load on the reference machine), held there, lowered,
+    closest), held there, lowered,
     dumped, back to the start pose (50 s)."""
 
     return parse_scenario_dict(

@@ -217,9 +217,6 @@ class Solution:
     def get(self, name: str, default: float = 0.0) -> float:
         return float(self.theta[self.names.index(name)]) if name in self.names else default
 
-    def is_well_conditioned(self, limit: float) -> bool:
-        return self.condition_number <= limit
-
 
 def solve_problem(p: Problem, max_condition: float, inflation: float = 1.0) -> Solution:
     """Weighted least squares (two passes); refuse an ill-conditioned design.

@@ -4,8 +4,8 @@ that follows from it.
 The static tipping payload of :mod:`loadtwin.stability.allowable` is evaluated at the current
 attitude. Adding payload at the implement changes the wheel loads; the tyres and the front
 suspension (linear springs of the machine file) deflect, the chassis pitches nose-down (and
-rolls), the COG and the payload point move forward and the tip comes earlier. On the twin that
-makes the rigid prediction 6 – 28 % too high (``docs/stability.md``). Here:
+rolls), the COG and the payload point move forward and the tip comes earlier, so a rigid
+prediction is too high (by how much on the twin: ``docs/stability.md``). Here:
 
 * :func:`static_wheel_loads`: the static normal loads on the four tyres (the floating front
   axle makes the support statically determinate);
@@ -17,8 +17,8 @@ makes the rigid prediction 6 – 28 % too high (``docs/stability.md``). Here:
   the ground normal. **The ground normal is taken as the chassis z axis at the current
   state**: the machine does not measure the ground, so on level ground and on a slope alike
   the chassis is taken parallel to it now (the attitude change that the current payload has
-  already caused relative to the drawing pose, a few mrad, is ignored). Plain floats,
-  ≈ 0.2 ms per state; :func:`compliant_tipping_mass` is the same as a function;
+  already caused relative to the drawing pose, a few mrad, is ignored). Plain floats;
+  :func:`compliant_tipping_mass` is the same as a function;
 * :class:`ComplianceRefresh`, :class:`CompliantTipping`: the decimated cache of the operator
   path. The correction ``k = min(1, M_tip,compliant / M_tip,rigid)`` (it only ever lowers the
   tipping payload) changes slowly; it is recomputed

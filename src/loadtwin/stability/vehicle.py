@@ -282,8 +282,8 @@ class VehicleStability:
     ) -> VehicleAssessment:
         """Stability at one attitude, for one or several loader states and payloads.
 
-        With the compliance on, its correction is solved for every sample (no cache: ≈ 0.5 ms
-        each; the log and streaming paths refresh it by the decimation rule instead).
+        With the compliance on, its correction is solved for every sample (no cache; the log
+        and streaming paths refresh it by the decimation rule instead).
 
         Args:
             pitch, roll, axle_roll: ISO 8855 [rad] (one attitude).
@@ -475,8 +475,8 @@ class _FloatPolygon(SupportPolygon):
 
 class FastVehicleStability(VehicleStability):
     """The streaming path: the same mathematics as :meth:`VehicleStability.evaluate` for one
-    sample, in plain floats (≈5 µs instead of ≈200 µs; ≈3 µs more at a new attitude), tested
-    equal to it.
+    sample, in plain floats (its cost: ``loadtwin bench``, section ``stream``), tested equal to
+    it.
 
     Margins are linear in the COG: per attitude (cached) ``margin_i = a_i·c − o_i`` with
     ``a_i = n_iᵀ·E·R`` (n_i the inward edge normal in the gravity plane, E its basis, R the
@@ -490,8 +490,8 @@ class FastVehicleStability(VehicleStability):
 
     With the compliance on, the correction comes from :attr:`compliance_cache` (refreshed by
     the decimation rule, so pass the sample time ``t``): the same numbers as
-    :meth:`VehicleStability.evaluate_log` on the same samples. A refresh costs ≈ 0.2 ms, at
-    most once per ``refresh.min_interval``.
+    :meth:`VehicleStability.evaluate_log` on the same samples. A refresh runs at most once per
+    ``refresh.min_interval``.
     """
 
     def __init__(

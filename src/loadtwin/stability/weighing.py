@@ -2,8 +2,8 @@
 
 No machine is its drawing: masses, COGs and pivots differ within their tolerances (the twin
 draws them, :mod:`loadtwin.twin.perturb`), and the tipping payload over the front axle is
-roughly proportional to the machine's moment about that axle, so a 3 % mass or 2 cm COG error
-becomes a 2 – 4 % error in the tipping payload. Tractor makers' ballasting rules start from the
+roughly proportional to the machine's moment about that axle, so an error of the chassis mass
+or COG becomes an error of the tipping payload. Tractor makers' ballasting rules start from the
 axle loads measured on scales, and the COG of a tractor is measured by weighing it level and
 tilted (the method of ISO 789-6, tractor centre of gravity: the axle loads with the machine
 level give the mass and the horizontal COG, with one axle raised or on a tilting platform the
@@ -24,14 +24,12 @@ COG height). This module does that for a machine file:
   rear wheels' split gives the COG). The scales' gain errors limit the split; weighing once
   more with the scales swapped left and right cancels them (the twin's weighbridge does).
 
-  The pivot is the apex of the stability triangle: on level ground the two diagonal edges
-  through it pass 0.2 – 0.4 m from the COG (loaded – empty), and 4 mm of pivot offset moves
-  the tipping payload by 1 %. The front wheels' split measures it, but together with the
-  front axle's own lateral COG, which the weighing cannot tell from it: on the twin, with
-  error-free scales, the fitted pivot was off by up to 2.4 mm (the as-built offsets are 3 mm,
-  1 sigma), and in the tip-test validation (three machines as built) fitting it made the
-  tipping payload worse (largest error 2.6 % instead of 1.9 %). So ``pivot=False``
-  (default) keeps the file's pivot.
+  The pivot is the apex of the stability triangle: the two diagonal edges through it pass
+  close to the COG, so a small pivot offset moves the tipping payload. The front wheels' split
+  measures it, but together with the front axle's own lateral COG, which the weighing cannot
+  tell from it; in the tip-test validation fitting it made the tipping payload worse
+  (``docs/stability.md``, the machine as weighed). So ``pivot=False`` (default) keeps the
+  file's pivot.
   Unobservable coordinates keep the file's value and are reported as not fitted;
 * :meth:`WeighingFit.machine`: the machine file with the fitted chassis, to give the stability
   model (``loadtwin machine weigh RECORD --out MACHINE.toml``, then ``--machine MACHINE.toml``).

@@ -94,7 +94,7 @@ class _Replay:
 
 def _timed(fn: Any, rows: Sequence[dict[str, float]]) -> tuple[float, float]:
     """Wall and CPU seconds of ``fn`` over ``rows``, outputs dropped (as the service does: a
-    list of 60 000 kept results would make the cyclic GC walk them and add ~10 %)."""
+    list of kept results would make the cyclic GC walk them)."""
     w0, c0 = time.perf_counter(), time.process_time()
     for r in rows:
         fn(r)
