@@ -5,8 +5,6 @@ Nothing here is public API; the public names are re-exported by ``loadtwin.stabi
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import numpy.typing as npt
 
@@ -41,7 +39,7 @@ class StabilityGeometryError(LoadtwinError, ValueError):
         super().__init__(f"{argument}: {detail}")
 
 
-def as_points(value: Any, name: str, dim: int) -> tuple[FloatArray, bool]:
+def as_points(value: npt.ArrayLike, name: str, dim: int) -> tuple[FloatArray, bool]:
     """Convert ``value`` to a float array of points of dimension ``dim``.
 
     Args:
@@ -64,7 +62,7 @@ def as_points(value: Any, name: str, dim: int) -> tuple[FloatArray, bool]:
     raise ValueError(f"{name} must have shape ({dim},) or (M, {dim}), got {arr.shape}")
 
 
-def as_vector(value: Any, name: str, dim: int) -> FloatArray:
+def as_vector(value: npt.ArrayLike, name: str, dim: int) -> FloatArray:
     """Convert ``value`` to one finite float vector of shape ``(dim,)``.
 
     Raises:

@@ -30,10 +30,12 @@ prediction is too high (by how much on the twin: ``docs/stability.md``). Here:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from loadtwin.dynamics.com import vehicle_com
 from loadtwin.kinematics.angles import arm_phi_from_reading, theta4_from_reading
@@ -64,7 +66,7 @@ class Deflection:
     axle_roll: float
 
 
-def deflection(machine: Machine, dN: Any) -> Deflection:
+def deflection(machine: Machine, dN: Sequence[float] | NDArray[np.float64]) -> Deflection:
     """Deflections for wheel-load changes ``dN`` (4,) [N] (fl, fr, rl, rr; positive: more load).
 
     Tyres: ``ΔN_i/k_i``; suspension: ``(ΔN_fl + ΔN_fr)/k_s`` within ``± travel``. The chassis
@@ -88,7 +90,7 @@ def deflection(machine: Machine, dN: Any) -> Deflection:
     )
 
 
-def static_wheel_loads(vs: Any, s: dict[str, float], payload_mass: float) -> Any:
+def static_wheel_loads(vs: Any, s: dict[str, float], payload_mass: float) -> NDArray[np.float64]:
     """Static normal loads (4,) [N] on fl, fr, rl, rr for sensor readings ``s`` (pitch, roll,
     axle_roll, arm_angle, implement_angle) and a payload [kg] at ``vs.payload_point`` (``vs``:
     a :class:`~loadtwin.stability.VehicleStability`). The same equations as the twin's
@@ -126,7 +128,7 @@ class ComplianceModel:
         payload_point: Payload COG in the implement frame (x, z) [m]; default the machine's.
     """
 
-    def __init__(self, machine: Machine, payload_point: Any = None) -> None:
+    def __init__(self, machine: Machine, payload_point: ArrayLike | None = None) -> None:
         s = machine.spec
         self.machine = machine
         pp = s.loader.implement.payload_point if payload_point is None else payload_point

@@ -10,14 +10,13 @@ means inside.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
+from numpy.typing import ArrayLike
 
 from loadtwin.stability._common import FloatArray, as_points, edge_geometry
 
 
-def static_margins(vertices: Any, point: Any) -> FloatArray:
+def static_margins(vertices: ArrayLike, point: ArrayLike) -> FloatArray:
     """Signed distances [m] from ``point`` to the line of each edge of a convex polygon.
 
     Edge ``i`` runs from ``vertices[i]`` to ``vertices[(i+1) % N]``. With ``n_i`` the inward

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from loadtwin.stability._common import (
     FloatArray,
@@ -126,7 +127,7 @@ class SupportPolygon:
         """``(3,)`` unit vector opposite to gravity [-]."""
         return -self.gravity
 
-    def project(self, points: Any) -> FloatArray:
+    def project(self, points: ArrayLike) -> FloatArray:
         """Project world points [m] along gravity into the 2D frame: ``(3,)→(2,)``, ``(M,3)→(M,2)``.
 
         Raises:
@@ -136,7 +137,7 @@ class SupportPolygon:
         out = pts @ self.basis.T
         return out[0] if single else out
 
-    def margins_2d(self, points_2d: Any) -> FloatArray:
+    def margins_2d(self, points_2d: ArrayLike) -> FloatArray:
         """Static margins [m] of 2D points ``(2,)``/``(M, 2)`` to each edge: ``(K,)``/``(M, K)``.
 
         Same as :func:`loadtwin.stability.static_margins` on ``vertices_2d`` without re-checking

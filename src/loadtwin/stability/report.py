@@ -130,7 +130,7 @@ def _stats(err: NDArray[np.float64], scale: float = 1.0) -> dict[str, float]:
     }
 
 
-def cog_error(result: Any, df: pd.DataFrame) -> dict[str, Any]:
+def cog_error(result: dict[str, NDArray[Any]], df: pd.DataFrame) -> dict[str, Any]:
     """COG of an assessment minus the twin's ``true_cog_*``, in [mm].
 
     Args:

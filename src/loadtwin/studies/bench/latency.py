@@ -45,8 +45,9 @@ from loadtwin.machine import load_machine
 from loadtwin.realtime.pipeline import AssessmentPipeline
 from loadtwin.realtime.service import PipelineResult, Service
 from loadtwin.studies.bench.config import Size
+from loadtwin.studies.bench.fixtures import Fixtures
 from loadtwin.studies.bench.report import jsonable
-from loadtwin.studies.bench.roundtrip import measure_latency
+from loadtwin.studies.bench.roundtrip import LatencyStats, measure_latency
 
 RATE_HZ = 1000.0
 
@@ -97,7 +98,7 @@ class TransportPipeline:
         )
 
 
-def _stats(st: Any) -> dict[str, Any]:
+def _stats(st: LatencyStats) -> dict[str, Any]:
     return {
         "p50_ms": st.p50_ms,
         "p99_ms": st.p99_ms,
@@ -168,9 +169,9 @@ def measure(
     return out
 
 
-def bench_latency(fx: Any, size: Size, timeout: float = 300.0) -> dict[str, Any]:
+def bench_latency(fx: Fixtures, size: Size, timeout: float = 300.0) -> dict[str, Any]:
     """The latency section in a fresh process (as ``loadtwin serve`` runs: the service alone,
-    not the benchmark's heap); ``fx``: a ``bench.fixtures.Fixtures``."""
+    not the benchmark's heap)."""
     cal = fx.calibration_file("dynamic")
     cmd = [
         sys.executable,
