@@ -6,7 +6,7 @@ import argparse
 import math
 import time
 
-from .demo import demo_frame
+from .sample_frames import demo_frame
 from .server import OperatorDisplay
 
 

@@ -19,19 +19,7 @@ Sections (``docs/performance.md``):
 :func:`run_bench` returns the JSON document; :func:`~loadtwin.studies.bench.report.markdown` renders
 its tables and :func:`~loadtwin.studies.bench.report.update_section` writes them into README.md
 between ``<!-- bench:start -->`` and ``<!-- bench:end -->``.
+
+The package imports none of its modules: ``python -m loadtwin.studies.bench.batch`` and
+``.latency`` (the fresh processes of two sections) load only what they measure.
 """
-
-from loadtwin.studies.bench.config import SIZES, Size
-from loadtwin.studies.bench.report import markdown, read_json, update_section, write_json
-from loadtwin.studies.bench.runner import SECTIONS, run_bench
-
-__all__ = [
-    "SECTIONS",
-    "SIZES",
-    "Size",
-    "markdown",
-    "read_json",
-    "run_bench",
-    "update_section",
-    "write_json",
-]
