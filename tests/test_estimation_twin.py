@@ -44,7 +44,7 @@ def test_work_cycle_section_structure(tmp_path):
     """The report's work-cycle section on one payload: judged while loaded, full scale 1500 kg,
     never calibrated on a work cycle (the goal itself is measured by the report, not asserted)."""
     pytest.importorskip("loadtwin.twin.simulate")
-    from loadtwin.estimation import report
+    from loadtwin.studies import estimator_report as report
 
     cases = report.work_cycle_cases()
     assert {c.test[1] for c in cases} == {0.0, 500.0, 1000.0, 1500.0}
@@ -69,9 +69,9 @@ def test_work_cycle_section_structure(tmp_path):
 def test_cached_logs_are_keyed_by_machine_and_code(tmp_path):
     """A cached twin log's name carries a hash of the machine file, the scenario, the
     overrides, the twin's code and the version: another machine or seed never reuses it."""
-    from loadtwin.estimation import report
     from loadtwin.machine import load_machine
     from loadtwin.stability.weighing import write_machine
+    from loadtwin.studies import estimator_report as report
 
     a = report._cache_name("work-cycle", 800.0, 0, "reference", None)
     assert a == report._cache_name("work-cycle", 800.0, 0, "reference", None)
@@ -89,7 +89,7 @@ def test_cached_logs_are_keyed_by_machine_and_code(tmp_path):
 def test_report_refuses_logs_of_two_machines():
     from types import SimpleNamespace
 
-    from loadtwin.estimation import report
+    from loadtwin.studies import estimator_report as report
 
     def log(meta):  # the check reads the logs' metadata only
         return SimpleNamespace(metadata=meta)
@@ -106,7 +106,7 @@ def test_work_cycle_within_one_percent_with_the_carry_calibration():
     estimator was not calibrated on: calibrated on ``calibration-carry`` empty and with 1000 kg
     (seal friction, η identified), the 10 s moving mean while loaded is within 15 kg on average
     (report, seeds 0-2: 5.5 - 6.4 kg at 1000 kg)."""
-    from loadtwin.estimation import report
+    from loadtwin.studies import estimator_report as report
 
     case = next(
         c for c in report.work_cycle_cases() if c.label.startswith("carry") and c.test[1] == 1000.0
