@@ -9,7 +9,7 @@ from loadtwin.machine import load_machine
 from loadtwin.realtime.link import LinkConfig
 from loadtwin.realtime.packets import Fault, encode_sensor
 from loadtwin.realtime.service import Service
-from loadtwin.realtime.testing import DummyPipeline, plausible_samples
+from realtime_helpers import DummyPipeline, plausible_samples
 
 MACHINE = load_machine()
 VALS = plausible_samples(10, seed=1)

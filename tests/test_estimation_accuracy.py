@@ -1,11 +1,11 @@
 """Quick variant of the must-show accuracy table (issue 14): the default ``dynamic``
 calibration (calibration-carry empty and with 2/3 of rated) on work cycles never calibrated on.
 The full table (3 builds, 0 … rated) is generated into docs/estimators.md by
-``python -m loadtwin.estimation.report --accuracy``."""
+``python -m loadtwin.studies.estimator_report --accuracy``."""
 
 from __future__ import annotations
 
-from loadtwin.estimation.report import accuracy_rows, format_accuracy
+from loadtwin.studies.estimator_report import accuracy_rows, format_accuracy
 
 
 def test_default_calibration_on_work_cycles_quick():

@@ -18,8 +18,8 @@ from loadtwin.realtime.link import LinkConfig
 from loadtwin.realtime.packets import ResultPacket, decode_result, encode_sensor
 from loadtwin.realtime.replay import replay
 from loadtwin.realtime.service import PipelineResult, Service
-from loadtwin.realtime.testing import DummyPipeline, plausible_samples
 from loadtwin.realtime.udp import UdpServer
+from realtime_helpers import DummyPipeline, plausible_samples
 
 N = 2000
 

@@ -14,8 +14,8 @@ from loadtwin.estimation.synthetic import synthetic_log
 from loadtwin.machine import BUILTIN, Machine, builtin_text, load_machine, parse_machine
 from loadtwin.stability import VehicleStability, support_polygon
 from loadtwin.stability.compliance import ComplianceModel, static_wheel_loads
-from loadtwin.stability.validation import TipCase, run_tip_case
 from loadtwin.stability.vehicle import FastVehicleStability
+from loadtwin.studies.stability_validation import TipCase, run_tip_case
 from loadtwin.twin.mjcf import WHEELS, static_support
 from loadtwin.twin.scenario import BUILTIN as SCENARIOS
 from loadtwin.twin.simulate import Twin
@@ -294,7 +294,7 @@ def test_stability_validation_runs_on_the_compact() -> None:
 def test_twin_settings_reach_the_log_and_the_reproduce_cache_key(tmp_path) -> None:
     """Outside the machine hash, the twin settings still name a log: in its metadata and in
     the reproductions' cache key (an edited [twin] never serves a stale cached log)."""
-    from loadtwin.reproduce.data import Run
+    from loadtwin.studies.reproduce.data import Run
 
     p = tmp_path / "m.toml"
     p.write_text(builtin_text("reference").replace("line_loss = 1.25e11", "line_loss = 0.0"))

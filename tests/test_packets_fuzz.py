@@ -27,7 +27,7 @@ from loadtwin.realtime.packets import (
 )
 from loadtwin.realtime.service import Service
 from loadtwin.realtime.stream import MALFORMED_REASONS, SensorWatchdog, SequenceTracker
-from loadtwin.realtime.testing import DummyPipeline
+from realtime_helpers import DummyPipeline
 
 N = len(SENSOR_CHANNELS)
 SIZE = 20 + 8 * N

@@ -128,8 +128,8 @@ def test_full_disk_in_the_server_shows_a_fault_and_serving_goes_on() -> None:
     from loadtwin.realtime.link import LinkConfig
     from loadtwin.realtime.packets import Fault, decode_result, encode_sensor
     from loadtwin.realtime.service import Service
-    from loadtwin.realtime.testing import DummyPipeline, plausible_samples
     from loadtwin.realtime.udp import UdpServer
+    from realtime_helpers import DummyPipeline, plausible_samples
 
     vals = plausible_samples(600, seed=1)
     rec = McapRecorder(FullDisk(30_000), flush_s=1e-9)  # type: ignore[arg-type]

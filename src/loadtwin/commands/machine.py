@@ -14,6 +14,8 @@ import sys
 from loadtwin.kinematics import cylinder_geometry
 from loadtwin.machine import load_machine
 from loadtwin.machine.machine import Machine
+from loadtwin.machine.weighing import read_weighing, write_weighing
+from loadtwin.stability.weighing import fit_weighing, write_machine
 
 UNITS = {
     "mass": "kg",
@@ -172,7 +174,6 @@ def describe(m: Machine) -> str:
 
 
 def _weigh(args: argparse.Namespace) -> int:
-    from loadtwin.stability.weighing import fit_weighing, read_weighing, write_machine
 
     m = load_machine(args.machine)
     rec = read_weighing(args.record)
@@ -215,7 +216,8 @@ def _weigh(args: argparse.Namespace) -> int:
 
 
 def _weighbridge(args: argparse.Namespace) -> int:
-    from loadtwin.stability.weighing import write_weighing
+    # Imported here for start-up: the twin loads mujoco and pandas, which ``machine show``,
+    # ``check`` and ``weigh`` do not need.
     from loadtwin.twin.scenario import parse_override
     from loadtwin.twin.weighbridge import weighbridge
 

@@ -34,7 +34,10 @@ from types import FrameType, TracebackType
 from typing import Any
 
 from loadtwin.commands import add_machine_option, add_weighing_option, weighed
+from loadtwin.display import OperatorDisplay
+from loadtwin.display.adapter import DisplayBridge, geometry_from_machine
 from loadtwin.errors import LoadtwinError
+from loadtwin.estimation import load_calibration
 from loadtwin.machine import Machine, load_machine
 from loadtwin.realtime.link import LinkConfig, SourceGate, read_key
 from loadtwin.realtime.pipeline import RULE_NAMES, AssessmentPipeline, Estimator
@@ -93,7 +96,6 @@ def load_estimator(path: str | Path, machine: Machine) -> Estimator:
         LoadtwinError: Unreadable file, another machine, or an unknown method (from
             ``loadtwin.estimation``).
     """
-    from loadtwin.estimation import load_calibration
 
     est: Estimator = load_calibration(path, machine)
     return est
@@ -226,9 +228,6 @@ def start_service(
     try:
         recorder = McapRecorder(record, segment_s=segment_s) if record is not None else None
         if http is not None:
-            from loadtwin.display import OperatorDisplay
-            from loadtwin.display.adapter import DisplayBridge, geometry_from_machine
-
             display = OperatorDisplay(
                 hh,
                 hp,

@@ -28,6 +28,7 @@ import numpy as np
 from loadtwin.dynamics import attitude_matrix
 from loadtwin.kinematics import arm_phi_from_reading, theta4_from_reading
 from loadtwin.machine import Machine
+from loadtwin.realtime.packets import Fault
 
 from .frame import DisplayFrame, DisplayGeometry, FloatArray
 
@@ -206,7 +207,6 @@ def frame_from(
 
 def fault_description(update: ServiceUpdate) -> str:
     """Plain words for the faults of a published result ("" when none)."""
-    from loadtwin.realtime.packets import Fault
 
     res = update.result
     parts = []
@@ -253,6 +253,7 @@ def frame_from_update(machine: Machine, update: ServiceUpdate) -> DisplayFrame |
     faults show the banner (an estimate that is not yet valid is shown as status ``unknown``,
     not as a sensor fault); the link line shows lagging, the data's age and the counters.
     """
+
     if update.pipeline is None:
         return None
     res = update.result

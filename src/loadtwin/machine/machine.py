@@ -15,7 +15,7 @@ import numpy as np
 
 from loadtwin.errors import MachineFileError
 from loadtwin.machine.model import Cylinder, MachineSpec, TwinSettings
-from loadtwin.machine.tomlfile import read_toml, validate
+from loadtwin.machine.tomlfile import line_of, locate_keys, read_toml, validate
 
 REFERENCE = "reference"
 """Name of the built-in reference machine."""
@@ -117,8 +117,6 @@ class Machine:
         """
         moved = _moved_field(data)
         if moved is not None:
-            from loadtwin.machine.tomlfile import line_of, locate_keys
-
             line = line_of(moved[0], locate_keys(text)) if text else None
             raise MachineFileError(
                 f"this is a twin setting now: move it to [{moved[1].rsplit('.', 1)[0]}] "
@@ -131,8 +129,6 @@ class Machine:
         try:
             _check_reach(spec)
         except MachineFileError as exc:
-            from loadtwin.machine.tomlfile import line_of, locate_keys
-
             line = line_of(exc.field or "", locate_keys(text)) if text else None
             raise MachineFileError(exc.detail, path=source, field=exc.field, line=line) from None
         return cls(spec=spec, source=source)

@@ -31,7 +31,8 @@ queued for the transport (:meth:`Service.drain`). The pipeline is anything with
 ``process(sample) -> PipelineResult``; the physics lives there, not here.
 
 Adapters: :class:`~loadtwin.realtime.udp.UdpServer` (sockets and the watchdog tick) and
-:class:`~loadtwin.realtime.recorder.McapRecorder` (MCAP recording), re-exported here.
+:class:`~loadtwin.realtime.recorder.McapRecorder` (MCAP recording); both import this module,
+not the other way round.
 """
 
 from __future__ import annotations
@@ -56,7 +57,6 @@ from loadtwin.realtime.packets import (
     Status,
     decode_sensor,
 )
-from loadtwin.realtime.recorder import McapRecorder
 from loadtwin.realtime.stream import (
     MALFORMED_REASONS,
     Counters,
@@ -66,15 +66,12 @@ from loadtwin.realtime.stream import (
     StuckDetector,
     WatchdogStatus,
 )
-from loadtwin.realtime.udp import UdpServer
 
 __all__ = [
-    "McapRecorder",
     "Pipeline",
     "PipelineResult",
     "Service",
     "ServiceUpdate",
-    "UdpServer",
 ]
 
 log = logging.getLogger(__name__)

@@ -4,8 +4,8 @@ that follows from it.
 The static tipping payload of :mod:`loadtwin.stability.allowable` is evaluated at the current
 attitude. Adding payload at the implement changes the wheel loads; the tyres and the front
 suspension (linear springs of the machine file) deflect, the chassis pitches nose-down (and
-rolls), the COG and the payload point move forward and the tip comes earlier. On the twin that
-makes the rigid prediction 6 – 28 % too high (``docs/stability.md``). Here:
+rolls), the COG and the payload point move forward and the tip comes earlier, so a rigid
+prediction is too high (by how much on the twin: ``docs/stability.md``). Here:
 
 * :func:`static_wheel_loads`: the static normal loads on the four tyres (the floating front
   axle makes the support statically determinate; a rigid one is closed by the tyres'
@@ -18,8 +18,8 @@ makes the rigid prediction 6 – 28 % too high (``docs/stability.md``). Here:
   the ground normal. **The ground normal is taken as the chassis z axis at the current
   state**: the machine does not measure the ground, so on level ground and on a slope alike
   the chassis is taken parallel to it now (the attitude change that the current payload has
-  already caused relative to the drawing pose, a few mrad, is ignored). Plain floats,
-  ≈ 0.2 ms per state; :func:`compliant_tipping_mass` is the same as a function;
+  already caused relative to the drawing pose, a few mrad, is ignored). Plain floats;
+  :func:`compliant_tipping_mass` is the same as a function;
 * :class:`ComplianceRefresh`, :class:`CompliantTipping`: the decimated cache of the operator
   path. The correction ``k = min(1, M_tip,compliant / M_tip,rigid)`` (it only ever lowers the
   tipping payload) changes slowly; it is recomputed
@@ -31,10 +31,12 @@ makes the rigid prediction 6 – 28 % too high (``docs/stability.md``). Here:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from loadtwin.dynamics.com import vehicle_com
 from loadtwin.kinematics.angles import arm_phi_from_reading, theta4_from_reading
@@ -65,7 +67,7 @@ class Deflection:
     axle_roll: float
 
 
-def deflection(machine: Machine, dN: Any) -> Deflection:
+def deflection(machine: Machine, dN: Sequence[float] | NDArray[np.float64]) -> Deflection:
     """Deflections for wheel-load changes ``dN`` (4,) [N] (fl, fr, rl, rr; positive: more load).
 
     Tyres: ``ΔN_i/k_i``; suspension: ``(ΔN_fl + ΔN_fr)/k_s`` within ``± travel`` (none
@@ -95,7 +97,7 @@ def deflection(machine: Machine, dN: Any) -> Deflection:
     )
 
 
-def static_wheel_loads(vs: Any, s: dict[str, float], payload_mass: float) -> Any:
+def static_wheel_loads(vs: Any, s: dict[str, float], payload_mass: float) -> NDArray[np.float64]:
     """Static normal loads (4,) [N] on fl, fr, rl, rr for sensor readings ``s`` (pitch, roll,
     axle_roll, arm_angle, implement_angle) and a payload [kg] at ``vs.payload_point`` (``vs``:
     a :class:`~loadtwin.stability.VehicleStability`). The same equations as the twin's
@@ -134,7 +136,7 @@ class ComplianceModel:
         payload_point: Payload COG in the implement frame (x, z) [m]; default the machine's.
     """
 
-    def __init__(self, machine: Machine, payload_point: Any = None) -> None:
+    def __init__(self, machine: Machine, payload_point: ArrayLike | None = None) -> None:
         s = machine.spec
         self.machine = machine
         pp = s.loader.implement.payload_point if payload_point is None else payload_point
