@@ -25,6 +25,7 @@ VERBS = (
     "reproduce",
     "replay",
     "serve",
+    "log",
     "demo",
     "bench",
 )

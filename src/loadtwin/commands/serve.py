@@ -25,8 +25,10 @@ from types import FrameType, TracebackType
 from typing import Any
 
 from loadtwin.commands import add_machine_option, add_weighing_option, weighed
+from loadtwin.commands.canopts import add_can_options, can_input
 from loadtwin.errors import LoadtwinError
 from loadtwin.machine import Machine, load_machine
+from loadtwin.realtime.can_source import CanInput, CanServer, open_bus
 from loadtwin.realtime.pipeline import RULE_NAMES, AssessmentPipeline, Estimator
 from loadtwin.realtime.recorder import McapRecorder
 from loadtwin.realtime.service import Service
@@ -62,7 +64,7 @@ class Serving:
         bridge: The display callback (``frames`` built), or None.
     """
 
-    server: UdpServer
+    server: UdpServer | CanServer
     service: Service
     pipeline: AssessmentPipeline
     display: Any = None
@@ -72,7 +74,9 @@ class Serving:
 
     @property
     def udp_address(self) -> tuple[str, int]:
-        """``(host, port)`` the sensor packets go to."""
+        """``(host, port)`` the sensor packets go to (a CAN source has none: AttributeError)."""
+        if not isinstance(self.server, UdpServer):
+            raise AttributeError(f"the service reads CAN ({self.server.address}), not UDP")
         return self.server.address
 
     @property
@@ -112,6 +116,7 @@ def start_service(
     watchdog: SensorWatchdog | None = None,
     display_rate_hz: float = 30.0,
     stability_machine: Machine | None = None,
+    can: CanInput | None = None,
 ) -> Serving:
     """Build and start the service; see the module docstring.
 
@@ -127,8 +132,11 @@ def start_service(
         display_rate_hz: Most display pushes per second.
         stability_machine: The machine of the stability assessment (e.g. the machine as
             weighed, :mod:`loadtwin.stability.weighing`); default ``machine``.
+        can: Read the sensors from this CAN bus (DBC + map) instead of UDP
+            (:mod:`loadtwin.realtime.can_source`); ``udp`` is then not bound.
     """
     uh, up = parse_hostport(udp, allow_port_zero=True) if isinstance(udp, str) else udp
+    codec = can.codec() if can is not None else None
     stab = machine if stability_machine is None else stability_machine
     pipeline = AssessmentPipeline(stab, estimator, rule=rule)
     service = Service(pipeline, watchdog)
@@ -144,7 +152,22 @@ def start_service(
                 hh, hp, geometry=geometry_from_machine(machine), max_rate_hz=display_rate_hz
             )
             bridge = DisplayBridge(machine, display, rate_hz=2.0 * display_rate_hz)
-        server = UdpServer(service, uh, up, publish=publish, on_result=bridge, recorder=recorder)
+        server: UdpServer | CanServer
+        if can is not None and codec is not None:
+            pub = parse_hostport(publish) if isinstance(publish, str) else publish
+            server = CanServer(
+                service,
+                open_bus(can.interface, can.channel, codec.bitrate),
+                codec,
+                publish=pub,
+                on_result=bridge,
+                recorder=recorder,
+                name=f"{can.interface}:{can.channel}",
+            )
+        else:
+            server = UdpServer(
+                service, uh, up, publish=publish, on_result=bridge, recorder=recorder
+            )
     except BaseException:
         if display is not None:
             display.close()
@@ -196,6 +219,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         choices=RULE_NAMES,
         help="allowable-weight rule (default tipping)",
     )
+    add_can_options(p, "read the sensors from this CAN bus instead of UDP")
     p.add_argument("--no-display", action="store_true", help="no browser display")
     p.add_argument(
         "--duration",
@@ -241,6 +265,12 @@ def summary(s: Serving) -> str:
     )
     if s.display is not None:
         line += f", display pushes {s.display.updates_sent}"
+    if isinstance(s.server, CanServer):
+        v = s.server
+        line += (
+            f"; CAN frames {v.frames} (unknown ids {v.unknown}, out of order "
+            f"{v.out_of_order}), samples {v.samples} ({v.faulted_samples} with a sensor fault)"
+        )
     return line
 
 
@@ -253,6 +283,8 @@ def run(args: argparse.Namespace) -> int:
         publish = parse_hostport(args.publish) if args.publish else None
         estimator = load_estimator(args.calibration, machine)
         stab = weighed(machine, args.weighing)
+        can = can_input(args)
+        codec = can.codec() if can is not None else None
     except (ValueError, OSError, LoadtwinError) as e:
         print(f"{prog}: {e}", file=sys.stderr)
         return 2
@@ -266,14 +298,19 @@ def run(args: argparse.Namespace) -> int:
             record=args.record,
             rule=args.rule,
             stability_machine=stab,
+            can=can,
         )
     except OSError as e:
         print(f"{prog}: cannot bind: {e}", file=sys.stderr)
         return 1
     try:
         with serving, sigterm_as_interrupt():
-            h, p = serving.udp_address
-            print(f"{prog}: sensor packets to udp {h}:{p}, rule {args.rule}", flush=True)
+            if codec is not None:
+                print(f"{prog}: sensors from CAN {serving.server.address}, rule {args.rule}")
+                print(f"{prog}: {codec.bus_load().line()}", flush=True)
+            else:
+                h, p = serving.udp_address
+                print(f"{prog}: sensor packets to udp {h}:{p}, rule {args.rule}", flush=True)
             if publish is not None:
                 print(f"{prog}: publishing results to udp {publish[0]}:{publish[1]}", flush=True)
             if args.record:

@@ -44,7 +44,10 @@ SENSOR_SCHEMA: dict[str, Any] = {
     "properties": {
         "seq": {"type": "integer", "description": "sequence number (uint32, wraps)"},
         "t": {**_NUM, "description": "sample time [s]"},
-        **{c.name: {**_NUM, "description": f"{c.doc} [{c.unit}]"} for c in SENSOR_CHANNELS},
+        **{
+            c.name: {**_NUM_OR_NULL, "description": f"{c.doc} [{c.unit}]; null: not available"}
+            for c in SENSOR_CHANNELS
+        },
     },
     "required": ["seq", "t", *(c.name for c in SENSOR_CHANNELS)],
 }
@@ -86,8 +89,8 @@ def _num(x: float) -> float | None:
 
 
 def sensor_message(pkt: SensorPacket) -> dict[str, Any]:
-    """JSON-ready dict of a sensor packet."""
-    return {"seq": pkt.seq, **pkt.as_dict()}
+    """JSON-ready dict of a sensor packet (NaN, a channel not available from CAN, as None)."""
+    return {"seq": pkt.seq, **{k: _num(v) for k, v in pkt.as_dict().items()}}
 
 
 def result_message(res: ResultPacket) -> dict[str, Any]:
