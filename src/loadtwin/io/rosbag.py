@@ -149,10 +149,11 @@ def _extract(msg: Any, f: RosFieldMap) -> float:
 
 
 def _stamp(msg: Any, bag_ns: int) -> float:
+    """The message's time [s]: its header stamp, else the bag's receive time (both whole
+    nanoseconds, divided once, so equal stamps give equal times)."""
     h = getattr(msg, "header", None)
-    if h is not None:
-        return float(h.stamp.sec) + 1e-9 * float(h.stamp.nanosec)
-    return 1e-9 * bag_ns
+    ns = int(h.stamp.sec) * 1_000_000_000 + int(h.stamp.nanosec) if h is not None else bag_ns
+    return ns / 1e9
 
 
 def read_bag(path: str | Path, channel_map: ChannelMap) -> tuple[pd.DataFrame, ImportStats]:
