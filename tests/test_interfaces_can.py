@@ -183,6 +183,16 @@ def test_bus_load_of_the_reference_kit() -> None:
     assert codec().bus_load(500_000).total[0] == pytest.approx(bl.total[0] / 2)
 
 
+def test_docs_figures_are_current() -> None:
+    """docs/interfaces.md quotes the bus load and resolutions as `loadtwin log busload` prints
+    them (regenerate with ``loadtwin log busload --docs docs/interfaces.md``)."""
+    from loadtwin.commands.log import busload_text, machine_noise
+
+    doc = (Path(__file__).parents[1] / "docs" / "interfaces.md").read_text()
+    block = doc.split("<!-- can-figures:start -->\n", 1)[1].split("\n<!-- can-figures:end -->")[0]
+    assert block == busload_text(codec(), [500_000, 250_000], machine_noise("reference"))
+
+
 # -- fusion ----------------------------------------------------------------------------------
 
 
