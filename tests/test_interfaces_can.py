@@ -642,3 +642,73 @@ def test_serve_reads_a_virtual_bus(twin_run: dict[str, Any], bus_name: str) -> N
         finally:
             tx.shutdown()
     assert s.service.counters().accepted == 50
+
+
+def test_cli_serve_on_a_virtual_bus_records_foxglove_transforms(
+    twin_run: dict[str, Any], bus_name: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``loadtwin serve --can-interface virtual`` and ``loadtwin replay --can-interface virtual``
+    in one process; the recording has the chassis attitude as ``foxglove.FrameTransform``."""
+    import json
+
+    from mcap.reader import make_reader
+
+    rec = tmp_path / "run.mcap"
+    codes: list[int] = []
+    argv = [
+        "serve",
+        "--calibration",
+        str(twin_run["cal"]),
+        "--can-interface",
+        "virtual",
+        "--can-channel",
+        bus_name,
+        "--no-display",
+        "--record",
+        str(rec),
+        "--duration",
+        "4",
+    ]
+    th = threading.Thread(target=lambda: codes.append(main(argv)))
+    th.start()
+    time.sleep(1.5)  # the service opens its bus
+    n = 100
+    write_log(twin_run["df"].iloc[:n], tmp_path / "short.parquet")
+    rc = main(
+        [
+            "replay",
+            str(tmp_path / "short.parquet"),
+            "--can-interface",
+            "virtual",
+            "--can-channel",
+            bus_name,
+            "--speed",
+            "0",
+        ]
+    )
+    th.join(10.0)
+    assert rc == 0 and codes == [0]
+    out = capsys.readouterr().out
+    assert "sensors from CAN virtual:" in out and "CAN bus load at 500 kbit/s" in out
+    assert f"samples {n} (0 with a sensor fault)" in out
+    with open(rec, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None
+        schemas = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+        assert schemas["/loadtwin/tf"] == "foxglove.FrameTransform"
+        tfs = [
+            json.loads(m.data) for _, c, m in reader.iter_messages() if c.topic == "/loadtwin/tf"
+        ]
+    assert len(tfs) == n
+    q = tfs[0]["rotation"]
+    df = twin_run["df"]
+    assert abs(np.linalg.norm([q["x"], q["y"], q["z"], q["w"]]) - 1) < 1e-12
+    assert tfs[0]["parent_frame_id"] == "world" and tfs[0]["child_frame_id"] == "chassis"
+    # roll and pitch back from the quaternion (ZYX, yaw 0) within half a DBC step
+    x, y, z, w = q["x"], q["y"], q["z"], q["w"]
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(2 * (w * y - z * x))
+    res = codec().resolutions()
+    assert abs(roll - df["roll"].iloc[0]) <= 0.5 * res["roll"] * 1.001
+    assert abs(pitch - df["pitch"].iloc[0]) <= 0.5 * res["pitch"] * 1.001

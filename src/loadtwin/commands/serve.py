@@ -140,7 +140,7 @@ def start_service(
     stab = machine if stability_machine is None else stability_machine
     pipeline = AssessmentPipeline(stab, estimator, rule=rule)
     service = Service(pipeline, watchdog)
-    recorder = McapRecorder(record) if record is not None else None
+    recorder = McapRecorder(record, scene=True) if record is not None else None
     display = bridge = None
     try:
         if http is not None:
@@ -271,6 +271,10 @@ def summary(s: Serving) -> str:
             f"; CAN frames {v.frames} (unknown ids {v.unknown}, out of order "
             f"{v.out_of_order}), samples {v.samples} ({v.faulted_samples} with a sensor fault)"
         )
+        lat = {k: a for k, a in v.latency_max.items() if a == a}  # NaN: never received
+        if lat:
+            worst = max(lat, key=lambda k: lat[k])
+            line += f", largest channel latency {1e3 * lat[worst]:.3g} ms ({worst})"
     return line
 
 

@@ -510,8 +510,9 @@ def read_can_file(path: str | Path, codec: CanCodec) -> tuple[pd.DataFrame, Impo
     """Read a candump ``.log``, ``.asc`` or ``.blf`` file into a log table.
 
     Returns:
-        The log table (``t`` = the frames' timestamps [s]; NaN where a channel is missing or
-        stale) and the import statistics.
+        The log table (``t`` = the ``sample_on`` frames' timestamps [s]; NaN where a channel
+        is missing or stale; a ``sample_on`` frame stamped as the one before it makes no
+        second row) and the import statistics.
 
     Raises:
         LogFormatError: Unknown suffix, unreadable file, no frame of the ``sample_on``
@@ -553,8 +554,8 @@ def read_can_file(path: str | Path, codec: CanCodec) -> tuple[pd.DataFrame, Impo
                         path=p,
                         row=frames - 1,
                     ) from None
-                if s is not None:
-                    samples.append(s)
+                if s is not None and (not samples or s.t > samples[-1].t):
+                    samples.append(s)  # a sample_on frame at the time of the last: dropped
     except LogFormatError:
         raise
     except Exception as e:  # python-can's readers raise ValueError and others on bad files

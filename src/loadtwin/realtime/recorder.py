@@ -9,6 +9,13 @@ Two channels, JSON-encoded messages with a JSON Schema each (Foxglove opens them
 
 Message ``log_time`` and ``publish_time`` are the recorder's wall clock [ns since the epoch] at
 the time of recording; the sample time is in the message's ``t`` field.
+
+With ``scene=True`` (``loadtwin serve --record``) a third channel ``/loadtwin/tf`` carries the
+chassis attitude as Foxglove's own ``foxglove.FrameTransform`` schema (JSON; field names from
+docs.foxglove.dev, "FrameTransform" and "Timestamp"): parent ``world``, child ``chassis``, no
+translation, the rotation ``Ry(pitch)·Rx(roll)`` of the pitch and roll channels (yaw 0), stamped
+with the recording time, so Foxglove's 3D panel shows the machine's attitude without setup. A
+sample without a finite pitch and roll writes no transform.
 """
 
 from __future__ import annotations
@@ -29,10 +36,29 @@ from loadtwin.realtime.packets import Fault, ResultPacket, SensorPacket
 if TYPE_CHECKING:
     from loadtwin.realtime.service import ServiceUpdate
 
-__all__ = ["RESULTS_TOPIC", "SENSORS_TOPIC", "McapRecorder"]
+__all__ = ["RESULTS_TOPIC", "SENSORS_TOPIC", "TF_TOPIC", "McapRecorder"]
 
 SENSORS_TOPIC = "/loadtwin/sensors"
 RESULTS_TOPIC = "/loadtwin/results"
+TF_TOPIC = "/loadtwin/tf"
+
+_XYZ = {k: {"type": "number"} for k in "xyz"}
+TF_SCHEMA: dict[str, Any] = {
+    "title": "foxglove.FrameTransform",
+    "description": "A transform between two reference frames in 3D space",
+    "type": "object",
+    "properties": {
+        "timestamp": {
+            "type": "object",
+            "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+        },
+        "parent_frame_id": {"type": "string"},
+        "child_frame_id": {"type": "string"},
+        "translation": {"type": "object", "properties": _XYZ},
+        "rotation": {"type": "object", "properties": {**_XYZ, "w": {"type": "number"}}},
+    },
+}
+"""Foxglove's ``foxglove.FrameTransform`` as JSON Schema (the name Foxglove recognises)."""
 
 _NUM = {"type": "number"}
 _NUM_OR_NULL = {"type": ["number", "null"]}
@@ -93,6 +119,23 @@ def sensor_message(pkt: SensorPacket) -> dict[str, Any]:
     return {"seq": pkt.seq, **{k: _num(v) for k, v in pkt.as_dict().items()}}
 
 
+def tf_message(pkt: SensorPacket, log_time_ns: int) -> dict[str, Any] | None:
+    """The chassis attitude of a sensor packet as a ``foxglove.FrameTransform``, or None
+    without a finite pitch and roll."""
+    d = pkt.as_dict()
+    r, p = d["roll"], d["pitch"]
+    if not (math.isfinite(r) and math.isfinite(p)):
+        return None
+    cr, sr, cp, sp = math.cos(r / 2), math.sin(r / 2), math.cos(p / 2), math.sin(p / 2)
+    return {
+        "timestamp": {"sec": log_time_ns // 1_000_000_000, "nsec": log_time_ns % 1_000_000_000},
+        "parent_frame_id": "world",
+        "child_frame_id": "chassis",
+        "translation": {"x": 0.0, "y": 0.0, "z": 0.0},
+        "rotation": {"x": sr * cp, "y": cr * sp, "z": -sr * sp, "w": cr * cp},  # Ry(p)·Rx(r)
+    }
+
+
 def result_message(res: ResultPacket) -> dict[str, Any]:
     """JSON-ready dict of a result packet (NaN as None)."""
     return {
@@ -115,9 +158,12 @@ class McapRecorder:
     Args:
         path: Output file (or an open binary stream, not closed by :meth:`close`).
         compression: ``'zstd'``, ``'lz4'`` or ``'none'``.
+        scene: Also write the chassis attitude to ``/loadtwin/tf`` (``foxglove.FrameTransform``).
     """
 
-    def __init__(self, path: str | Path | IO[bytes], compression: str = "zstd") -> None:
+    def __init__(
+        self, path: str | Path | IO[bytes], compression: str = "zstd", *, scene: bool = False
+    ) -> None:
         comp = {
             "zstd": CompressionType.ZSTD,
             "lz4": CompressionType.LZ4,
@@ -134,7 +180,11 @@ class McapRecorder:
         self._writer = Writer(self._file, compression=comp[compression])
         self._writer.start(profile="", library="loadtwin")
         self._chan = {}
-        for topic, schema in ((SENSORS_TOPIC, SENSOR_SCHEMA), (RESULTS_TOPIC, RESULT_SCHEMA)):
+        channels = [(SENSORS_TOPIC, SENSOR_SCHEMA), (RESULTS_TOPIC, RESULT_SCHEMA)]
+        if scene:
+            channels.append((TF_TOPIC, TF_SCHEMA))
+        self.scene = scene
+        for topic, schema in channels:
             sid = self._writer.register_schema(
                 name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
             )
@@ -162,8 +212,14 @@ class McapRecorder:
             self.counts[topic] += 1
 
     def record_sensor(self, pkt: SensorPacket, log_time_ns: int | None = None) -> None:
-        """Record one decoded sensor packet (``log_time_ns`` default: now)."""
-        self._write(SENSORS_TOPIC, sensor_message(pkt), log_time_ns)
+        """Record one decoded sensor packet (``log_time_ns`` default: now), and with ``scene``
+        its chassis attitude."""
+        ns = time.time_ns() if log_time_ns is None else log_time_ns
+        self._write(SENSORS_TOPIC, sensor_message(pkt), ns)
+        if self.scene:
+            tf = tf_message(pkt, ns)
+            if tf is not None:
+                self._write(TF_TOPIC, tf, ns)
 
     def record_result(self, res: ResultPacket, log_time_ns: int | None = None) -> None:
         """Record one result packet (``log_time_ns`` default: now)."""
