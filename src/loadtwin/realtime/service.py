@@ -206,41 +206,48 @@ class Service:
             except PacketError as e:
                 self._malformed[e.reason] = self._malformed.get(e.reason, 0) + 1
                 return None
-            return self._accept(pkt, recv_time, 0)
+            if self.tracker.accept(pkt.seq) is not SeqVerdict.ACCEPTED:
+                return None
+            wd = self.watchdog.observe(pkt, recv_time)
+            try:
+                out: PipelineResult | None = self.pipeline.process(pkt.as_dict())
+            except Exception:  # a live service must keep running; counted and logged
+                self._pipeline_errors += 1
+                if self._pipeline_errors == 1 or self._pipeline_errors % 1000 == 0:
+                    log.exception("pipeline failed (%d failures so far)", self._pipeline_errors)
+                out = None
+            res = self._result(pkt, out, wd)
+            return self._publish(ServiceUpdate(res, pkt, out, recv_time))
 
     def handle_packet(
         self, pkt: SensorPacket, recv_time: float, *, channel_faults: int = 0
     ) -> ResultPacket | None:
         """Process a sensor packet decoded by another source (the CAN bus) at ``recv_time``.
 
-        The path of :meth:`handle` after the wire decode: channel values may be NaN (not
-        available). ``channel_faults`` (bit ``k``: ``SENSOR_NAMES[k]``) marks channels the
-        source found missing, stale or invalid: the result then has status unknown,
-        :data:`Fault.STALE` and those bits in ``fault_channels``.
+        The steps of :meth:`handle` after the wire decode (sequence, watchdog, pipeline);
+        channel values may be NaN (not available). ``channel_faults`` (bit ``k``:
+        ``SENSOR_NAMES[k]``) marks channels the source found missing, stale or invalid: the
+        result then has status unknown, :data:`Fault.STALE` and those bits in
+        ``fault_channels``.
         """
         with self._lock:
             self._received += 1
-            return self._accept(pkt, recv_time, channel_faults)
-
-    def _accept(
-        self, pkt: SensorPacket, recv_time: float, channel_faults: int
-    ) -> ResultPacket | None:
-        if self.tracker.accept(pkt.seq) is not SeqVerdict.ACCEPTED:
-            return None
-        wd = self.watchdog.observe(pkt, recv_time)
-        if channel_faults:
-            wd = WatchdogStatus(
-                stale=True, frozen=wd.frozen, fault_channels=wd.fault_channels | channel_faults
-            )
-        try:
-            out: PipelineResult | None = self.pipeline.process(pkt.as_dict())
-        except Exception:  # a live service must keep running; counted and logged
-            self._pipeline_errors += 1
-            if self._pipeline_errors == 1 or self._pipeline_errors % 1000 == 0:
-                log.exception("pipeline failed (%d failures so far)", self._pipeline_errors)
-            out = None
-        res = self._result(pkt, out, wd)
-        return self._publish(ServiceUpdate(res, pkt, out, recv_time))
+            if self.tracker.accept(pkt.seq) is not SeqVerdict.ACCEPTED:
+                return None
+            wd = self.watchdog.observe(pkt, recv_time)
+            if channel_faults:
+                wd = WatchdogStatus(
+                    stale=True, frozen=wd.frozen, fault_channels=wd.fault_channels | channel_faults
+                )
+            try:
+                out: PipelineResult | None = self.pipeline.process(pkt.as_dict())
+            except Exception:  # a live service must keep running; counted and logged
+                self._pipeline_errors += 1
+                if self._pipeline_errors == 1 or self._pipeline_errors % 1000 == 0:
+                    log.exception("pipeline failed (%d failures so far)", self._pipeline_errors)
+                out = None
+            res = self._result(pkt, out, wd)
+            return self._publish(ServiceUpdate(res, pkt, out, recv_time))
 
     def tick(self, now: float) -> ResultPacket | None:
         """Run the watchdog at receiver time ``now`` [s] without a packet.
