@@ -15,10 +15,11 @@
 from __future__ import annotations
 
 import argparse
-import json
+import math
 import re
 import sys
 from pathlib import Path
+from typing import Any
 
 from loadtwin.errors import LoadtwinError
 from loadtwin.io import read_log, write_log
@@ -115,6 +116,15 @@ def busload_text(codec: CanCodec, bitrates: list[int], noise: dict[str, float] |
     return "\n".join(parts)
 
 
+def _json_safe(x: Any) -> Any:
+    """``x`` with every non-finite float as None (JSON has no NaN)."""
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
 def _rewrite(path: Path, block: str) -> None:
     text = path.read_text(encoding="utf-8")
     pat = re.compile(re.escape(_BEGIN) + r".*?" + re.escape(_END), re.S)
@@ -135,9 +145,12 @@ def run(args: argparse.Namespace) -> int:
             else:
                 df, st = read_bag(src, load_map(args.map or "reference-ros"))
                 kind = "rosbag2"
-            meta = {"imported_from": str(src), "import_kind": kind, "import": st.as_dict()}
-            json.dumps(meta)
-            write_log(df, args.out, metadata=json.loads(json.dumps(meta).replace("NaN", "null")))
+            meta = {
+                "imported_from": str(src),
+                "import_kind": kind,
+                "import": _json_safe(st.as_dict()),
+            }
+            write_log(df, args.out, metadata=meta)
             print(
                 f"{prog}: {st.samples} samples from {st.used} of {st.frames} "
                 f"{'frames' if kind == 'can' else 'messages'} -> {args.out} "
