@@ -243,6 +243,11 @@ def test_fusion_missing_signal_and_out_of_order() -> None:
     assert f.update(0.5, "X", {"pitch": 0.1}) is None
     assert f.update(0.4, "P", dict.fromkeys(PRESSURE_NAMES, 1e6)) is None  # dropped
     assert f.out_of_order == 1
+    live = Fuser("P", _timeouts(1.0), strict=False, restart_after=1.0)
+    live.update(5.0, "X", {"pitch": 0.1})
+    assert live.update(4.5, "P", {}) is None and live.out_of_order == 1  # late
+    s2 = live.update(0.0, "P", dict.fromkeys(PRESSURE_NAMES, 1e6))  # a replay started again
+    assert s2 is not None and live.restarts == 1 and math.isnan(s2.values[0])
     strict = Fuser("P", _timeouts(1.0), strict=True)
     strict.update(0.5, "X", {"pitch": 0.1})
     with pytest.raises(OutOfOrderError, match="out of order"):

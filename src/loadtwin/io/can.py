@@ -295,9 +295,9 @@ class CanCodec:
 
     # -- decoding ---------------------------------------------------------------------------
 
-    def fuser(self, *, strict: bool) -> Fuser:
+    def fuser(self, *, strict: bool, restart_after: float | None = None) -> Fuser:
         """A fuser for this map (trigger ``sample_on``, the timeouts)."""
-        return Fuser(self.trigger, self.timeouts, strict=strict)
+        return Fuser(self.trigger, self.timeouts, strict=strict, restart_after=restart_after)
 
     def message_for(self, frame_id: int, extended: bool) -> str | None:
         """Name of the mapped message with this id, or None."""

@@ -14,7 +14,10 @@ value of every channel with the time it arrived. An update of the **trigger** so
 
 Updates must come in time order (equal times are fine). One earlier than the newest update so
 far is **out of order**: with ``strict`` the fuser raises :class:`OutOfOrderError` (files:
-the importer names the frame); otherwise it drops the update and counts it (live buses).
+the importer names the frame); otherwise it drops the update and counts it (live buses). A live
+fuser given ``restart_after`` takes a jump back by more than that many seconds as the sender
+restarting (a replay started again): it forgets every value (each channel is missing until it
+arrives again) and goes on from the new time, counted in ``restarts``.
 """
 
 from __future__ import annotations
@@ -79,19 +82,30 @@ class Fuser:
         timeouts: Per channel, the age after which its value is stale [s]; every sensor
             channel must have one.
         strict: Raise on an out-of-order update (else drop and count it).
+        restart_after: Without ``strict``: a jump back by more than this [s] is a restart.
 
     Attributes:
         out_of_order: Updates dropped for coming out of order (``strict=False``).
+        restarts: Jumps back taken as a restart.
         samples: Samples made.
     """
 
-    def __init__(self, trigger: str, timeouts: Mapping[str, float], *, strict: bool) -> None:
+    def __init__(
+        self,
+        trigger: str,
+        timeouts: Mapping[str, float],
+        *,
+        strict: bool,
+        restart_after: float | None = None,
+    ) -> None:
         missing = [n for n in SENSOR_NAMES if n not in timeouts]
         if missing:
             raise ValueError(f"no timeout for channel {missing[0]!r}")
         self.trigger = trigger
         self.timeouts = tuple(float(timeouts[n]) for n in SENSOR_NAMES)
         self.strict = strict
+        self.restart_after = restart_after
+        self.restarts = 0
         n = len(SENSOR_NAMES)
         self._vals = [math.nan] * n
         self._at = [-math.inf] * n
@@ -108,8 +122,13 @@ class Fuser:
         if t < self._newest:
             if self.strict:
                 raise OutOfOrderError(t, self._newest, source)
-            self.out_of_order += 1
-            return None
+            if self.restart_after is not None and self._newest - t > self.restart_after:
+                self.restarts += 1
+                self._vals = [math.nan] * len(self._vals)
+                self._at = [-math.inf] * len(self._at)
+            else:
+                self.out_of_order += 1
+                return None
         self._newest = t
         for name, v in values.items():
             k = _INDEX[name]

@@ -10,7 +10,9 @@ timestamp) and hands each sample to :meth:`Service.handle_packet
 of its own. A channel that is missing, stale (older than its timeout), NaN (J1939 error /
 not-available code) or outside its schema range is sent as NaN and flagged: the result is
 status unknown with ``Fault.STALE`` and the channel's bit in ``fault_channels``. Frames older
-than the newest one are dropped and counted (``out_of_order``). Results are published over UDP,
+than the newest one are dropped and counted (``out_of_order``), unless older by more than
+:data:`RESTART_AFTER`: that is the sender starting again (every value is forgotten, counted in
+``restarts``; the pipeline resets itself on the time going back). Results are published over UDP,
 recorded and passed to the display exactly as the UDP server does, and the watchdog tick runs
 between frames (a silent bus turns the status stale within the watchdog timeout).
 
@@ -51,6 +53,9 @@ if TYPE_CHECKING:
 __all__ = ["CanInput", "CanReplayStats", "CanServer", "open_bus", "replay_can", "run_can_replay"]
 
 log = logging.getLogger(__name__)
+
+RESTART_AFTER = 1.0
+"""A frame this much older than the newest [s] is the sender restarting, not a late frame."""
 
 _LO = tuple(c.lo for c in SENSOR_CHANNELS)
 _HI = tuple(c.hi for c in SENSOR_CHANNELS)
@@ -139,7 +144,7 @@ class CanServer:
         self.service = service
         self.bus = bus
         self.codec = codec
-        self.fuser = codec.fuser(strict=False)
+        self.fuser = codec.fuser(strict=False, restart_after=RESTART_AFTER)
         self.publish = publish
         self.on_result = on_result
         self.recorder = recorder
@@ -169,6 +174,11 @@ class CanServer:
     def out_of_order(self) -> int:
         """Frames dropped for being older than the newest one."""
         return self.fuser.out_of_order
+
+    @property
+    def restarts(self) -> int:
+        """Jumps back in time taken as the sender restarting."""
+        return self.fuser.restarts
 
     @property
     def running(self) -> bool:
