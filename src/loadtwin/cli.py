@@ -25,9 +25,10 @@ VERBS: dict[str, str] = {
     "zero": "tare a calibration from an empty-bucket recording (start of a shift)",
     "stability": "stability over a log: margins, allowable weight, status (and a plot)",
     "reproduce": "reproduce the papers' experiments on the twin (figures and tables)",
-    "replay": "stream a sensor log as UDP sensor packets",
+    "replay": "stream a sensor log as UDP sensor packets or CAN frames",
     "serve": "live service: UDP sensor packets in, payload and stability out, browser display",
     "record": "recordings of serve: recover a live or damaged file",
+    "log": "import CAN files / ROS 2 bags as logs, export logs as bags / CAN files",
     "demo": "the twin as a live machine + the service + the browser display",
     "bench": "benchmark twin, estimators, pipeline, service and accuracy against baselines",
 }

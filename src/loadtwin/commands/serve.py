@@ -34,11 +34,13 @@ from types import FrameType, TracebackType
 from typing import Any
 
 from loadtwin.commands import add_machine_option, add_weighing_option, weighed
+from loadtwin.commands.canopts import add_can_options, can_input
 from loadtwin.display import OperatorDisplay
 from loadtwin.display.adapter import DisplayBridge, geometry_from_machine
 from loadtwin.errors import LoadtwinError
 from loadtwin.estimation import load_calibration
 from loadtwin.machine import Machine, load_machine
+from loadtwin.realtime.can_source import CanInput, CanServer, open_bus
 from loadtwin.realtime.link import LinkConfig, SourceGate, read_key
 from loadtwin.realtime.pipeline import RULE_NAMES, AssessmentPipeline, Estimator
 from loadtwin.realtime.recorder import McapRecorder
@@ -114,7 +116,7 @@ class Serving:
         bridge: The display callback (``frames`` built), or None.
     """
 
-    server: UdpServer
+    server: UdpServer | CanServer
     service: Service
     pipeline: AssessmentPipeline
     display: Any = None
@@ -124,7 +126,9 @@ class Serving:
 
     @property
     def udp_address(self) -> tuple[str, int]:
-        """``(host, port)`` the sensor packets go to."""
+        """``(host, port)`` the sensor packets go to (a CAN source has none: AttributeError)."""
+        if not isinstance(self.server, UdpServer):
+            raise AttributeError(f"the service reads CAN ({self.server.address}), not UDP")
         return self.server.address
 
     @property
@@ -172,6 +176,7 @@ def start_service(
     token: str | None = None,
     on_stats: Any = None,
     stats_interval: float = 10.0,
+    can: CanInput | None = None,
 ) -> Serving:
     """Build and start the service; see the module docstring.
 
@@ -194,18 +199,21 @@ def start_service(
         segment_s: Recording segment length [s] (None: one file).
         token: Access token of the display (None: none).
         on_stats, stats_interval: Periodic counters callback (in the server thread) [s].
+        can: Read the sensors from this CAN bus (DBC + map) instead of UDP
+            (:mod:`loadtwin.realtime.can_source`); ``udp`` is then not bound.
 
     Raises:
         BindError: A port taken, or a non-loopback address without ``allow_remote``; the
             message names the address and the flag.
     """
     uh, up = parse_hostport(udp, allow_port_zero=True) if isinstance(udp, str) else udp
+    codec = can.codec() if can is not None else None
     hh, hp = (
         (parse_hostport(http, allow_port_zero=True) if isinstance(http, str) else http)
         if http is not None
         else ("127.0.0.1", 0)
     )
-    for host, flag, used in ((uh, "--udp", True), (hh, "--http", http is not None)):
+    for host, flag, used in ((uh, "--udp", can is None), (hh, "--http", http is not None)):
         if used and not is_loopback(host) and not allow_remote:
             raise BindError(
                 f"{host} ({flag}) is not a loopback address: anyone on that network could "
@@ -216,17 +224,31 @@ def start_service(
     stab = machine if stability_machine is None else stability_machine
     pipeline = AssessmentPipeline(stab, estimator, rule=rule)
     service = Service(pipeline, watchdog, link=link, gate=SourceGate(source, key))
-    try:
-        server = UdpServer(
-            service, uh, up, publish=publish, on_stats=on_stats, stats_interval=stats_interval
+    server: UdpServer | CanServer
+    if can is not None and codec is not None:
+        pub = parse_hostport(publish) if isinstance(publish, str) else publish
+        server = CanServer(
+            service,
+            open_bus(can.interface, can.channel, codec.bitrate),
+            codec,
+            publish=pub,
+            name=f"{can.interface}:{can.channel}",
         )
-    except OSError as e:
-        raise BindError(
-            e.errno, f"cannot bind udp {uh}:{up} (--udp): {e.strerror}; pick another with --udp"
-        ) from None
+    else:
+        try:
+            server = UdpServer(
+                service, uh, up, publish=publish, on_stats=on_stats, stats_interval=stats_interval
+            )
+        except OSError as e:
+            raise BindError(
+                e.errno,
+                f"cannot bind udp {uh}:{up} (--udp): {e.strerror}; pick another with --udp",
+            ) from None
     recorder = display = bridge = None
     try:
-        recorder = McapRecorder(record, segment_s=segment_s) if record is not None else None
+        recorder = (
+            McapRecorder(record, segment_s=segment_s, scene=True) if record is not None else None
+        )
         if http is not None:
             display = OperatorDisplay(
                 hh,
@@ -336,6 +358,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         metavar="S",
         help="period of the counters log line and the stats file (default 10 s)",
     )
+    add_can_options(p, "read the sensors from this CAN bus instead of UDP")
     p.add_argument("--no-display", action="store_true", help="no browser display")
     p.add_argument(
         "--duration",
@@ -391,6 +414,16 @@ def summary(s: Serving) -> str:
     line = counters_line(s.service.counters())
     if s.display is not None:
         line += f", display pushes {s.display.updates_sent}"
+    if isinstance(s.server, CanServer):
+        v = s.server
+        line += (
+            f"; CAN frames {v.frames} (unknown ids {v.unknown}, out of order "
+            f"{v.out_of_order}), samples {v.samples} ({v.faulted_samples} with a sensor fault)"
+        )
+        lat = {k: a for k, a in v.latency_max.items() if a == a}  # NaN: never received
+        if lat:
+            worst = max(lat, key=lambda k: lat[k])
+            line += f", largest channel latency {1e3 * lat[worst]:.3g} ms ({worst})"
     return line
 
 
@@ -408,6 +441,8 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("--segment and --stats-every must be > 0")
         estimator = load_estimator(args.calibration, machine)
         stab = weighed(machine, args.weighing)
+        can = can_input(args)
+        codec = can.codec() if can is not None else None
     except UnicodeDecodeError:
         print(f"{prog}: {args.token_file}: the token must be ASCII", file=sys.stderr)
         return 2
@@ -441,6 +476,7 @@ def run(args: argparse.Namespace) -> int:
             token=token,
             on_stats=on_stats,
             stats_interval=args.stats_every,
+            can=can,
         )
     except BindError as e:
         print(f"{prog}: {e.strerror if e.strerror else e}", file=sys.stderr)
@@ -451,20 +487,24 @@ def run(args: argparse.Namespace) -> int:
     holder.append(serving)
     try:
         with serving, sigterm_as_interrupt():
-            h, p = serving.udp_address
-            for host in {h, *(() if http is None else (http[0],))}:
-                if not is_loopback(host):
-                    print(
-                        f"{prog}: WARNING: bound to {host}, reachable from the network "
-                        "(--allow-remote)",
-                        file=sys.stderr,
-                        flush=True,
-                    )
-            print(f"{prog}: sensor packets to udp {h}:{p}, rule {args.rule}", flush=True)
-            if source is not None:
-                print(f"{prog}: accepting sensor packets from {source[0]}:{source[1]} only")
-            if key is not None:
-                print(f"{prog}: sensor packets must carry their HMAC-SHA256 tag", flush=True)
+            if codec is not None:
+                print(f"{prog}: sensors from CAN {serving.server.address}, rule {args.rule}")
+                print(f"{prog}: {codec.bus_load().line()}", flush=True)
+            else:
+                h, p = serving.udp_address
+                for host in {h, *(() if http is None else (http[0],))}:
+                    if not is_loopback(host):
+                        print(
+                            f"{prog}: WARNING: bound to {host}, reachable from the network "
+                            "(--allow-remote)",
+                            file=sys.stderr,
+                            flush=True,
+                        )
+                print(f"{prog}: sensor packets to udp {h}:{p}, rule {args.rule}", flush=True)
+                if source is not None:
+                    print(f"{prog}: accepting sensor packets from {source[0]}:{source[1]} only")
+                if key is not None:
+                    print(f"{prog}: sensor packets must carry their HMAC-SHA256 tag", flush=True)
             if publish is not None:
                 print(f"{prog}: publishing results to udp {publish[0]}:{publish[1]}", flush=True)
             if serving.recorder is not None:

@@ -21,6 +21,13 @@ which copies every complete record of a file without a footer into a new, finish
 A write that fails (a full disk) stops the recorder: :attr:`McapRecorder.error` is set, the
 file is closed as it is (recoverable), later calls raise ``OSError`` again and
 :meth:`~McapRecorder.close` does not raise.
+
+With ``scene=True`` (``loadtwin serve --record``) a third channel ``/loadtwin/tf`` carries the
+chassis attitude as Foxglove's own ``foxglove.FrameTransform`` schema (JSON; field names from
+docs.foxglove.dev, "FrameTransform" and "Timestamp"): parent ``world``, child ``chassis``, no
+translation, the rotation ``Ry(pitch)·Rx(roll)`` of the pitch and roll channels (yaw 0), stamped
+with the recording time, so Foxglove's 3D panel shows the machine's attitude without setup. A
+sample without a finite pitch and roll writes no transform.
 """
 
 from __future__ import annotations
@@ -49,8 +56,29 @@ __all__ = ["RESULTS_TOPIC", "SENSORS_TOPIC", "McapRecorder", "RecoverStats", "re
 
 log = logging.getLogger(__name__)
 
+__all__ = ["RESULTS_TOPIC", "SENSORS_TOPIC", "TF_TOPIC", "McapRecorder"]
+
 SENSORS_TOPIC = "/loadtwin/sensors"
 RESULTS_TOPIC = "/loadtwin/results"
+TF_TOPIC = "/loadtwin/tf"
+
+_XYZ = {k: {"type": "number"} for k in "xyz"}
+TF_SCHEMA: dict[str, Any] = {
+    "title": "foxglove.FrameTransform",
+    "description": "A transform between two reference frames in 3D space",
+    "type": "object",
+    "properties": {
+        "timestamp": {
+            "type": "object",
+            "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+        },
+        "parent_frame_id": {"type": "string"},
+        "child_frame_id": {"type": "string"},
+        "translation": {"type": "object", "properties": _XYZ},
+        "rotation": {"type": "object", "properties": {**_XYZ, "w": {"type": "number"}}},
+    },
+}
+"""Foxglove's ``foxglove.FrameTransform`` as JSON Schema (the name Foxglove recognises)."""
 
 _NUM = {"type": "number"}
 _NUM_OR_NULL = {"type": ["number", "null"]}
@@ -62,7 +90,10 @@ SENSOR_SCHEMA: dict[str, Any] = {
     "properties": {
         "seq": {"type": "integer", "description": "sequence number (uint32, wraps)"},
         "t": {**_NUM, "description": "sample time [s]"},
-        **{c.name: {**_NUM, "description": f"{c.doc} [{c.unit}]"} for c in SENSOR_CHANNELS},
+        **{
+            c.name: {**_NUM_OR_NULL, "description": f"{c.doc} [{c.unit}]; null: not available"}
+            for c in SENSOR_CHANNELS
+        },
     },
     "required": ["seq", "t", *(c.name for c in SENSOR_CHANNELS)],
 }
@@ -108,8 +139,25 @@ def _num(x: float) -> float | None:
 
 
 def sensor_message(pkt: SensorPacket) -> dict[str, Any]:
-    """JSON-ready dict of a sensor packet."""
-    return {"seq": pkt.seq, **pkt.as_dict()}
+    """JSON-ready dict of a sensor packet (NaN, a channel not available from CAN, as None)."""
+    return {"seq": pkt.seq, **{k: _num(v) for k, v in pkt.as_dict().items()}}
+
+
+def tf_message(pkt: SensorPacket, log_time_ns: int) -> dict[str, Any] | None:
+    """The chassis attitude of a sensor packet as a ``foxglove.FrameTransform``, or None
+    without a finite pitch and roll."""
+    d = pkt.as_dict()
+    r, p = d["roll"], d["pitch"]
+    if not (math.isfinite(r) and math.isfinite(p)):
+        return None
+    cr, sr, cp, sp = math.cos(r / 2), math.sin(r / 2), math.cos(p / 2), math.sin(p / 2)
+    return {
+        "timestamp": {"sec": log_time_ns // 1_000_000_000, "nsec": log_time_ns % 1_000_000_000},
+        "parent_frame_id": "world",
+        "child_frame_id": "chassis",
+        "translation": {"x": 0.0, "y": 0.0, "z": 0.0},
+        "rotation": {"x": sr * cp, "y": cr * sp, "z": -sr * sp, "w": cr * cp},  # Ry(p)·Rx(r)
+    }
 
 
 def result_message(res: ResultPacket) -> dict[str, Any]:
@@ -157,6 +205,7 @@ class McapRecorder:
         segment_s: Close a segment and start the next one after this long [s]; None: one
             file, ``path`` itself.
         clock: Monotonic clock [s] for the flush and segment timing.
+        scene: Also write the chassis attitude to ``/loadtwin/tf`` (``foxglove.FrameTransform``).
 
     Attributes:
         counts: Messages recorded per topic.
@@ -172,6 +221,7 @@ class McapRecorder:
         flush_s: float = 0.05,
         segment_s: float | None = None,
         clock: Any = time.monotonic,
+        scene: bool = False,
     ) -> None:
         if compression not in _COMPRESSION:
             raise ValueError(
@@ -183,11 +233,14 @@ class McapRecorder:
         self.flush_s = flush_s
         self.segment_s = segment_s if isinstance(path, str | Path) else None
         self._clock = clock
+        self.scene = scene
         self._base = Path(path) if isinstance(path, str | Path) else None
         self._stream = None if isinstance(path, str | Path) else path
         self._lock = threading.Lock()
         self.paths: list[Path] = []
         self.counts: dict[str, int] = {SENSORS_TOPIC: 0, RESULTS_TOPIC: 0}
+        if scene:
+            self.counts[TF_TOPIC] = 0
         self._seq = dict.fromkeys(self.counts, 0)
         self.error: OSError | None = None
         self._closed = False
@@ -205,7 +258,10 @@ class McapRecorder:
         self._writer = Writer(self._file, compression=self._compression)
         self._writer.start(profile="", library="loadtwin")
         self._chan: dict[str, int] = {}
-        for topic, schema in ((SENSORS_TOPIC, SENSOR_SCHEMA), (RESULTS_TOPIC, RESULT_SCHEMA)):
+        channels = [(SENSORS_TOPIC, SENSOR_SCHEMA), (RESULTS_TOPIC, RESULT_SCHEMA)]
+        if self.scene:
+            channels.append((TF_TOPIC, TF_SCHEMA))
+        for topic, schema in channels:
             sid = self._writer.register_schema(
                 name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
             )
@@ -269,8 +325,14 @@ class McapRecorder:
                 raise
 
     def record_sensor(self, pkt: SensorPacket, log_time_ns: int | None = None) -> None:
-        """Record one decoded sensor packet (``log_time_ns`` default: now)."""
-        self._write(SENSORS_TOPIC, sensor_message(pkt), log_time_ns)
+        """Record one decoded sensor packet (``log_time_ns`` default: now), and with ``scene``
+        its chassis attitude."""
+        ns = time.time_ns() if log_time_ns is None else log_time_ns
+        self._write(SENSORS_TOPIC, sensor_message(pkt), ns)
+        if self.scene:
+            tf = tf_message(pkt, ns)
+            if tf is not None:
+                self._write(TF_TOPIC, tf, ns)
 
     def record_result(self, res: ResultPacket, log_time_ns: int | None = None) -> None:
         """Record one result packet (``log_time_ns`` default: now)."""

@@ -341,6 +341,23 @@ class Service:
             self._ingest(pkt, recv_time, now, backlog)
             return self._outbox[-1].result if len(self._outbox) > n0 else None
 
+    def handle_packet(
+        self, pkt: SensorPacket, recv_time: float, *, channel_faults: int = 0
+    ) -> ResultPacket | None:
+        """Process a sensor packet decoded by another source (the CAN bus) at ``recv_time``.
+
+        The steps of :meth:`handle` after the wire decode (sequence, watchdog, pipeline);
+        channel values may be NaN (not available). ``channel_faults`` (bit ``k``:
+        ``SENSOR_NAMES[k]``) marks channels the source found missing, stale or invalid: the
+        result then has status unknown, :data:`Fault.STALE` and those bits in
+        ``fault_channels``.
+        """
+        with self._lock:
+            n0 = len(self._outbox)
+            self._received += 1
+            self._deliver(pkt, recv_time, recv_time, False, channel_faults=channel_faults)
+            return self._outbox[-1].result if len(self._outbox) > n0 else None
+
     def tick(self, now: float) -> ResultPacket | None:
         """Run the watchdog and the reordering timeout at receiver time ``now`` [s].
 
@@ -419,12 +436,18 @@ class Service:
                 continue
             break
 
-    def _deliver(self, pkt: SensorPacket, recv: float, now: float, backlog: bool) -> None:
+    def _deliver(
+        self, pkt: SensorPacket, recv: float, now: float, backlog: bool, *, channel_faults: int = 0
+    ) -> None:
         tr, cfg = self.tracker, self.link
         prev_seq, resyncs = tr.newest, tr.resyncs
         if tr.accept(pkt.seq) is not SeqVerdict.ACCEPTED:
             return
         wd = self.watchdog.observe(pkt, recv)
+        if channel_faults:  # channels the source (CAN) found missing, stale or invalid
+            wd = WatchdogStatus(
+                stale=True, frozen=wd.frozen, fault_channels=wd.fault_channels | channel_faults
+            )
         age = now - recv
         if backlog and age > cfg.lag_s:  # behind: skip to the newest packets
             self._shed += 1

@@ -1,0 +1,187 @@
+"""``loadtwin log import|export|busload``: machine interfaces' files <-> loadtwin logs.
+
+* ``import SRC --out LOG.parquet``: a CAN file (candump ``.log``, Vector ``.asc`` / ``.blf``,
+  decoded with ``--dbc`` and ``--map``) or a ROS 2 bag directory (rosbag2, sqlite3 or MCAP
+  storage, ``--map`` with a ``[ros]`` section) into a log of the log schema
+  (:mod:`loadtwin.io.can`, :mod:`loadtwin.io.rosbag`).
+* ``export LOG --format rosbag2|mcap|candump|asc|blf --out OUT``: a log as a ROS 2 bag of
+  standard messages (Foxglove and the ROS 2 tools open it) or as CAN frames of the DBC.
+* ``busload``: the CAN bus load of the map's messages at their cycle times (and at
+  ``--bitrate``) and each channel's resolution against the machine's sensor noise;
+  ``--docs FILE`` rewrites the block between ``<!-- can-figures:start -->`` and
+  ``<!-- can-figures:end -->`` with it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+from loadtwin.errors import LoadtwinError
+from loadtwin.io import read_log, write_log
+from loadtwin.io.can import CAN_FILE_SUFFIXES, CanCodec, read_can_file, write_can_file
+from loadtwin.io.channelmap import load_map
+from loadtwin.io.rosbag import read_bag, write_bag
+
+__all__ = ["FORMATS", "busload_text", "register", "run"]
+
+FORMATS = ("rosbag2", "mcap", "candump", "asc", "blf")
+"""Export formats: rosbag2 (sqlite3 storage), mcap (rosbag2 with MCAP storage), CAN files."""
+
+_CAN_SUFFIX = {"candump": ".log", "asc": ".asc", "blf": ".blf"}
+_BEGIN, _END = "<!-- can-figures:start -->", "<!-- can-figures:end -->"
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
+    p = sub.add_parser(
+        "log",
+        help="import CAN files / ROS 2 bags as logs, export logs as bags / CAN files",
+        description="Machine interfaces' files <-> loadtwin logs (docs/interfaces.md).",
+    )
+    verbs = p.add_subparsers(dest="log_command", metavar="ACTION", required=True)
+
+    imp = verbs.add_parser("import", help="CAN file (.log/.asc/.blf) or ROS 2 bag -> log")
+    imp.add_argument("source", metavar="SRC", help="candump .log, .asc, .blf or a bag directory")
+    imp.add_argument("--dbc", default="reference", metavar="FILE", help="DBC (CAN files)")
+    imp.add_argument(
+        "--map",
+        default=None,
+        metavar="MAP.toml",
+        help="map file (default reference-can for CAN files, reference-ros for bags)",
+    )
+    imp.add_argument("--out", required=True, metavar="LOG.parquet", help="log to write")
+
+    exp = verbs.add_parser("export", help="log -> ROS 2 bag (rosbag2, mcap) or CAN file")
+    exp.add_argument("log", metavar="LOG", help="log file (.parquet or .csv)")
+    exp.add_argument("--format", required=True, choices=FORMATS, help="output format")
+    exp.add_argument("--out", required=True, metavar="OUT", help="bag directory or CAN file")
+    exp.add_argument("--dbc", default="reference", metavar="FILE", help="DBC (CAN formats)")
+    exp.add_argument("--map", default="reference-can", metavar="MAP.toml", help="map (CAN)")
+
+    bl = verbs.add_parser("busload", help="CAN bus load and signal resolutions of a DBC + map")
+    bl.add_argument("--dbc", default="reference", metavar="FILE", help="DBC")
+    bl.add_argument("--map", default="reference-can", metavar="MAP.toml", help="map file")
+    bl.add_argument(
+        "--bitrate",
+        type=int,
+        action="append",
+        default=None,
+        metavar="BIT/S",
+        help="also at this bitrate (repeatable; default: the map's and 250000)",
+    )
+    bl.add_argument("--machine", default="reference", metavar="FILE", help="for sensor noise")
+    bl.add_argument("--docs", default=None, metavar="FILE.md", help="rewrite the block in FILE")
+    p.set_defaults(run=run)
+
+
+def _is_can(src: Path) -> bool:
+    return src.suffix.lower() in CAN_FILE_SUFFIXES
+
+
+def machine_noise(machine: str) -> dict[str, float]:
+    """Per channel, the sensor noise (standard deviation) of the machine file [SI]."""
+    from loadtwin.machine import load_machine
+
+    s = load_machine(machine).twin.sensors  # noise is a twin setting (machine file [twin])
+    out = {n: float(s.pressure.noise) for n in ("p_arm_cap", "p_arm_rod", "p_imp_cap", "p_imp_rod")}
+    out["arm_angle"] = float(s.arm_angle.noise)
+    out["implement_angle"] = float(s.implement_angle.noise)
+    c = s.imu_chassis
+    out.update(pitch=float(c.angle_noise), roll=float(c.angle_noise))
+    out.update({k: float(c.acc_noise) for k in ("acc_x", "acc_y", "acc_z")})
+    out.update({k: float(c.gyro_noise) for k in ("gyro_x", "gyro_y", "gyro_z")})
+    out["axle_roll"] = float(s.imu_axle.angle_noise)
+    return out
+
+
+def busload_text(codec: CanCodec, bitrates: list[int], noise: dict[str, float] | None) -> str:
+    """The Markdown block of ``loadtwin log busload``."""
+    parts = [
+        f"Generated by `loadtwin log busload` (DBC messages at their `GenMsgCycleTime`; "
+        f"map bitrate {codec.bitrate} bit/s).",
+        "",
+    ]
+    for br in bitrates:
+        parts += [codec.bus_load(br).markdown(), ""]
+    parts += [
+        "Resolution of each channel (one raw step of its signal, in SI units)"
+        + (" against the reference machine's sensor noise (standard deviation):" if noise else ":"),
+        "",
+        codec.resolution_table(noise),
+    ]
+    return "\n".join(parts)
+
+
+def _json_safe(x: Any) -> Any:
+    """``x`` with every non-finite float as None (JSON has no NaN)."""
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def _rewrite(path: Path, block: str) -> None:
+    text = path.read_text(encoding="utf-8")
+    pat = re.compile(re.escape(_BEGIN) + r".*?" + re.escape(_END), re.S)
+    if not pat.search(text):
+        raise ValueError(f"{path}: no {_BEGIN} ... {_END} block")
+    path.write_text(pat.sub(lambda _: f"{_BEGIN}\n{block}\n{_END}", text), encoding="utf-8")
+
+
+def run(args: argparse.Namespace) -> int:
+    prog = f"loadtwin log {args.log_command}"
+    try:
+        if args.log_command == "import":
+            src = Path(args.source)
+            if _is_can(src):
+                codec = CanCodec(args.dbc, load_map(args.map or "reference-can"))
+                df, st = read_can_file(src, codec)
+                kind = "can"
+            else:
+                df, st = read_bag(src, load_map(args.map or "reference-ros"))
+                kind = "rosbag2"
+            meta = {
+                "imported_from": str(src),
+                "import_kind": kind,
+                "import": _json_safe(st.as_dict()),
+            }
+            write_log(df, args.out, metadata=meta)
+            print(
+                f"{prog}: {st.samples} samples from {st.used} of {st.frames} "
+                f"{'frames' if kind == 'can' else 'messages'} -> {args.out} "
+                f"({st.faulted_samples} samples with a missing or stale channel, NaN there)"
+            )
+            worst = max(st.latency_max, key=lambda k: st.latency_max[k])
+            print(f"{prog}: largest channel latency {st.latency_max[worst] * 1e3:.3g} ms ({worst})")
+            return 0
+        if args.log_command == "export":
+            df = read_log(args.log).df
+            if args.format in ("rosbag2", "mcap"):
+                storage = "mcap" if args.format == "mcap" else "sqlite3"
+                n = write_bag(df, args.out, storage=storage)
+                print(f"{prog}: {n} messages -> {args.out} (rosbag2, {storage} storage)")
+            else:
+                out = Path(args.out)
+                if out.suffix.lower() != _CAN_SUFFIX[args.format]:
+                    raise ValueError(f"--format {args.format} writes {_CAN_SUFFIX[args.format]}")
+                codec = CanCodec(args.dbc, load_map(args.map))
+                n = write_can_file(df, out, codec)
+                print(f"{prog}: {n} frames -> {out}")
+            return 0
+        codec = CanCodec(args.dbc, load_map(args.map))
+        brs = args.bitrate or sorted({codec.bitrate, 250_000}, reverse=True)
+        block = busload_text(codec, brs, machine_noise(args.machine))
+        if args.docs:
+            _rewrite(Path(args.docs), block)
+            print(f"{prog}: rewrote the figures in {args.docs}")
+        else:
+            print(block)
+        return 0
+    except (ValueError, OSError, LoadtwinError) as e:
+        print(f"{prog}: {e}", file=sys.stderr)
+        return 2
