@@ -26,6 +26,7 @@ from loadtwin.io.fusion import Fuser, OutOfOrderError
 from loadtwin.io.schema import PRESSURE_NAMES, SENSOR_NAMES
 from loadtwin.realtime.can_source import CanServer, open_bus, replay_can
 from loadtwin.realtime.packets import Fault, Status
+from loadtwin.realtime.recorder import segment_path
 from loadtwin.realtime.service import PipelineResult, Service, ServiceUpdate
 
 REF_MAP = REFERENCE_MAPS["reference-can"].read_text()
@@ -696,7 +697,8 @@ def test_cli_serve_on_a_virtual_bus_records_foxglove_transforms(
     out = capsys.readouterr().out
     assert "sensors from CAN virtual:" in out and "CAN bus load at 500 kbit/s" in out
     assert f"samples {n} (0 with a sensor fault)" in out
-    with open(rec, "rb") as fh:
+    # serve records in segments: the first one, closed at exit
+    with open(segment_path(rec, 0), "rb") as fh:
         reader = make_reader(fh)
         summary = reader.get_summary()
         assert summary is not None
