@@ -18,10 +18,16 @@ from hypothesis import strategies as st
 
 from loadtwin.errors import PacketError
 from loadtwin.io.schema import SENSOR_CHANNELS
-from loadtwin.realtime.packets import RESULT_SIZE, decode_result, decode_sensor, encode_sensor
+from loadtwin.realtime.packets import (
+    RESULT_SIZE,
+    RESULT_V1_SIZE,
+    decode_result,
+    decode_sensor,
+    encode_sensor,
+)
 from loadtwin.realtime.service import Service
 from loadtwin.realtime.stream import MALFORMED_REASONS, SensorWatchdog, SequenceTracker
-from loadtwin.realtime.testing import DummyPipeline
+from realtime_helpers import DummyPipeline
 
 N = len(SENSOR_CHANNELS)
 SIZE = 20 + 8 * N
@@ -160,11 +166,15 @@ def test_fuzz_service_counts_every_bad_packet(batch: list[tuple[bytes, str]]) ->
         out = svc.handle(data, recv_time=0.001 * i)
         if reason is not None:
             assert out is None
+    # release what the reordering window still holds (before any watchdog timeout)
+    svc.tick(0.001 * len(batch) + svc.link.reorder_timeout)
     c = svc.counters()
     assert c.received == len(batch)
     assert dict(c.malformed) == expected
     assert c.malformed_total == len(batch) - good
-    assert c.accepted + c.late + c.duplicate == good
+    # a far sequence jump is held back until confirmed (a spoofed packet must not move the
+    # reference): every well-formed packet is accepted, late, a duplicate or a rejected jump
+    assert c.accepted + c.late + c.duplicate + c.rejected_jumps == good
     assert c.published == c.accepted
 
 
@@ -179,7 +189,7 @@ def test_fuzz_result_decoder(data: bytes) -> None:
     except PacketError as e:
         assert e.reason in MALFORMED_REASONS
     else:
-        assert len(data) == RESULT_SIZE and math.isfinite(r.t)
+        assert len(data) in (RESULT_V1_SIZE, RESULT_SIZE) and math.isfinite(r.t)
 
 
 def test_seeded_batch_of_20000_mutations_through_service() -> None:
@@ -218,9 +228,14 @@ def test_seeded_batch_of_20000_mutations_through_service() -> None:
         else:
             expected[reason] += 1
         svc.handle(raw, recv_time=0.001 * i)
+    # release what the reordering window still holds (before any watchdog timeout)
+    svc.tick(0.001 * n + svc.link.reorder_timeout)
     c = svc.counters()
     assert c.received == n
     assert dict(c.malformed) == expected
     assert c.malformed_total == n - good
-    assert all(expected[r] > 0 for r in MALFORMED_REASONS)
-    assert c.accepted + c.late + c.duplicate == good
+    # every reason occurs, except "auth" (a service without a key checks no tag)
+    assert all(expected[r] > 0 for r in MALFORMED_REASONS if r != "auth")
+    # a far sequence jump is held back until confirmed (a spoofed packet must not move the
+    # reference): every well-formed packet is accepted, late, a duplicate or a rejected jump
+    assert c.accepted + c.late + c.duplicate + c.rejected_jumps == good

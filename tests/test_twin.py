@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -20,6 +19,7 @@ from loadtwin.errors import MachineFileError, ScenarioFileError, SimulationDiver
 from loadtwin.io import read_log
 from loadtwin.io.schema import SENSOR_NAMES, TRUTH_NAMES
 from loadtwin.machine import Machine, load_machine
+from loadtwin.studies.breakdown import eq13_payload, payload_error
 from loadtwin.twin import (
     BUILTIN,
     COLUMNS,
@@ -32,7 +32,6 @@ from loadtwin.twin import (
     simulate,
 )
 from loadtwin.twin import hydraulics as hyd
-from loadtwin.twin.breakdown import eq13_payload, payload_error
 from loadtwin.twin.hydraulics import CylinderHydraulics
 from loadtwin.twin.mjcf import WHEELS
 
@@ -51,7 +50,7 @@ def test_perturb_is_seeded_bounded_and_leaves_the_nominal_alone(nominal: Machine
     c = perturb(nominal, 6)
     assert a.hash == b.hash != c.hash != nominal.hash
     assert nominal.hash == load_machine("reference").hash
-    tol = nominal.spec.tolerances
+    tol = nominal.twin.tolerances
     # every draw is clipped at 3 sigma (small slack for the polar <-> cartesian round trip)
     assert abs(da["chassis.mass"]) <= 3 * tol.mass * nominal.spec.chassis.mass + 1e-9
     assert max(abs(v) for v in da["chassis.cog"]) <= 3 * tol.cog + 1e-12
@@ -81,26 +80,35 @@ def test_model_is_generated_from_the_machine_file(nominal: Machine) -> None:
     assert tw.metadata()["machine_hash"] == longer.hash
 
 
-def test_rigid_front_axle_has_no_roll_joint(nominal: Machine) -> None:
-    """``front_axle.type = "rigid"`` (where the machine schema has the field): the builder adds
-    no axle roll joint; the default (no field, or "oscillating") keeps it."""
+def test_axle_joints_follow_the_machine_file(nominal: Machine) -> None:
+    """The builder adds the ``axle_roll`` hinge only for an oscillating axle
+    (``front_axle.type``) and the ``suspension`` slide only for a suspended one
+    (``suspension_stiffness``): the reference (oscillating, suspended), the compact machine
+    (oscillating, no suspension) and the reference made rigid (neither)."""
     import mujoco
 
     from loadtwin.twin.effects import Effects
     from loadtwin.twin.mjcf import InitialState, build_model
 
+    d = nominal.to_dict()
+    fa = d["front_axle"]
+    for k in ("roll_stop", "suspension_stiffness", "suspension_travel"):
+        fa.pop(k, None)
+    fa["type"] = "rigid"
+    rigid = Machine.from_dict(d, source="reference+rigid")
     ini = InitialState(0.0, 0.0, 0.0, (1.0, 0.3), (0.1, 0.1, 0.1))
-    spec = nominal.spec
-    rigid = spec.model_copy(
-        update={"front_axle": spec.front_axle.model_copy(update={"type": "rigid"})}
-    )
     J = mujoco.mjtObj.mjOBJ_JOINT
-    for s, has_roll in ((spec, True), (rigid, False)):
-        machine = SimpleNamespace(spec=s, name=nominal.name, hash=nominal.hash)
-        tm = build_model(machine, Effects(), ini)  # type: ignore[arg-type]
+    cases = ((nominal, True, True), (load_machine("compact"), True, False), (rigid, False, False))
+    for machine, has_roll, has_susp in cases:
+        assert (machine.spec.front_axle.rigid, machine.spec.front_axle.suspended) == (
+            not has_roll,
+            has_susp,
+        )
+        tm = build_model(machine, Effects(), ini)
         assert (mujoco.mj_name2id(tm.model, J, "axle_roll") >= 0) == has_roll
         assert ("axle_roll" in tm.qadr) == has_roll
-        assert mujoco.mj_name2id(tm.model, J, "suspension") >= 0
+        assert (mujoco.mj_name2id(tm.model, J, "suspension") >= 0) == has_susp
+        assert ("suspension" in tm.qadr) == has_susp
 
 
 # --- statics: wheel loads and COG ----------------------------------------------------------
@@ -198,7 +206,7 @@ def test_divergence_raises_with_time_and_place_and_leaves_no_log(
     nominal: Machine, tmp_path: Path
 ) -> None:
     d = nominal.to_dict()
-    d["hydraulics"]["bulk_modulus"] = 1.0e14  # oil 1e5 times too stiff for a 1 ms step
+    d["twin"]["hydraulics"]["bulk_modulus"] = 1.0e14  # oil 1e5 times too stiff for a 1 ms step
     bad = Machine.from_dict(d)
     out = tmp_path / "run.parquet"
     with pytest.raises(SimulationDivergedError) as ei:
@@ -400,9 +408,10 @@ def test_sensor_timing_noise_and_angle_convention(nominal: Machine) -> None:
     lag = round(s.arm_angle.latency * 1000)
     k = changes[20] + 1  # first sample that shows a new frame
     expect = s.arm_angle.sign * phi.iloc[k - lag] + s.arm_angle.zero_offset
-    assert df["arm_angle"].iloc[k] == pytest.approx(expect, abs=5 * s.arm_angle.noise)
+    tn = nominal.twin.sensors
+    assert df["arm_angle"].iloc[k] == pytest.approx(expect, abs=5 * tn.arm_angle.noise)
     # pressures: quantized to the resolution
-    q = df["p_arm_cap"].to_numpy() / s.pressure.resolution
+    q = df["p_arm_cap"].to_numpy() / tn.pressure.resolution
     assert np.allclose(q, np.round(q), atol=1e-6)
     # IMU at 100 Hz
     ch = np.flatnonzero(np.diff(df["acc_z"].to_numpy()) != 0)
@@ -426,7 +435,8 @@ def test_imu_pitch_on_a_slope_is_iso_signed() -> None:
 
 # --- hydraulics --------------------------------------------------------------------------------
 def test_line_loss_raises_inflow_reading_lowers_outflow_zero_at_rest(nominal: Machine) -> None:
-    h = CylinderHydraulics(nominal.arm_cylinder, nominal.spec.hydraulics)
+    c_hc = nominal.twin.damping.arm_cylinder
+    h = CylinderHydraulics(nominal.arm_cylinder, nominal.twin.hydraulics, c_hc=c_hc)
     h.set_holding(50_000.0)
     assert h.port_pressures() == (h.p_cap, h.p_rod)  # at rest
     for _ in range(300):  # full lever, extending at the speed the flow allows
@@ -484,9 +494,13 @@ def test_inlined_hydraulics_step_is_the_flow_model(nominal: Machine) -> None:
     """step_force (the run loop's, inlined) = the step written with the oracle's flows, then
     force(v)."""
     rng = np.random.default_rng(0)
-    for cyl in (nominal.arm_cylinder, nominal.implement_cylinder):
-        a = CylinderHydraulics(cyl, nominal.spec.hydraulics)
-        ref = CylinderHydraulics(cyl, nominal.spec.hydraulics)
+    td = nominal.twin.damping
+    for cyl, c_hc in (
+        (nominal.arm_cylinder, td.arm_cylinder),
+        (nominal.implement_cylinder, td.implement_cylinder),
+    ):
+        a = CylinderHydraulics(cyl, nominal.twin.hydraulics, c_hc=c_hc)
+        ref = CylinderHydraulics(cyl, nominal.twin.hydraulics, c_hc=c_hc)
         a.set_holding(40_000.0)
         ref.set_holding(40_000.0)
         for i in range(3000):
@@ -596,7 +610,7 @@ def test_bad_machine_file_names_field(tmp_path: Path) -> None:
     p.write_text(reference_text().replace("bulk_modulus = 1.0e9", "bulk_modulus = -1.0e9"))
     with pytest.raises(MachineFileError) as ei:
         Twin(p, "hold")
-    assert ei.value.field == "hydraulics.bulk_modulus" and ei.value.line is not None
+    assert ei.value.field == "twin.hydraulics.bulk_modulus" and ei.value.line is not None
 
 
 # --- CLI and speed ----------------------------------------------------------------------------------
@@ -662,6 +676,30 @@ def test_build_seed_fixes_the_machine_as_built_not_the_noise():
     c = Twin("reference", "hold", seed=1, build_seed=8).run(0.05).metadata
     assert a["machine_as_built_hash"] == b["machine_as_built_hash"]
     assert a["machine_as_built_hash"] != c["machine_as_built_hash"]
-    assert a["pressure_offsets_pa"] != b["pressure_offsets_pa"]  # the noise seed still acts
+    assert a["pressure_offsets_pa"] != b["pressure_offsets_pa"]  # the run's drift still acts
     d = Twin("reference", "hold", seed=7).run(0.05).metadata  # default: build seed = seed
     assert d["machine_as_built_hash"] == a["machine_as_built_hash"] and d["build_seed"] == 7
+
+
+def test_pressure_zero_offsets_belong_to_the_build_plus_a_small_run_drift():
+    """The transducers are the machine's: one build seed gives one as-built zero offset per
+    transducer (within ±offset_max) whatever the run seed; each run adds a drift within the
+    assumed datasheet bound, far smaller than the as-built offsets."""
+    from loadtwin.machine import load_machine
+    from loadtwin.twin.sensors import SensorSuite, zero_drift_max
+
+    m = load_machine("reference")
+    ps, pn = m.spec.sensors.pressure, m.twin.sensors.pressure
+    runs = [SensorSuite(m, 1e-3, seed, build_seed=5) for seed in range(20)]
+    built = np.array([r.pressure_offsets_built for r in runs])
+    drift = np.array([r.pressure_drift for r in runs])
+    total = np.array([r.pressure_offsets for r in runs])
+    assert np.ptp(built, axis=0).max() == 0.0  # one build: the same transducers
+    assert np.abs(built).max() <= pn.offset_max
+    dmax = zero_drift_max(ps.span)
+    assert 0.0 < np.abs(drift).max() <= dmax and dmax < 0.25 * pn.offset_max
+    assert np.ptp(drift, axis=0).min() > 0.5 * dmax  # it does change from run to run
+    np.testing.assert_allclose(total, built + drift)
+    other = SensorSuite(m, 1e-3, 0, build_seed=6).pressure_offsets_built
+    assert np.abs(np.array(other) - built[0]).min() > 0.0  # another tractor, other sensors
+    assert SensorSuite(m, 1e-3, 3, noise=False).pressure_offsets == [0.0] * 4

@@ -126,8 +126,11 @@ def axle_stop(machine: Machine, roll: float, axle_roll: float) -> AxleStop:
     rests on the stop that the front-left wheel carries: ``"left"``; the mirror case
     ``"right"``.
     """
+    fa = machine.spec.front_axle
+    if fa.roll_stop is None:  # a rigid front axle: the four-wheel quadrilateral
+        return "rigid"
     rel = roll - axle_roll
-    lim = machine.spec.front_axle.roll_stop
+    lim = fa.roll_stop
     if rel <= -lim:
         return "left"
     if rel >= lim:
@@ -174,7 +177,7 @@ def reference_evaluation(
     """
     roll, pitch = float(sample["roll"]), float(sample["pitch"])
     axle_roll = float(sample["axle_roll"])
-    rel = axle_roll - roll
+    rel = 0.0 if machine.spec.front_axle.rigid else axle_roll - roll
     phi = float(arm_phi_from_reading(machine, sample["arm_angle"]))
     th4 = float(theta4_from_reading(machine, sample["implement_angle"]))
     vc = vehicle_com(machine, phi, th4, payload_mass, None, rel)
@@ -298,6 +301,17 @@ class AssessmentPipeline:
         reset = getattr(self.estimator, "reset", None)
         if callable(reset):
             reset()
+
+    def zero(self, log: Any, **kw: Any) -> dict[str, Any]:
+        """Tare the estimator from an empty-bucket recording (its ``zero``, e.g.
+        :meth:`loadtwin.estimation.DynamicEstimator.zero`), then :meth:`reset`; returns the
+        zero's record. Raises ``TypeError`` for an estimator without a zero."""
+        fn = getattr(self.estimator, "zero", None)
+        if not callable(fn):
+            raise TypeError(f"{type(self.estimator).__name__} has no zero")
+        rec: dict[str, Any] = fn(log, **kw)
+        self.reset()
+        return rec
 
     def process(self, sample: Mapping[str, float]) -> PipelineResult:
         """One sample ``{'t': [s], channel: value [SI], ...}`` → :class:`PipelineResult`."""

@@ -2,7 +2,7 @@
 
 Every effect that makes the real machine differ from the estimators' planar 3R model
 (Tuerlinckx 2025 eq. 6-13) can be switched off on its own, so that its cost to the payload
-estimate can be measured (:mod:`loadtwin.twin.breakdown`).
+estimate can be measured (:mod:`loadtwin.studies.breakdown`).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ class Effects:
     """Switches of the twin's effects. ``Effects()`` is the realistic twin.
 
     Attributes:
-        damping: Viscous cylinder damping (the machine file's ``damping`` = Table 1 C_HC).
+        damping: Viscous cylinder damping (the machine file's ``twin.damping`` = Table 1 C_HC).
         friction: Seal friction growing with chamber pressure (smooth Coulomb).
         line_loss: Pressure loss between chamber and sensor port (``line_loss·Q|Q|``).
         perturbation: The machine as built differs from the drawing (seeded, within tolerances).

@@ -15,8 +15,9 @@ pose of the machine about the world origin, gravity stays ``(0, 0, -g)``):
   :func:`static_support`. The tyre-ground contact is soft (:data:`CONTACT_SOLREF`,
   :data:`CONTACT_SOLIMP`): the radial spring-damper carries the load, the contact only keeps the
   tyre on the ground, smoothly.
-* ``axle_carrier`` (slide z, the suspension spring/damper, range ± travel) → ``axle`` (hinge
-  about x through the pivot, range ± roll_stop) → ``fl``/``fr`` wheel bodies as the rear ones.
+* ``axle_carrier`` (slide z, the suspension spring/damper, range ± travel; no joint without a
+  suspension) → ``axle`` (hinge about x through the pivot, range ± roll_stop; no joint for a
+  rigid axle) → ``fl``/``fr`` wheel bodies as the rear ones.
   The carrier holds 1 % of the axle mass (MuJoCo needs mass on every moving body).
 * ``arm`` (hinge about −y at the arm pivot, q = chord angle φ relative to the chassis x axis;
   positive takes +x toward +z) → ``implement`` (hinge about −y at ``(a3, 0)``, q = θ4) →
@@ -47,7 +48,6 @@ and acceleration and the two joint states, ``mj_inverse`` gives the ideal joint 
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, field
 from typing import Any
 
 import mujoco
@@ -73,6 +73,7 @@ from loadtwin.twin.spec import (
     SPHERE,
     WHEELS,
     InitialState,
+    TwinModel,
     add_sensors,
     body,
     floats,
@@ -115,40 +116,6 @@ friction is as soft as the normal direction; ``impratio`` 60 brings that to < 0.
 (3 mm over a 35 s work cycle on the slope)."""
 
 
-@dataclass
-class TwinModel:
-    """A compiled main model and companion, with the indices the run loop needs."""
-
-    spec: mujoco.MjSpec
-    model: mujoco.MjModel
-    companion_spec: mujoco.MjSpec
-    companion: mujoco.MjModel
-    machine: Machine
-    effects: Effects
-    initial: InitialState
-    slope_rot: F64
-    dt: float
-    gravity: float
-    ids: dict[str, int] = field(default_factory=dict)
-    qadr: dict[str, int] = field(default_factory=dict)
-    dadr: dict[str, int] = field(default_factory=dict)
-    sensors: dict[str, tuple[int, int]] = field(default_factory=dict)
-    """Sensor name → (address in ``sensordata``, dimension)."""
-    static: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def xml(self) -> str:
-        """The main model as MJCF (for inspection)."""
-        xml: str = self.spec.to_xml()
-        return xml
-
-    def new_data(self) -> mujoco.MjData:
-        """MjData at the initial configuration (qpos0)."""
-        d = mujoco.MjData(self.model)
-        mujoco.mj_forward(self.model, d)
-        return d
-
-
 def build_model(
     machine: Machine, effects: Effects, initial: InitialState, dt: float = 1e-3
 ) -> TwinModel:
@@ -170,9 +137,10 @@ def build_model(
             f"front_wheels must be one of {FRONT_WHEELS}, not {initial.front_wheels!r}"
         )
     spin_front = free and initial.front_wheels == "free"
-    # a rigid front axle (machine file ``front_axle.type``, where the schema has it) has no roll
-    # joint: the axle body is then fixed to its carrier
-    roll = free and getattr(fa, "type", "oscillating") != "rigid"
+    # a rigid front axle (``front_axle.type = "rigid"``) has no roll joint: the axle body is then
+    # fixed to its carrier; without a suspension the carrier is part of the chassis
+    roll = free and not fa.rigid
+    suspension = free and fa.suspended
     wheel_parts: dict[str, tuple[float, F64, F64]] = {}
     for n in WHEELS:
         wh = getattr(s.wheels, n)
@@ -203,7 +171,8 @@ def build_model(
         m_w, c_w, J = wheel_parts[n]
         b = body(parent, f"wheel_{n}", c_w - origin, mass=m_w, inertia=np.diag(J))
         if free:
-            joint(b, f"tyre_{n}", SLIDE, (0, 0, 1), stiffness=wh.stiffness, damping=wh.damping)
+            c_tyre = getattr(machine.twin.damping, n)
+            joint(b, f"tyre_{n}", SLIDE, (0, 0, 1), stiffness=wh.stiffness, damping=c_tyre)
         if spin_front and n[0] == "f":
             joint(b, f"spin_{n}", HINGE, (0, 1, 0))  # free rolling
         # the tyre-ground contacts are explicit pairs
@@ -261,20 +230,20 @@ def build_model(
         mass=carrier_m,
         inertia=CARRIER_FRACTION * np.array(fa.inertia),
     )
-    if free:
+    if suspension and fa.suspension_stiffness is not None and fa.suspension_travel is not None:
         joint(
             carrier,
             "suspension",
             SLIDE,
             (0, 0, 1),
             stiffness=fa.suspension_stiffness,
-            damping=fa.suspension_damping,
+            damping=machine.twin.damping.suspension,
             range_=[-fa.suspension_travel, fa.suspension_travel],
         )
     axle = body(
         carrier, "axle", [0, 0, 0], ipos=fa_c - P, mass=fa_m, fullinertia=full_inertia(fa_I2)
     )
-    if roll:
+    if roll and fa.roll_stop is not None:
         joint(axle, "axle_roll", HINGE, (1, 0, 0), range_=[-fa.roll_stop, fa.roll_stop])
     visual(axle, BOX, (0.3, 0.3, 0.3, 1), pos=np.array(fa.cog) - P, size=[0.15, 0.8, 0.1])
     site(axle, "imu_axle", 0.05, np.array(s.sensors.imu_axle.position) - P)
@@ -354,7 +323,12 @@ def build_model(
         tm.ids["geom_" + n] = name(G_, "tyre_" + n)
     joints = ["arm", "implement", "arm_cyl_barrel", "arm_cyl_rod", "imp_cyl_barrel", "imp_cyl_rod"]
     joints += (
-        ["chassis", "suspension", *(["axle_roll"] if roll else []), *(f"tyre_{n}" for n in WHEELS)]
+        [
+            "chassis",
+            *(["suspension"] if suspension else []),
+            *(["axle_roll"] if roll else []),
+            *(f"tyre_{n}" for n in WHEELS),
+        ]
         if free
         else ["pitch"]
     )

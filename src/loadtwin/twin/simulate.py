@@ -94,7 +94,7 @@ class Twin:
         build_seed: Seed of the machine as built (the perturbation from the drawing); default
             ``seed``. Logs of one tractor share it, whatever their noise seed.
         ideal: The 3R model's assumptions (``Effects.ideal()``).
-        perturb: Simulate the machine as built (within ``[tolerances]``); off: the drawing.
+        perturb: Simulate the machine as built (within ``[twin.tolerances]``); off: the drawing.
         effects: Fine-grained switches (overrides ``ideal``; ``perturb=False`` still applies).
         dt: MuJoCo time step [s] (the log is sampled every step).
         payload_point: Payload COG (x, z) in the implement frame [m]; default the scenario's,
@@ -168,16 +168,30 @@ class Twin:
         self.model = self.tm.model
         self.data = self.tm.new_data()
         self.layout = Layout.of(self.tm)
-        hyd = self.machine.spec.hydraulics
+        hyd = self.machine.twin.hydraulics
         ld = self.machine.spec.loader
+        td = self.machine.twin.damping
         self.hyd_arm, self.hyd_imp = (
             CylinderHydraulics(
-                cyl, hyd, damping=eff.damping, friction=eff.friction, line_loss=eff.line_loss
+                cyl,
+                hyd,
+                c_hc=c_hc,
+                damping=eff.damping,
+                friction=eff.friction,
+                line_loss=eff.line_loss,
             )
-            for cyl in (ld.arm_cylinder, ld.implement_cylinder)
+            for cyl, c_hc in (
+                (ld.arm_cylinder, td.arm_cylinder),
+                (ld.implement_cylinder, td.implement_cylinder),
+            )
         )
         self.sensors = SensorSuite(
-            self.nominal, self.dt, self.seed, noise=eff.sensor_noise, timing=eff.sensor_timing
+            self.nominal,
+            self.dt,
+            self.seed,
+            build_seed=self.build_seed,
+            noise=eff.sensor_noise,
+            timing=eff.sensor_timing,
         )
         # fixed geometry of the 3R link 2 in the as-built machine (from MuJoCo's model)
         s = self.machine.spec
@@ -374,10 +388,11 @@ class Twin:
             "machine_source": self.nominal.source,
             "machine_simulated_nominal_hash": self.machine_nominal.hash,
             "machine_as_built_hash": self.machine.hash,
+            "machine_twin": self.nominal.twin.model_dump(mode="json"),
             "perturbation": (
                 {
                     "seed": self.build_seed,
-                    "tolerances": self.machine_nominal.spec.tolerances.model_dump(),
+                    "tolerances": self.machine_nominal.twin.tolerances.model_dump(),
                     "deltas": self.deltas,
                 }
                 if self.effects.perturbation
@@ -395,6 +410,8 @@ class Twin:
             "max_loop_error_arm_m": mle[0],
             "max_loop_error_implement_m": mle[1],
             "pressure_offsets_pa": self.sensors.pressure_offsets,
+            "pressure_offsets_built_pa": self.sensors.pressure_offsets_built,
+            "pressure_drift_pa": self.sensors.pressure_drift,
             "static_wheel_loads_n": {k: float(v) for k, v in st.get("wheel_loads", {}).items()},
             "total_mass_kg": float(st.get("mass", 0.0)),
             "phases": self.phase_log,

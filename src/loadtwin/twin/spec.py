@@ -11,12 +11,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from loadtwin.machine import Machine
+    from loadtwin.twin.effects import Effects
 
 F64 = NDArray[np.float64]
 Vec = Sequence[float] | NDArray[Any]
@@ -92,6 +96,40 @@ class InitialState:
     slope_pitch: float = 0.0
     slope_roll: float = 0.0
     front_wheels: str = "braked"
+
+
+@dataclass
+class TwinModel:
+    """A compiled main model and companion, with the indices the run loop needs."""
+
+    spec: mujoco.MjSpec
+    model: mujoco.MjModel
+    companion_spec: mujoco.MjSpec
+    companion: mujoco.MjModel
+    machine: Machine
+    effects: Effects
+    initial: InitialState
+    slope_rot: F64
+    dt: float
+    gravity: float
+    ids: dict[str, int] = field(default_factory=dict)
+    qadr: dict[str, int] = field(default_factory=dict)
+    dadr: dict[str, int] = field(default_factory=dict)
+    sensors: dict[str, tuple[int, int]] = field(default_factory=dict)
+    """Sensor name → (address in ``sensordata``, dimension)."""
+    static: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def xml(self) -> str:
+        """The main model as MJCF (for inspection)."""
+        xml: str = self.spec.to_xml()
+        return xml
+
+    def new_data(self) -> mujoco.MjData:
+        """MjData at the initial configuration (qpos0)."""
+        d = mujoco.MjData(self.model)
+        mujoco.mj_forward(self.model, d)
+        return d
 
 
 def heap_inertia(width: float) -> tuple[float, float, float]:

@@ -12,7 +12,7 @@ from loadtwin.machine import Machine
 from loadtwin.twin.spec import F64, WHEELS
 
 if TYPE_CHECKING:
-    from loadtwin.twin.mjcf import TwinModel
+    from loadtwin.twin.spec import TwinModel
 
 
 def _skew_inertia(d: F64) -> F64:
@@ -56,8 +56,11 @@ def static_support(
 
     The oscillating front axle makes the support statically determinate: four unknowns, four
     equations (vertical force, pitch and roll moments of the whole machine about the chassis
-    origin, roll moment of the axle subsystem about its pivot). Tangential (friction) forces
-    on a slope are taken proportional to the normal loads.
+    origin, roll moment of the axle subsystem about its pivot). A rigid front axle replaces the
+    last one by the compatibility of the tyres (a machine built square: the tyre deflections
+    ``N_i/k_i`` lie on a plane, ``v·(N/k) = 0`` with ``v`` spanning the null space of the
+    first three rows). Tangential (friction) forces on a slope are taken proportional to the
+    normal loads.
 
     Args:
         com: Whole-machine COM (3,) in the chassis frame [m]. mass: [kg].
@@ -82,6 +85,10 @@ def static_support(
         ]
     )
     rhs = np.array([-G[2], cxG[1], -cxG[0], -ax[0]])
+    if machine.spec.front_axle.rigid:
+        v = np.linalg.svd(M[:3])[2][-1]
+        M[3] = v / np.array([getattr(w, n).stiffness for n in WHEELS])
+        rhs[3] = 0.0
     N = np.linalg.solve(M, rhs)
     return dict(zip(WHEELS, N.tolist(), strict=True))
 
@@ -113,7 +120,9 @@ def balance(tm: TwinModel) -> None:
             f_j = -(N[n] + m_w * g_c[2])
             m.qpos_spring[tm.qadr[f"tyre_{n}"]] = f_j / k
         f_s = -(N["fl"] + N["fr"] + axle_mass * g_c[2])
-        m.qpos_spring[tm.qadr["suspension"]] = f_s / tm.machine.spec.front_axle.suspension_stiffness
+        k_s = tm.machine.spec.front_axle.suspension_stiffness
+        if k_s is not None:
+            m.qpos_spring[tm.qadr["suspension"]] = f_s / k_s
         tm.static["suspension_force"] = -f_s
         pen = _seat_tyres(tm, N)
         for n in WHEELS:
@@ -127,8 +136,9 @@ def balance(tm: TwinModel) -> None:
         L = s.front_axle.pivot[0] - P[0]
         kt = s.wheels.fl.stiffness + s.wheels.fr.stiffness
         ks = s.front_axle.suspension_stiffness
-        k_front = 1.0 / (1.0 / kt + 1.0 / ks)
-        c_front = s.wheels.fl.damping + s.wheels.fr.damping + s.front_axle.suspension_damping
+        k_front = kt if ks is None else 1.0 / (1.0 / kt + 1.0 / ks)
+        td = tm.machine.twin.damping
+        c_front = td.fl + td.fr + (td.suspension if ks is not None else 0.0)
         jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "pitch")
         k_th = k_front * L * L
         m.jnt_stiffness[jid] = k_th
