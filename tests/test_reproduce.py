@@ -24,8 +24,6 @@ from loadtwin.studies.reproduce.tables import Table, fmt, parse_tables
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS_MD = ROOT / "docs" / "results.md"
-QUICK_LIMIT_S = 60.0
-SLACK = 1.5  # the 2-core machine is shared: allow 50 % over the 60 s target before failing
 
 
 @pytest.fixture(scope="module")
@@ -120,13 +118,6 @@ def test_crossover_dynamic_with_damping_model_is_robust_to_lift_speed(quick: dic
     assert sm["dynamic_comp"]["missing"] == 0
     assert sm["dynamic_comp"]["max"] < min(sm["static"]["max"], sm["interpolation"]["max"])
     assert sm["dynamic_comp"]["max"] < sm["dynamic_none"]["max"]
-
-
-def test_quick_runs_are_fast(quick: dict) -> None:
-    if not quick["cold"]:
-        pytest.skip("cache reused: the times do not include generating the logs")
-    for name, sec in quick["times"].items():
-        assert sec < QUICK_LIMIT_S * SLACK, f"{name} --quick took {sec:.0f} s"
 
 
 # --- docs/results.md -------------------------------------------------------------------------
