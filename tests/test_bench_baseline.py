@@ -83,7 +83,9 @@ def test_baseline_gives_the_pipelines_numbers(setup, rule: str) -> None:
         assert c[q]["max_rel_diff"] <= RTOL, (q, c[q])
     # the injected faults did something: invalid stretches, a sensor-fault sample, a restart
     valid = np.array([r.valid for r in a])
-    assert valid[:3000].any() and not valid[3000:3100].any()
+    # the pressures enter the estimator delayed by its identified latency (1 kHz samples)
+    k = round(getattr(est, "latency_s_", 0.0) * 1e3)
+    assert valid[:3000].any() and not valid[3000 + k : 3100 + k].any()
     assert any(math.isnan(r.min_margin) for r in a[4200:4203])
     assert not valid[len(rows) - 600 : len(rows) - 300].any()  # the restart re-settles
 
