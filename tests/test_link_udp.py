@@ -46,6 +46,19 @@ def _collect(rx: socket.socket, until_seq: int, timeout: float = 10.0) -> list[R
     return out
 
 
+def _counter_seen(rx: socket.socket, name: str, value: int, timeout: float) -> bool:
+    """Whether a result packet with counter ``name`` equal to ``value`` arrives in time."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            r = decode_result(rx.recv(512))
+        except TimeoutError:
+            continue
+        if r.counter(name) == value:
+            return True
+    return False
+
+
 @pytest.fixture
 def rx() -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -65,6 +78,9 @@ def test_replay_through_faulty_proxy(rx: socket.socket) -> None:
             for i in range(3):  # a second sender
                 proxy.spoof(encode_sensor(10_000 + i, 0.0, plausible_samples(1)[0]))
             res = _collect(rx, N - 1, timeout=20.0)
+            # the spoofs come after the last genuine packet: the stale results the watchdog
+            # publishes then carry the counters
+            spoofs_published = _counter_seen(rx, "untrusted_source", 3, timeout=5.0)
     c = svc.counters()
     print(
         f"\nproxy: dropped {proxy.dropped}, swapped {proxy.swapped}, duplicated "
@@ -83,7 +99,7 @@ def test_replay_through_faulty_proxy(rx: socket.socket) -> None:
     # every sample has a result (real or bridged) but for corrupted packets that were not
     # bridged (a corrupted seq field, or one at the very end)
     assert len(res) + (c.lost - c.bridged) >= N - 2 * proxy.corrupted - 2, info
-    assert res[-1].counter("untrusted_source") == 3
+    assert spoofs_published
 
 
 class SlowPipeline(DummyPipeline):
