@@ -3,7 +3,7 @@
 1. A short twin calibration run (empty bucket) calibrates the dynamic estimator; the file is
    loaded the way ``loadtwin serve --calibration`` loads it.
 2. The service runs on free ports (UDP in, HTTP display), exactly as ``loadtwin serve`` builds it.
-3. A twin log with a known payload (``tuerlinckx2025``, 475 kg) is replayed at 2x speed (the
+3. A twin log with a known payload (``tuerlinckx2025``, 475 kg) is replayed in real time (the
    ``loadtwin replay`` CLI in a subprocess); the
    payload the page shows (DOM readout, ``data-testid="loadtwin-payload"``) must match the
    truth within twice the estimator's own sigma (shown on the page as ``± σ``).
@@ -39,7 +39,7 @@ from loadtwin.machine import load_machine
 pytestmark = pytest.mark.browser
 
 REPO = Path(__file__).resolve().parents[1]
-SPEED = 2.0  # replay speed factor
+SPEED = 1.0  # replay speed factor: real time (a 1 kHz machine; 2x sheds on a busy 2-core CI)
 TRUE_PAYLOAD = 475.0  # [kg] the tuerlinckx2025 scenario's payload
 READ_AT = 20.0  # [s] of log time: the estimator's 10 s window is full of loaded samples
 
