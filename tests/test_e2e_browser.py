@@ -35,6 +35,7 @@ from loadtwin.commands.demo import heavy_scenario
 from loadtwin.commands.serve import Serving, load_estimator, start_service
 from loadtwin.display import STATUS_COLORS, TESTIDS, parse_readout
 from loadtwin.machine import load_machine
+from loadtwin.realtime.link import SourceGate
 
 pytestmark = pytest.mark.browser
 
@@ -207,6 +208,9 @@ def test_replay_into_serve_in_chromium(
 
         assert r1.wait(timeout=60.0) == 0, r1.output
         assert f"sent {twin_runs['n_known']}/{twin_runs['n_known']} packets" in r1.output
+        # the new recording comes from a new sender: the service pins it once the first one has
+        # been silent for repin_s (a spoofer cannot take over a live stream)
+        time.sleep(SourceGate(None, None).repin_s + 0.5)
 
         # --- 2) heavy load raised toward the tipping limit: DANGER, red ----------------------
         # A new recording (t and seq from 0: the service resyncs, the pipeline starts afresh).
