@@ -193,9 +193,12 @@ def test_replay_into_serve_in_chromium(
             f"[e2e] display: {(disp.updates_sent - pushes0) / window:.1f} pushes/s, "
             f"{dom_rate:.1f} DOM updates/s in the browser"
         )
+        # a moment of lag on a busy machine shows unknown (never a stale OK): read once the
+        # page shows a current estimate again
+        expect(status).not_to_have_attribute("data-status", "unknown", timeout=20_000)
         values = parse_readout(page.get_by_test_id(TESTIDS["readout"]).inner_text())
         shown_status = status.get_attribute("data-status")
-        payload, sigma = values["payload_kg"], values["payload_sigma_kg"]
+        payload, sigma = values["payload_kg"], values.get("payload_sigma_kg")
         assert isinstance(payload, float) and isinstance(sigma, float)
         print(
             f"[e2e] t={values['t_s']} s: page shows {payload:.0f} ± {sigma:.0f} kg "
