@@ -29,6 +29,18 @@ def test_page_shows_lag_and_counters() -> None:
     assert "service lagging" in status_html(frame)
 
 
+def test_late_danger_stays_danger() -> None:
+    """Late data is never shown as ok, but late news of a tipping risk is not hidden either."""
+    for pipeline_status, shown in (("danger", "danger"), ("warning", "unknown"), ("ok", "unknown")):
+        svc = Service(DummyPipeline(status=pipeline_status), link=LinkConfig())
+        svc.handle(encode_sensor(0, 0.0, VALS[0]), 0.0, now=0.0)
+        svc.handle(encode_sensor(1, 0.001, VALS[1]), 0.001, now=0.3)  # processed 0.3 s late
+        up = svc.last_update
+        assert up is not None and Fault.LAG in up.result.faults
+        frame = frame_from_update(MACHINE, up)
+        assert frame is not None and frame.status == shown, pipeline_status
+
+
 def test_page_shows_recorder_stopped() -> None:
     svc = Service(DummyPipeline())
     svc.recorder_failed = True

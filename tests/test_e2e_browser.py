@@ -194,10 +194,19 @@ def test_replay_into_serve_in_chromium(
             f"{dom_rate:.1f} DOM updates/s in the browser"
         )
         # a moment of lag on a busy machine shows unknown (never a stale OK): read once the
-        # page shows a current estimate again
-        expect(status).not_to_have_attribute("data-status", "unknown", timeout=20_000)
-        values = parse_readout(page.get_by_test_id(TESTIDS["readout"]).inner_text())
-        shown_status = status.get_attribute("data-status")
+        # page shows a current estimate again; status and figures are read in one go (a
+        # separate read could take the figures of one update and the status of the next)
+        shown = page.wait_for_function(
+            """([ssel, rsel]) => {
+                const s = document.querySelector(ssel), r = document.querySelector(rsel);
+                const st = s && s.getAttribute("data-status");
+                return st && st !== "unknown" && r ? [st, r.innerText] : null;
+            }""",
+            arg=[f'[data-testid="{TESTIDS["status"]}"]', f'[data-testid="{TESTIDS["readout"]}"]'],
+            polling=100,
+            timeout=20_000,
+        ).json_value()
+        shown_status, values = shown[0], parse_readout(shown[1])
         payload, sigma = values["payload_kg"], values.get("payload_sigma_kg")
         assert isinstance(payload, float) and isinstance(sigma, float)
         print(

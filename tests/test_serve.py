@@ -286,7 +286,10 @@ def test_benchmark_latency_1khz(runs: dict[str, Path], capsys: pytest.CaptureFix
     """Round trip over UDP at 1 kHz with the real pipeline (printed; no timing assertion).
 
     ``measure_latency``'s samples jitter every channel, the attitude too, so the stability
-    helper's polygon cache misses on every packet: the worst case for the pipeline.
+    helper's polygon cache misses on every packet: the worst case for the pipeline. How many
+    packets are answered depends on the machine's load (a service that falls behind sheds);
+    what must hold on any machine is the accounting: every packet sent is answered, or counted
+    as shed or as dropped by the kernel, and none is both.
     """
     from loadtwin.realtime import Service
     from loadtwin.studies.bench.roundtrip import measure_latency
@@ -294,14 +297,19 @@ def test_benchmark_latency_1khz(runs: dict[str, Path], capsys: pytest.CaptureFix
     def factory() -> Service:
         return Service(AssessmentPipeline(MACHINE, load_estimator(runs["cal"], MACHINE)))
 
-    st = measure_latency(factory, rate_hz=1000.0, duration_s=2.0)
+    st = measure_latency(factory, rate_hz=1000.0, duration_s=2.0, drain_s=10.0)
+    c = st.counters
     with capsys.disabled():
         print(
             f"\n[benchmark] serve round trip at 1 kHz, real pipeline: p50 {st.p50_ms:.2f} ms, "
             f"p99 {st.p99_ms:.2f} ms, max {st.max_ms:.1f} ms, {st.received}/{st.sent} "
-            f"answered, process CPU {st.cpu_share:.0%} of a core"
+            f"answered, {c.shed} shed, {c.kernel_drops} dropped by the kernel, "
+            f"process CPU {st.cpu_share:.0%} of a core"
         )
-    assert st.received > 0.9 * st.sent
+    assert st.received > 0
+    assert c.received + c.kernel_drops == st.sent
+    assert c.accepted == c.received and c.lost == c.kernel_drops
+    assert st.received + c.shed == c.accepted
 
 
 def test_serve_sighup_stops_cleanly_and_writes_stats(runs: dict[str, Path], tmp_path: Path) -> None:

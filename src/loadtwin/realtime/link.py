@@ -80,8 +80,8 @@ class LinkConfig:
         bridge_sigma_factor: A bridged result's sigma is the pipeline's times this factor.
         lag_s: Data older than this when processed is flagged ``LAGGING``, and the service
             sheds queued packets to catch up [s].
-        max_age_s: Data older than this is never shown as ok: status ``unknown`` and
-            ``Fault.LAG`` [s].
+        max_age_s: Data older than this is never shown as ok: status ``unknown`` (``danger``
+            stays ``danger``) and ``Fault.LAG`` [s].
         lag_hold_s: After shedding, results stay flagged ``LAGGING`` this long [s].
     """
 

@@ -16,7 +16,8 @@
    on processing and newer ones are queued behind it, it is shed (tracked, not processed) so
    the service catches up; results are flagged ``LAGGING`` while the data is older than
    ``lag_s`` or for ``lag_hold_s`` after shedding; data older than ``max_age_s`` gives
-   status ``unknown`` with ``Fault.LAG``.
+   status ``unknown`` with ``Fault.LAG``, except ``danger``, which stays ``danger`` (late
+   news of a tipping risk is still a tipping risk; it is never hidden behind unknown).
 6. **Gap bridging**: a run of at most ``bridge_max`` missing samples is interpolated between
    its neighbours (or the last one held) and each bridged sample goes through the pipeline
    as well, its result flagged ``BRIDGED`` with the sigma widened by
@@ -559,8 +560,10 @@ class Service:
             )
         if not out.valid:
             faults |= Fault.INVALID_ESTIMATE
-        ok = wd.ok and not stuck and not too_old
+        ok = wd.ok and not stuck
         status = Status.from_name(out.status) if ok else Status.UNKNOWN
+        if too_old and status is not Status.DANGER:  # late data is never shown as ok
+            status = Status.UNKNOWN
         extra = out.extra
         event = 0
         if extra:

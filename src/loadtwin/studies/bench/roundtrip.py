@@ -28,6 +28,7 @@ from loadtwin.io.schema import SENSOR_CHANNELS
 from loadtwin.realtime.packets import decode_result, encode_sensor
 from loadtwin.realtime.ratelimit import RateLimiter
 from loadtwin.realtime.service import Service
+from loadtwin.realtime.stream import Counters
 from loadtwin.realtime.udp import UdpServer
 
 __all__ = ["LatencyStats", "measure_latency", "plausible_samples"]
@@ -64,6 +65,8 @@ class LatencyStats:
         sent: Sensor packets sent.
         received: Result packets matched to a sent ``seq``.
         cpu_share: Process CPU time / wall time over the run [-] (1.0 = one core).
+        counters: The service's counts at the end (``shed``, ``kernel_drops``: the sent
+            packets that were not answered, and why).
     """
 
     p50_ms: float
@@ -72,6 +75,7 @@ class LatencyStats:
     sent: int
     received: int
     cpu_share: float
+    counters: Counters
 
 
 def measure_latency(
@@ -87,7 +91,8 @@ def measure_latency(
         service_factory: Builds a fresh :class:`Service` (with its pipeline) for the run.
         rate_hz: Sensor packet rate [Hz].
         duration_s: Sending time [s]; ``round(rate_hz * duration_s)`` packets are sent.
-        drain_s: Longest wait for outstanding results after the last send [s].
+        drain_s: Longest wait for outstanding results after the last send [s]; the wait ends
+            as soon as every sent packet is answered or counted as shed or dropped.
     """
     n = max(1, round(rate_hz * duration_s))
     packets = [encode_sensor(i, i / rate_hz, row) for i, row in enumerate(plausible_samples(n))]
@@ -133,7 +138,10 @@ def measure_latency(
             tx.sendto(data, dest)
             limiter.sleep()
         end = time.perf_counter() + drain_s
-        while got[0] < n and time.perf_counter() < end:
+        while time.perf_counter() < end:
+            c = server.service.counters()
+            if got[0] + c.shed + c.kernel_drops >= n:
+                break
             time.sleep(0.005)
         wall1, cpu1 = time.perf_counter(), time.process_time()
         done.set()
@@ -142,6 +150,7 @@ def measure_latency(
         done.set()
         if server is not None:
             server.stop()
+            counters = server.service.counters()
         rx.close()
         tx.close()
     lat = (recv_t - send_t)[np.isfinite(recv_t)] * 1e3
@@ -156,4 +165,5 @@ def measure_latency(
         sent=n,
         received=int(lat.size),
         cpu_share=(cpu1 - cpu0) / max(wall1 - wall0, 1e-9),
+        counters=counters,
     )
