@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import socket
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,39 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
+
+
+BROWSER_NICE = 10
+"""Scheduling niceness of the browser under test (its threads and its autogroup). Without a
+GPU, chromium draws WebGL in software (about 1.3 cores for viser's 3D view), and as root it
+raises its own threads' priority (nice -8); on a 2-core CI machine it then starves the 1 kHz
+service it displays (measured: 449 packets shed at 500 Hz with the browser, 0 without). In
+the field the display is another device; here the browser yields the CPU to the service."""
+
+
+def _renice_chromium(stop: threading.Event, period: float = 1.0) -> None:
+    """Every ``period`` s, set every thread of this user's chromium processes to
+    :data:`BROWSER_NICE` (the browser starts threads as pages load)."""
+    me = os.getuid()
+    while not stop.wait(period):
+        for proc in Path("/proc").iterdir():
+            if not proc.name.isdigit():
+                continue
+            try:
+                if proc.stat().st_uid != me or b"chromium" not in (proc / "cmdline").read_bytes():
+                    continue
+                # with autogroup scheduling (Linux default) the browser's session is its own
+                # group, and groups share the CPU as equals whatever the threads' nice: the
+                # group's nice is what counts
+                ag = proc / "autogroup"
+                if ag.exists() and not ag.read_text().rstrip().endswith(f"nice {BROWSER_NICE}"):
+                    ag.write_text(str(BROWSER_NICE))
+                for task in (proc / "task").iterdir():
+                    tid = int(task.name)
+                    if os.getpriority(os.PRIO_PROCESS, tid) != BROWSER_NICE:
+                        os.setpriority(os.PRIO_PROCESS, tid, BROWSER_NICE)
+            except (OSError, ValueError):  # gone meanwhile, or not ours
+                continue
 
 
 def _free_port(kinds: tuple[int, ...]) -> int:
@@ -85,7 +119,11 @@ def chromium_browser() -> Iterator[Any]:
         browser = pw.chromium.launch(
             executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS
         )
+        stop = threading.Event()
+        nicer = threading.Thread(target=_renice_chromium, args=(stop,), daemon=True)
+        nicer.start()
         try:
             yield browser
         finally:
+            stop.set()
             browser.close()

@@ -38,6 +38,7 @@ from loadtwin.machine import load_machine
 from loadtwin.realtime.link import SourceGate
 
 pytestmark = pytest.mark.browser
+DISPLAY_HZ = 10.0  # display pushes/s: readable in a cab, and leaves the CPU to the 1 kHz service
 
 REPO = Path(__file__).resolve().parents[1]
 SPEED = 1.0  # replay speed factor: real time (a 1 kHz machine; 2x sheds on a busy 2-core CI)
@@ -75,6 +76,7 @@ def serving(twin_runs: dict[str, Any], free_tcp_port: int) -> Iterator[Serving]:
         load_estimator(twin_runs["cal"], machine),
         udp=("127.0.0.1", 0),
         http=("127.0.0.1", free_tcp_port),
+        display_rate_hz=DISPLAY_HZ,
     )
     try:
         yield s
@@ -248,8 +250,17 @@ def test_replay_into_serve_in_chromium(
         expect(status).to_have_text("Status: DANGER")
         r, g, b = STATUS_COLORS["danger"]
         expect(status).to_have_css("background-color", f"rgb({r}, {g}, {b})")
-        frame = disp.latest_frame  # what the COG marker was last drawn with
-        assert frame is not None and frame.status == "danger"
+        # The COG marker is drawn with the badge's status: the display's last pushed frame and
+        # the page agree (read together; a later update may move both on).
+        agree = None
+        for _ in range(50):
+            frame = disp.latest_frame  # what the COG marker was last drawn with
+            shown_now = status.get_attribute("data-status")
+            if frame is not None and frame.status == shown_now == disp.latest_frame.status:
+                agree = frame.status
+                break
+            time.sleep(0.1)
+        assert agree is not None, (frame, shown_now)
         values = parse_readout(page.get_by_test_id(TESTIDS["readout"]).inner_text())
         seen = page.evaluate("() => window.__status")
         print(f"[e2e] heavy part, statuses shown: {seen}")

@@ -707,7 +707,10 @@ def test_cli_serve_on_a_virtual_bus_records_foxglove_transforms(
         tfs = [
             json.loads(m.data) for _, c, m in reader.iter_messages() if c.topic == "/loadtwin/tf"
         ]
-    assert len(tfs) == n
+    # the scene's attitude at 50 Hz (the recorder's tf_period_s), not at the sensor rate
+    rate = 1.0 / float(np.median(np.diff(twin_run["df"]["t"].to_numpy())))
+    per = 0.02 * rate  # samples per transform
+    assert n / (per + 1) - 1 <= len(tfs) <= n / per + 1, (len(tfs), n)
     q = tfs[0]["rotation"]
     df = twin_run["df"]
     assert abs(np.linalg.norm([q["x"], q["y"], q["z"], q["w"]]) - 1) < 1e-12

@@ -1,8 +1,8 @@
 """The README's "Use it on your own machine" commands, run exactly as written (issue 14 item 1).
 
 The commands are parsed out of the section's fenced ``bash`` block (editing the README changes
-this test); ``serve``, ``replay``, ``reproduce`` and ``bench`` are left out (a server, a network
-stream, the whole reproduction, the benchmark). They run in a temporary directory holding the
+this test); ``serve``, ``replay``, ``tickets``, ``reproduce`` and ``bench`` are left out (a
+server, a network stream, the server's recording, the whole reproduction, the benchmark). They run in a temporary directory holding the
 file the ``cp`` line copies, with ``loadtwin`` on ``PATH`` running this tree's package.
 Must show: Ē_MvRMS ≤ 2 % at 475 kg on the estimate's JSON.
 """
@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SKIP = ("serve", "replay", "reproduce", "bench")
+SKIP = ("serve", "replay", "tickets", "reproduce", "bench")
 
 
 def readme_commands() -> list[str]:
@@ -42,7 +42,7 @@ def readme_commands() -> list[str]:
 
 def test_the_readme_lists_the_own_machine_commands():
     verbs = {shlex.split(c)[1] for c in readme_commands() if c.startswith("loadtwin")}
-    assert {"machine", "simulate", "calibrate", "estimate", "zero", "stability"} <= verbs
+    assert {"machine", "simulate", "calibrate", "estimate", "zero", "stability", "buckets"} <= verbs
 
 
 def test_readme_own_machine_commands_run_as_written(tmp_path):

@@ -13,7 +13,13 @@ from mcap.reader import make_reader
 
 from loadtwin.io.schema import SENSOR_NAMES
 from loadtwin.realtime.packets import Fault, Status, encode_sensor
-from loadtwin.realtime.recorder import RESULTS_TOPIC, SENSORS_TOPIC, McapRecorder
+from loadtwin.realtime.recorder import (
+    BUCKETS_TOPIC,
+    RESULTS_TOPIC,
+    SENSORS_TOPIC,
+    TICKETS_TOPIC,
+    McapRecorder,
+)
 from loadtwin.realtime.service import Pipeline, PipelineResult, Service
 from loadtwin.realtime.stream import SensorWatchdog, SequenceTracker
 from realtime_helpers import DummyPipeline, plausible_samples
@@ -178,12 +184,12 @@ def test_mcap_recorder_round_trip(tmp_path: Path) -> None:
         summary = reader.get_summary()
         assert summary is not None
         topics = {c.topic: c for c in summary.channels.values()}
-        assert set(topics) == {SENSORS_TOPIC, RESULTS_TOPIC}
+        assert set(topics) == {SENSORS_TOPIC, RESULTS_TOPIC, BUCKETS_TOPIC, TICKETS_TOPIC}
         assert all(c.message_encoding == "json" for c in topics.values())
         assert {s.encoding for s in summary.schemas.values()} == {"jsonschema"}
         for s in summary.schemas.values():
             assert json.loads(s.data)["type"] == "object"
-        msgs: dict[str, list[dict[str, object]]] = {SENSORS_TOPIC: [], RESULTS_TOPIC: []}
+        msgs: dict[str, list[dict[str, object]]] = {t: [] for t in topics}
         for _, channel, message in reader.iter_messages():
             msgs[channel.topic].append(json.loads(message.data))
     assert len(msgs[SENSORS_TOPIC]) == 30

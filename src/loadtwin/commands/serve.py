@@ -18,9 +18,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import ipaddress
 import json
 import logging
+import math
 import os
 import signal
 import socket
@@ -47,6 +49,7 @@ from loadtwin.realtime.recorder import McapRecorder
 from loadtwin.realtime.service import Service
 from loadtwin.realtime.stream import SensorWatchdog
 from loadtwin.realtime.udp import UdpServer, parse_hostport
+from loadtwin.weighing import write_ticket
 
 __all__ = ["BindError", "Serving", "load_estimator", "register", "run", "start_service"]
 
@@ -177,6 +180,8 @@ def start_service(
     on_stats: Any = None,
     stats_interval: float = 10.0,
     can: CanInput | None = None,
+    target_kg: float | None = None,
+    tickets: str | Path | None = None,
 ) -> Serving:
     """Build and start the service; see the module docstring.
 
@@ -201,6 +206,9 @@ def start_service(
         on_stats, stats_interval: Periodic counters callback (in the server thread) [s].
         can: Read the sensors from this CAN bus (DBC + map) instead of UDP
             (:mod:`loadtwin.realtime.can_source`); ``udp`` is then not bound.
+        target_kg: Target weight of each load [kg] (None: none; the display can set one).
+        tickets: Directory the closed loads' tickets are written to (JSON and
+            ``tickets.csv``, atomically); None: only the recording has them.
 
     Raises:
         BindError: A port taken, or a non-loopback address without ``allow_remote``; the
@@ -222,8 +230,18 @@ def start_service(
     if http is not None:
         check_tcp_free(hh, hp, "--http")
     stab = machine if stability_machine is None else stability_machine
-    pipeline = AssessmentPipeline(stab, estimator, rule=rule)
+    pipeline = AssessmentPipeline(stab, estimator, rule=rule, target_kg=target_kg)
     service = Service(pipeline, watchdog, link=link, gate=SourceGate(source, key))
+    if tickets is not None:
+        ticket_dir = Path(tickets)
+
+        def save_ticket(ticket: dict[str, Any]) -> None:
+            try:
+                write_ticket(ticket, ticket_dir)
+            except OSError as e:  # the load is closed; its ticket stays in the recording
+                log.error("ticket %s not written to %s: %s", ticket["ticket"], ticket_dir, e)
+
+        pipeline.loads.on_ticket = save_ticket
     server: UdpServer | CanServer
     if can is not None and codec is not None:
         pub = parse_hostport(publish) if isinstance(publish, str) else publish
@@ -260,6 +278,7 @@ def start_service(
             if hp != 0 and display.port != hp:  # taken between the check and viser's bind
                 raise BindError(f"cannot bind {hh}:{hp} (--http): taken; pick another with --http")
             bridge = DisplayBridge(machine, display, rate_hz=2.0 * display_rate_hz)
+            display.add_weigh_controls(weigh_actions(service, pipeline, bridge.refresh))
         server.on_result = bridge
         server.recorder = recorder
     except BaseException:
@@ -269,8 +288,47 @@ def start_service(
         if recorder is not None:
             recorder.close()
         raise
+    # Everything built so far lives as long as the service: out of the cyclic collector's
+    # sight (a full collection over the start-up heap pauses the service thread for tens of ms)
+    gc.collect()
+    gc.freeze()
     server.start()
     return Serving(server, service, pipeline, display, recorder, bridge)
+
+
+def weigh_actions(
+    service: Service, pipeline: AssessmentPipeline, refresh: Any = None
+) -> dict[str, Any]:
+    """The display's scale controls, each run with the stream paused (``Service.paused``),
+    then ``refresh()`` (the page shows the effect at once)."""
+
+    def act(fn: Any) -> Any:
+        def run(*a: Any) -> str:
+            with service.paused():
+                msg = str(fn(*a))
+            if refresh is not None:
+                refresh()
+            return msg
+
+        return run
+
+    def zero() -> str:
+        return f"zeroed: tare {pipeline.buckets.zero():.0f} kg"
+
+    def new_load() -> str:
+        t = pipeline.loads.close()
+        return f"load {t['ticket']} closed: {t['total_kg']:.0f} kg in {len(t['buckets'])} buckets"
+
+    def undo() -> str:
+        b = pipeline.loads.undo_last()
+        return "no bucket to undo" if b is None else f"bucket {b.index} ({b.weight_kg:.0f} kg) out"
+
+    def target(kg: float | None) -> str:
+        pipeline.loads.set_target(kg)
+        return "no target" if kg is None else f"target {kg:.0f} kg"
+
+    actions = {"zero": zero, "new_load": new_load, "undo": undo, "target": target}
+    return {k: act(f) for k, f in actions.items()}
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
@@ -313,6 +371,17 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         default="tipping",
         choices=RULE_NAMES,
         help="allowable-weight rule (default tipping)",
+    )
+    p.add_argument(
+        "--target",
+        type=float,
+        default=None,
+        metavar="KG",
+        help="target weight of each load [kg]; a load closes (its ticket issued) once a bucket "
+        "brings it within the fill threshold of the target",
+    )
+    p.add_argument(
+        "--tickets", default=None, metavar="DIR", help="write the closed loads' tickets here"
     )
     p.add_argument(
         "--segment",
@@ -439,6 +508,8 @@ def run(args: argparse.Namespace) -> int:
         token = read_key(args.token_file).decode("ascii", "strict") if args.token_file else None
         if not (args.segment > 0 and args.stats_every > 0):
             raise ValueError("--segment and --stats-every must be > 0")
+        if args.target is not None and not (math.isfinite(args.target) and args.target > 0):
+            raise ValueError(f"--target must be a positive mass [kg], got {args.target}")
         estimator = load_estimator(args.calibration, machine)
         stab = weighed(machine, args.weighing)
         can = can_input(args)
@@ -477,6 +548,8 @@ def run(args: argparse.Namespace) -> int:
             on_stats=on_stats,
             stats_interval=args.stats_every,
             can=can,
+            target_kg=args.target,
+            tickets=args.tickets,
         )
     except BindError as e:
         print(f"{prog}: {e.strerror if e.strerror else e}", file=sys.stderr)

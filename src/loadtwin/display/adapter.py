@@ -30,7 +30,7 @@ from loadtwin.kinematics import arm_phi_from_reading, theta4_from_reading
 from loadtwin.machine import Machine
 from loadtwin.realtime.packets import Fault
 
-from .frame import DisplayFrame, DisplayGeometry, FloatArray
+from .frame import DisplayFrame, DisplayGeometry, FloatArray, WeighView
 
 if TYPE_CHECKING:
     from loadtwin.realtime.service import PipelineResult, ServiceUpdate
@@ -181,6 +181,7 @@ def frame_from(
     if st not in ("ok", "warning", "danger", "unknown"):
         st = "unknown"
     cog = result.cog if bool(np.all(np.isfinite(result.cog))) else _NAN3
+    extra = getattr(result, "extra", None) or {}
     return DisplayFrame(
         chassis_rotation=R,
         chassis_position=np.zeros(3),
@@ -202,7 +203,56 @@ def frame_from(
         fault_text=fault_text,
         t=t,
         link_text=link_text,
+        payload_shown=_f(extra.get("shown_payload")),
+        payload_shown_sigma=_f(extra.get("shown_sigma")),
+        weighing=weigh_view(extra),
     )
+
+
+PAYLOAD_RULES: dict[str, str] = {
+    "conservative": "the larger of the instant and the 10 s window, + 2σ",
+    "mvrms": "the 10 s window, + 2σ",
+    "instant": "the instant estimate, + 2σ",
+}
+"""In words, which payload drives the allowable weight, per ``AssessmentPipeline.payload``."""
+
+
+def weigh_view(extra: Mapping[str, Any]) -> WeighView | None:
+    """The scale's view from a pipeline result's ``extra`` (None without a bucket detector)."""
+    if "bucket_state" not in extra:
+        return None
+    bucket = extra.get("bucket")
+    book = extra.get("loads")
+    load = book.load if book is not None else None
+    kw: dict[str, Any] = {
+        "state": str(extra["bucket_state"]),
+        "steady": bool(extra.get("steady", False)),
+        "payload_used_kg": _f(extra.get("payload_used")),
+        "payload_rule": PAYLOAD_RULES.get(str(extra.get("payload_mode", "")), ""),
+        "full_scale_kg": _f(extra.get("full_scale")),
+    }
+    if bucket is not None:
+        kw.update(bucket_kg=_f(bucket.weight_kg), bucket_sigma_kg=_f(bucket.sigma_kg))
+        kw["method"] = str(bucket.method)
+    if load is not None:
+        kw.update(
+            load_number=int(load.number),
+            total_kg=float(load.total_kg),
+            total_sigma_kg=float(load.sigma_kg),
+            target_kg=float(load.target_kg),
+            remaining_kg=float(load.remaining_kg),
+            pending_kg=float(load.pending_kg),
+        )
+        closed = sorted([*load.buckets, *load.pending], key=lambda b: b.index)[-6:]
+        kw["last_buckets"] = tuple(
+            (int(b.index), float(b.weight_kg), tuple(b.flags)) for b in closed
+        )
+        marks = [(float(b.t_start), "fill") for b in closed]
+        marks += [(float(b.t_end), "dump") for b in closed if math.isfinite(b.t_end)]
+        if bucket is not None:
+            marks.append((float(bucket.t_start), "fill"))
+        kw["marks"] = tuple(sorted(marks))
+    return WeighView(**kw)
 
 
 def fault_description(update: ServiceUpdate) -> str:
@@ -324,10 +374,22 @@ class DisplayBridge:
         self._last = -math.inf
         self.min_gap = min(self.period, 0.005)
         self._key: tuple[int, int] | None = None
+        self._update: ServiceUpdate | None = None
+
+    def refresh(self) -> None:
+        """Build and offer a frame from the last update now (after an operator's action: the
+        page shows its effect even when no sensor data comes in)."""
+        up = self._update
+        if up is not None:
+            self._next = -math.inf
+            self._last = -math.inf
+            self(up)
 
     def __call__(self, update: ServiceUpdate) -> None:
         self.calls += 1
         res = update.result
+        if update.pipeline is not None:
+            self._update = update
         key = (int(res.status), int(res.faults))
         now = self.clock()
         if now < self._next:

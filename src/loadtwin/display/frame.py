@@ -65,6 +65,45 @@ def _rotation(value: object, name: str) -> FloatArray:
     return R
 
 
+@dataclass(frozen=True)
+class WeighView:
+    """What the operator's scale shows (``loadtwin.weighing``), already as plain numbers.
+
+    Attributes:
+        state: The bucket detector's state: ``empty``, ``filling``, ``loaded``, ``dumping``.
+        steady: The reading is steady (arm and implement still, in a weighing window).
+        bucket_kg, bucket_sigma_kg: The open bucket's weight so far [kg] (NaN: none open).
+        method: How the open bucket is weighed (``hold``, ``lift``, ``dynamic``; "" none).
+        load_number: Number of the open load.
+        total_kg, total_sigma_kg: Its total of accepted buckets [kg].
+        target_kg, remaining_kg: Its target and target − total [kg] (NaN: no target).
+        pending_kg: Flagged buckets awaiting a decision [kg].
+        last_buckets: The last closed buckets: (index, weight [kg], flags), oldest first.
+        marks: Fill and dump times of the recent buckets: (t [s], "fill" | "dump").
+        full_scale_kg: The scale's full scale [kg] (the load drawn in the bucket is scaled
+            to it).
+        payload_used_kg: The payload the stability numbers use [kg].
+        payload_rule: In words, which payload that is.
+    """
+
+    state: str = "empty"
+    steady: bool = False
+    bucket_kg: float = math.nan
+    bucket_sigma_kg: float = math.nan
+    method: str = ""
+    load_number: int = 1
+    total_kg: float = 0.0
+    total_sigma_kg: float = 0.0
+    target_kg: float = math.nan
+    remaining_kg: float = math.nan
+    pending_kg: float = 0.0
+    last_buckets: tuple[tuple[int, float, tuple[str, ...]], ...] = ()
+    marks: tuple[tuple[float, str], ...] = ()
+    full_scale_kg: float = math.nan
+    payload_used_kg: float = math.nan
+    payload_rule: str = ""
+
+
 @dataclass(frozen=True, eq=False)
 class DisplayFrame:
     """One state of the machine, already in world geometry. Arrays are copied to float64.
@@ -95,6 +134,10 @@ class DisplayFrame:
         fault_text: what is faulty, shown in the banner ("" when none).
         t: time of this state [s].
         link_text: the link's state (lagging, data age, counters); "" when not known.
+        payload_shown: the operator's payload [kg]: its average restarts at every fill and
+            dump event (``loadtwin.weighing``); NaN: use ``payload_mvrms``.
+        payload_shown_sigma: its standard deviation [kg].
+        weighing: the scale's buckets and load (None: not known).
     """
 
     chassis_rotation: FloatArray
@@ -117,6 +160,9 @@ class DisplayFrame:
     fault_text: str = ""
     t: float = 0.0
     link_text: str = ""
+    payload_shown: float = math.nan
+    payload_shown_sigma: float = math.nan
+    weighing: WeighView | None = None
 
     def __post_init__(self) -> None:
         s = object.__setattr__
@@ -142,6 +188,8 @@ class DisplayFrame:
             "payload_sigma",
             "allowable_kg",
             "t",
+            "payload_shown",
+            "payload_shown_sigma",
         ):
             s(self, name, float(getattr(self, name)))
         s(self, "sensor_fault", bool(self.sensor_fault))

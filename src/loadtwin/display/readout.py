@@ -7,8 +7,12 @@ the DOM without decoding the 3D canvas::
     Status: DANGER
     Sensor fault: none
     Payload: 474 kg ± 12 kg
+    Bucket: loaded, steady (hold)
+    Load 1: 1402 kg of 3000 kg, remaining 1598 kg, pending 0 kg
+    Buckets: #1 622 kg, #2 780 kg, #3 540 kg (check: unsettled)
     Payload (instant): 480 kg
     Allowable: 1203 kg
+    Allowable from: 612 kg (the larger of the instant and the 10 s window, + 2σ)
     Min margin: 0.412 m
     Margin front: 0.412 m
     Time: 12.34 s
@@ -36,6 +40,11 @@ TESTIDS: Final[dict[str, str]] = {
     "readout": "loadtwin-readout",
     "payload": "loadtwin-payload",
     "payload_instant": "loadtwin-payload-instant",
+    "bucket": "loadtwin-bucket",
+    "load": "loadtwin-load",
+    "load_bar": "loadtwin-load-bar",
+    "buckets": "loadtwin-buckets",
+    "allowable_from": "loadtwin-allowable-from",
     "allowable": "loadtwin-allowable",
     "min_margin": "loadtwin-min-margin",
     "margin": "loadtwin-margin",  # one per edge, with data-edge="<name>"
@@ -63,10 +72,41 @@ def fault_line(frame: DisplayFrame) -> str:
 
 
 def payload_line(frame: DisplayFrame) -> str:
-    line = f"Payload: {_kg(frame.payload_mvrms)}"
-    if math.isfinite(frame.payload_mvrms) and math.isfinite(frame.payload_sigma):
-        line += f" ± {frame.payload_sigma:.0f} kg"
+    """The operator's payload: the scale's (restarted at every fill and dump) when there is
+    one, else the estimator's 10 s window."""
+    if math.isfinite(frame.payload_shown):
+        m, sd = frame.payload_shown, frame.payload_shown_sigma
+    else:
+        m, sd = frame.payload_mvrms, frame.payload_sigma
+    line = f"Payload: {_kg(m)}"
+    if math.isfinite(m) and math.isfinite(sd):
+        line += f" ± {sd:.0f} kg"
     return line
+
+
+def weigh_lines(frame: DisplayFrame) -> list[str]:
+    """Bucket, load and last-bucket lines ([] without a scale)."""
+    w = frame.weighing
+    if w is None:
+        return []
+    state = w.state + (", steady" if w.steady else "")
+    if w.method and w.state != "empty":
+        state += f" ({w.method})"
+    load = f"Load {w.load_number}: {_kg(w.total_kg)}"
+    if math.isfinite(w.target_kg):
+        load += f" of {_kg(w.target_kg)}, remaining {_kg(w.remaining_kg)}"
+    load += f", pending {_kg(w.pending_kg)}"
+    items = []
+    for i, kg, flags in w.last_buckets:
+        items.append(f"#{i} {_kg(kg)}" + (f" (check: {'/'.join(flags)})" if flags else ""))
+    return [f"Bucket: {state}", load, "Buckets: " + (", ".join(items) or "none")]
+
+
+def allowable_from_line(frame: DisplayFrame) -> str:
+    w = frame.weighing
+    if w is None or not w.payload_rule:
+        return ""
+    return f"Allowable from: {_kg(w.payload_used_kg)} ({w.payload_rule})"
 
 
 def readout_lines(frame: DisplayFrame) -> list[str]:
@@ -75,10 +115,13 @@ def readout_lines(frame: DisplayFrame) -> list[str]:
         status_line(frame),
         fault_line(frame),
         payload_line(frame),
+        *weigh_lines(frame),
         f"Payload (instant): {_kg(frame.payload_mass)}",
         f"Allowable: {_kg(frame.allowable_kg)}",
-        f"Min margin: {_m(frame.min_margin)}",
     ]
+    if allowable_from_line(frame):
+        lines.append(allowable_from_line(frame))
+    lines += [f"Min margin: {_m(frame.min_margin)}"]
     lines += [f"Margin {edge}: {_m(v)}" for edge, v in frame.margins.items()]
     lines.append(f"Time: {frame.t:.2f} s" if math.isfinite(frame.t) else "Time: n/a")
     if frame.link_text:
@@ -129,11 +172,36 @@ def numbers_html(frame: DisplayFrame) -> str:
 
     hint = ' <span style="color:#777; font-size:0.85em;">(remaining before tip-over)</span>'
     items = [
-        li(TESTIDS["payload"], payload_line(frame), style=big),
+        li(TESTIDS["payload"], payload_line(frame), style=" font-weight: 800; font-size: 2em;")
+    ]
+    wl = weigh_lines(frame)
+    if wl and frame.weighing is not None:
+        w = frame.weighing
+        color = "#1e8c3c" if w.steady else "#999"
+        items.append(
+            li(TESTIDS["bucket"], wl[0], attrs=f' data-state="{w.state}"', style=f" color:{color};")
+        )
+        bar = ""
+        if math.isfinite(w.target_kg) and w.target_kg > 0:
+            frac = max(0.0, min(1.0, w.total_kg / w.target_kg))
+            over = w.total_kg > w.target_kg
+            bar = (
+                f'<div data-testid="{TESTIDS["load_bar"]}" role="progressbar" '
+                f'aria-valuemin="0" aria-valuemax="{w.target_kg:.0f}" '
+                f'aria-valuenow="{w.total_kg:.0f}" style="height: 0.7em; background: #ddd; '
+                'border-radius: 4px; margin-top: 0.15em;"><div style="height: 100%; '
+                f"width: {frac * 100:.1f}%; background: {'#dc1e1e' if over else '#1e8c3c'}; "
+                'border-radius: 4px;"></div></div>'
+            )
+        items.append(li(TESTIDS["load"], wl[1], extra=bar, style=big))
+        items.append(li(TESTIDS["buckets"], wl[2]))
+    items += [
         li(TESTIDS["payload_instant"], f"Payload (instant): {_kg(frame.payload_mass)}"),
         li(TESTIDS["allowable"], f"Allowable: {_kg(frame.allowable_kg)}", extra=hint, style=big),
-        li(TESTIDS["min_margin"], f"Min margin: {_m(frame.min_margin)}"),
     ]
+    if allowable_from_line(frame):
+        items.append(li(TESTIDS["allowable_from"], allowable_from_line(frame)))
+    items.append(li(TESTIDS["min_margin"], f"Min margin: {_m(frame.min_margin)}"))
     for edge, v in frame.margins.items():
         items.append(
             li(
@@ -166,8 +234,11 @@ def parse_readout(text: str) -> dict[str, object]:
 
     Returns a dict with keys among: ``status`` (lower case), ``sensor_fault`` (bool),
     ``fault_text``, ``payload_kg``, ``payload_sigma_kg``, ``payload_instant_kg``,
-    ``allowable_kg``, ``min_margin_m``, ``margins_m`` (dict), ``t_s``. Lines that do not
-    match are ignored. Numbers are floats (NaN for ``n/a``).
+    ``allowable_kg``, ``allowable_from_kg``, ``min_margin_m``, ``margins_m`` (dict), ``t_s``,
+    ``bucket_state``, ``bucket_steady`` (bool), ``load_number``, ``load_total_kg``,
+    ``target_kg``, ``remaining_kg``, ``pending_kg``, ``buckets`` (list of
+    ``(index, kg, flags)``). Lines that do not match are ignored. Numbers are floats (NaN for
+    ``n/a``).
     """
     out: dict[str, object] = {}
     margins: dict[str, float] = {}
@@ -178,6 +249,29 @@ def parse_readout(text: str) -> dict[str, object]:
         key, value = m.group("key").strip(), m.group("value")
         if key == "Status":
             out["status"] = value.lower()
+        elif key == "Bucket":
+            out["bucket_state"] = value.split(",")[0].split(" ")[0]
+            out["bucket_steady"] = "steady" in value
+        elif key.startswith("Load "):
+            lm = re.match(
+                rf"{_NUM} kg(?: of {_NUM}(?: kg)?, remaining {_NUM}(?: kg)?)?, pending {_NUM}",
+                value,
+            )
+            if lm:
+                out["load_number"] = int(key[5:])
+                out["load_total_kg"] = _num(lm.group(1))
+                out["target_kg"] = _num(lm.group(2)) if lm.group(2) else math.nan
+                out["remaining_kg"] = _num(lm.group(3)) if lm.group(3) else math.nan
+                out["pending_kg"] = _num(lm.group(4))
+        elif key == "Buckets":
+            out["buckets"] = [
+                (int(b[0]), _num(b[1]), tuple(b[2].split("/")) if b[2] else ())
+                for b in re.findall(rf"#(\d+) {_NUM}(?: kg)?(?: \(check: ([a-z_/]+)\))?", value)
+            ]
+        elif key == "Allowable from":
+            am = re.match(_NUM, value)
+            if am:
+                out["allowable_from_kg"] = _num(am.group(1))
         elif key == "Sensor fault":
             out["sensor_fault"] = value != "none"
             out["fault_text"] = "" if value == "none" else value

@@ -41,6 +41,10 @@ _TYRE_COLOR = (35, 35, 35)
 _RIM_COLOR = (230, 190, 40)
 _ARM_COLOR = (75, 75, 80)
 _BUCKET_COLOR = (125, 125, 130)
+_LOAD_COLOR = (140, 100, 60)
+_TREND_S = 60.0  # [s] payload trend window
+_TREND_DT = 0.2  # [s] trend resolution
+_TREND_EVERY = 0.5  # [s] of wall time between trend pushes
 _LIFT = 0.01  # the zone is drawn this far above the ground [m] (no z-fighting with the grid)
 
 
@@ -345,6 +349,16 @@ class OperatorDisplay:
             side="double",
             flat_shading=True,
         )
+        # The load in the bucket: a heap on the floor, its height scaled to the payload shown
+        # (full bucket = full scale); hidden when the bucket is empty or the payload unknown.
+        heel = np.asarray(g.implement_heel, dtype=np.float64)
+        self._heap = sc.add_box(
+            "/implement/load",
+            color=_LOAD_COLOR,
+            dimensions=(0.6 * g.implement_depth, 0.92 * g.implement_width, 0.1),
+            position=tuple(heel + np.array([0.3 * g.implement_depth, 0.0, 0.05])),
+            visible=False,
+        )
         # Stability zone and COG.
         self._zone: Any = None
         self._zone_edge = sc.add_line_segments(
@@ -395,6 +409,26 @@ class OperatorDisplay:
         self._gui_numbers = s.gui.add_html(
             '<ul data-testid="loadtwin-readout"><li>Waiting for data…</li></ul>'
         )
+        self._trend: list[tuple[float, float, float]] = []  # (t, shown, instant)
+        self._trend_next = -math.inf
+        self._trend_plot = s.gui.add_uplot(
+            (np.array([-1.0, 0.0]), np.full(2, np.nan), np.full(2, np.nan), np.full(2, np.nan)),
+            (
+                {"label": "t [s]"},
+                {"label": "payload [kg]", "stroke": "#1e5aa8", "width": 2},
+                {"label": "instant [kg]", "stroke": "#aaaaaa", "width": 1},
+                {
+                    "label": "fill / dump",
+                    "stroke": "#dc1e1e",
+                    "width": 0,
+                    "points": {"show": True, "size": 9, "fill": "#dc1e1e"},
+                },
+            ),
+            title="Payload, last 60 s",
+            scales={"x": {"time": False}},
+            aspect=2.0,
+        )
+        self._controls_status: Any = None
         self._set_initial_camera(np.zeros(3), np.eye(3))
 
     def _camera_pose(
@@ -568,3 +602,81 @@ class OperatorDisplay:
 
         self._gui_status.content = status_html(f)
         self._gui_numbers.content = numbers_html(f)
+        self._apply_heap(f)
+        self._apply_trend(f)
+
+    def _apply_heap(self, f: DisplayFrame) -> None:
+        w, g = f.weighing, self.geometry
+        kg = f.payload_shown
+        fs = w.full_scale_kg if w is not None else math.nan
+        if w is None or w.state == "empty" or not (math.isfinite(kg) and fs > 0):
+            self._heap.visible = False
+            return
+        frac = max(0.05, min(1.0, kg / fs))
+        h = round(frac * 0.9 * g.implement_height, 3)
+        heel = np.asarray(g.implement_heel, dtype=np.float64)
+        self._heap.dimensions = (0.6 * g.implement_depth, 0.92 * g.implement_width, h)
+        self._heap.position = tuple(heel + np.array([0.3 * g.implement_depth, 0.0, h / 2]))
+        self._heap.visible = True
+
+    def _apply_trend(self, f: DisplayFrame) -> None:
+        """Keep the last 60 s of the payload (0.2 s steps) and push it twice a second."""
+        if not math.isfinite(f.t):
+            return
+        tr = self._trend
+        if tr and f.t < tr[-1][0]:  # a new recording: a new trend
+            tr.clear()
+        shown = f.payload_shown if math.isfinite(f.payload_shown) else f.payload_mvrms
+        if not tr or f.t - tr[-1][0] >= _TREND_DT:
+            tr.append((f.t, shown, f.payload_mass))
+        while tr and tr[0][0] < f.t - _TREND_S:
+            tr.pop(0)
+        now = time.monotonic()
+        if now < self._trend_next or len(tr) < 2:
+            return
+        self._trend_next = now + _TREND_EVERY
+        t = np.array([p[0] for p in tr]) - f.t
+        marks = np.full(t.size, np.nan)
+        y = np.array([p[1] for p in tr])
+        if f.weighing is not None:
+            for tm, _kind in f.weighing.marks:
+                k = int(np.argmin(np.abs(t - (tm - f.t))))
+                if abs(t[k] - (tm - f.t)) <= _TREND_DT:
+                    marks[k] = y[k]
+        self._trend_plot.data = (t, y, np.array([p[2] for p in tr]), marks)
+
+    # --------------------------------------------------------------------------- controls
+    def add_weigh_controls(self, actions: dict[str, Any]) -> None:
+        """Operator controls of the scale: ``actions`` maps ``zero``, ``new_load``, ``undo``
+        to a callable ``() -> str`` and ``target`` to ``(kg: float) -> str``; each returns
+        the message shown (an exception's text is shown as a refusal). Only clients the
+        access guard let in (same origin, the token) can reach them."""
+        gui = self.server.gui
+        with gui.add_folder("Scale"):
+            target = gui.add_number("Target [kg]", initial_value=0.0, min=0.0, step=50.0)
+            buttons = gui.add_button_group("Actions", ("Zero", "New load", "Undo last"))
+            self._controls_status = gui.add_html('<div data-testid="loadtwin-control">ready</div>')
+
+        def run(name: str, *a: Any) -> None:
+            fn = actions.get(name)
+            if fn is None:
+                return
+            try:
+                msg = str(fn(*a))
+            except Exception as e:  # a refusal (e.g. zero while loaded) is shown, not raised
+                msg = f"refused: {e}"
+            import html as _html
+
+            self._controls_status.content = (
+                f'<div data-testid="loadtwin-control">{_html.escape(msg)}</div>'
+            )
+
+        @target.on_update
+        def _(_: Any) -> None:
+            v = float(target.value)
+            run("target", v if v > 0 else None)
+
+        @buttons.on_click
+        def _(event: Any) -> None:
+            key = {"Zero": "zero", "New load": "new_load", "Undo last": "undo"}[event.target.value]
+            run(key)

@@ -69,6 +69,8 @@ from loadtwin.stability import (
     assess,
     support_polygon,
 )
+from loadtwin.weighing import EVENT_CODES, BucketTracker, WeighingConfig
+from loadtwin.weighing.loads import LoadBook
 
 __all__ = [
     "RULE_NAMES",
@@ -248,9 +250,18 @@ class AssessmentPipeline:
             valid [s of sample time]; 0 disables.
         compliance: Tipping payload with the machine's compliance (default True); False: rigid.
         refresh: Decimation rule of the compliance correction (default ``ComplianceRefresh()``).
+        weighing: Bucket detector settings (default ``WeighingConfig`` with the machine's
+            ``rated_payload`` as full scale); its output is in ``extra``: ``shown_payload``,
+            ``shown_sigma`` (the operator's payload, restarted at every event),
+            ``bucket_state``, ``bucket`` (the open bucket), ``bucket_closed`` and
+            ``weigh_event``.
+        target_kg: Target weight of the first load [kg] (None: none).
 
     Attributes:
         samples: Samples processed.
+        buckets: The :class:`~loadtwin.weighing.BucketTracker`.
+        loads: The :class:`~loadtwin.weighing.loads.LoadBook` (closed buckets go into its
+            open load).
         stability: The :class:`~loadtwin.stability.FastVehicleStability` in use.
         monitor: The :class:`~loadtwin.stability.StatusMonitor`.
     """
@@ -267,6 +278,8 @@ class AssessmentPipeline:
         hold_s: float = 1.0,
         compliance: bool = True,
         refresh: ComplianceRefresh | None = None,
+        weighing: WeighingConfig | None = None,
+        target_kg: float | None = None,
     ) -> None:
         if payload not in PAYLOAD_MODES:
             raise ValueError(f"payload must be one of {', '.join(PAYLOAD_MODES)}, got {payload!r}")
@@ -290,10 +303,15 @@ class AssessmentPipeline:
         self._held: tuple[float, float, float] | None = None  # (t, mass, sigma)
         self._polygon: Any = None
         self._polygon_2d: F64 | None = None
+        wcfg = weighing or WeighingConfig(full_scale=machine.spec.loader.rated_payload)
+        self.buckets = BucketTracker(wcfg)
+        self.loads = LoadBook(target_kg, close_within_kg=wcfg.fill_threshold)
 
     def reset(self) -> None:
-        """Forget the status history and the held payload (and reset the estimator if it can)."""
+        """Forget the status history and the held payload (and reset the estimator if it can);
+        the bucket detector starts afresh (closed buckets and loads are kept)."""
         self.monitor.reset()
+        self.buckets.reset()
         if self.stability.compliance_cache is not None:
             self.stability.compliance_cache.reset()
         self._held = None
@@ -327,6 +345,26 @@ class AssessmentPipeline:
         valid = bool(row["valid"])
         roll, pitch, axle_roll = sample["roll"], sample["pitch"], sample["axle_roll"]
         arm, imp = sample["arm_angle"], sample["implement_angle"]
+        ws = self.buckets.update(t, mass, sigma, valid, arm, imp)
+        tickets: list[dict[str, Any]] = []
+        if ws.closed is not None:
+            n = len(self.loads.closed)
+            self.loads.add(ws.closed)
+            tickets = self.loads.closed[n:]
+        weigh = {
+            "shown_payload": ws.shown_kg,
+            "shown_sigma": ws.shown_sigma_kg,
+            "bucket_state": ws.state,
+            "bucket": ws.bucket,
+            "bucket_closed": ws.closed,
+            "weigh_event": ws.event,
+            "event": EVENT_CODES.get(ws.event, 0),
+            "steady": ws.steady,
+            "loads": self.loads,
+            "payload_mode": self.payload_mode,
+            "full_scale": self.buckets.config.full_scale,
+            "tickets": tickets,
+        }
         isfinite = math.isfinite
         sensor_ok = (
             isfinite(roll)
@@ -371,6 +409,7 @@ class AssessmentPipeline:
                     "payload_held": False,
                     "sensor_fault": not sensor_ok,
                     "rule": self.rule.name,
+                    **weigh,
                 },
             )
 
@@ -403,5 +442,6 @@ class AssessmentPipeline:
                 "tipping_mass": ev.tipping_mass,
                 "tipping_mass_rigid": ev.tipping_mass_rigid,
                 "rule": self.rule.name,
+                **weigh,
             },
         )

@@ -33,6 +33,7 @@ sample without a finite pitch and roll writes no transform.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import logging
 import math
@@ -44,23 +45,52 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
 
+import msgspec
+import numpy as np
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from loadtwin.io.schema import SENSOR_CHANNELS
-from loadtwin.realtime.packets import Fault, ResultPacket, SensorPacket
+from loadtwin.realtime.packets import (
+    RESULT_COUNTERS,
+    Fault,
+    ResultPacket,
+    SensorPacket,
+    Status,
+)
 from loadtwin.realtime.service import ServiceUpdate
-
-__all__ = ["RESULTS_TOPIC", "SENSORS_TOPIC", "McapRecorder", "RecoverStats", "recover"]
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RESULTS_TOPIC", "SENSORS_TOPIC", "TF_TOPIC", "McapRecorder"]
+__all__ = [
+    "BUCKETS_TOPIC",
+    "RESULTS_TOPIC",
+    "SENSORS_TOPIC",
+    "TF_TOPIC",
+    "TICKETS_TOPIC",
+    "McapRecorder",
+    "RecoverStats",
+    "recover",
+]
 
 SENSORS_TOPIC = "/loadtwin/sensors"
 RESULTS_TOPIC = "/loadtwin/results"
 TF_TOPIC = "/loadtwin/tf"
+BUCKETS_TOPIC = "/loadtwin/buckets"
+TICKETS_TOPIC = "/loadtwin/tickets"
+
+BUCKET_SCHEMA: dict[str, Any] = {
+    "title": "loadtwin.Bucket",
+    "description": "A weighed bucket (loadtwin.weighing.BucketRecord): times [s], weight and "
+    "sigma [kg], method, flags",
+    "type": "object",
+}
+TICKET_SCHEMA: dict[str, Any] = {
+    "title": "loadtwin.Ticket",
+    "description": "A closed load (loadtwin.weighing.LoadBook.close): totals [kg], buckets, job",
+    "type": "object",
+}
 
 _XYZ = {k: {"type": "number"} for k in "xyz"}
 TF_SCHEMA: dict[str, Any] = {
@@ -134,13 +164,10 @@ RESULT_SCHEMA: dict[str, Any] = {
 }
 
 
-def _num(x: float) -> float | None:
-    return float(x) if math.isfinite(x) else None
-
-
 def sensor_message(pkt: SensorPacket) -> dict[str, Any]:
-    """JSON-ready dict of a sensor packet (NaN, a channel not available from CAN, as None)."""
-    return {"seq": pkt.seq, **{k: _num(v) for k, v in pkt.as_dict().items()}}
+    """Dict of a sensor packet; NaN (a channel not available from CAN) is written as null
+    (:func:`_encode`)."""
+    return {"seq": pkt.seq, **pkt.as_dict()}
 
 
 def tf_message(pkt: SensorPacket, log_time_ns: int) -> dict[str, Any] | None:
@@ -160,23 +187,66 @@ def tf_message(pkt: SensorPacket, log_time_ns: int) -> dict[str, Any] | None:
     }
 
 
+def _encode(msg: dict[str, Any]) -> bytes:
+    """Compact strict JSON, NaN and infinities as null (msgspec: about ten times
+    ``json.dumps``; the recorder runs in the service thread at the sensor rate)."""
+    return _ENC.encode(msg)
+
+
+def _enc_hook(obj: Any) -> Any:
+    """NumPy scalars (a pipeline may hand them on) as Python numbers."""
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    raise TypeError(f"cannot record a {type(obj).__name__}")
+
+
+_ENC = msgspec.json.Encoder(enc_hook=_enc_hook)
+
+
+def _json_safe(x: Any) -> Any:
+    """NaN and infinities as None, recursively (strict JSON)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_json_safe(v) for v in x]
+    return x
+
+
+@functools.lru_cache(maxsize=256)
+def _fault_names(mask: int) -> tuple[str, ...]:
+    return tuple(str(f.name).lower() for f in Fault if f in Fault(mask))
+
+
+@functools.lru_cache(maxsize=64)
+def _status_name(code: int) -> str:
+    return Status(code).name.lower()
+
+
 def result_message(res: ResultPacket) -> dict[str, Any]:
-    """JSON-ready dict of a result packet (NaN as None)."""
+    """Dict of a result packet; NaN is written as null (:func:`_encode`)."""
+    c = res.cog
+    mask = int(res.faults)
     return {
         "seq": res.seq,
         "t": res.t,
-        **{k: _num(getattr(res, k)) for k in _RESULT_FIELDS},
-        "cog": dict(zip("xyz", (_num(c) for c in res.cog), strict=True)),
-        "status": res.status.name.lower(),
+        **{k: getattr(res, k) for k in _RESULT_FIELDS},
+        "cog": {"x": c[0], "y": c[1], "z": c[2]},
+        "status": _status_name(int(res.status)),
         "status_code": int(res.status),
-        "faults": [str(f.name).lower() for f in Fault if f in res.faults],
-        "fault_mask": int(res.faults),
-        "fault_channels": list(res.faulted_channels()),
+        "faults": list(_fault_names(mask)),
+        "fault_mask": mask,
+        "fault_channels": list(res.faulted_channels()) if res.fault_channels else [],
         "tick": res.is_tick,
         "flags": int(res.flags),
         "event": res.event,
-        "age": _num(res.age),
-        "counters": res.counters_dict(),
+        "age": res.age,
+        "counters": dict(zip(RESULT_COUNTERS, res.counters, strict=True)),
     }
 
 
@@ -206,6 +276,8 @@ class McapRecorder:
             file, ``path`` itself.
         clock: Monotonic clock [s] for the flush and segment timing.
         scene: Also write the chassis attitude to ``/loadtwin/tf`` (``foxglove.FrameTransform``).
+        tf_period_s: ... at most once per this much sample time [s] (a scene needs 50 Hz,
+            not the sensor rate; a new recording's time going back starts it again).
 
     Attributes:
         counts: Messages recorded per topic.
@@ -222,6 +294,7 @@ class McapRecorder:
         segment_s: float | None = None,
         clock: Any = time.monotonic,
         scene: bool = False,
+        tf_period_s: float = 0.02,
     ) -> None:
         if compression not in _COMPRESSION:
             raise ValueError(
@@ -234,11 +307,18 @@ class McapRecorder:
         self.segment_s = segment_s if isinstance(path, str | Path) else None
         self._clock = clock
         self.scene = scene
+        self.tf_period_s = float(tf_period_s)
+        self._tf_t = -math.inf
         self._base = Path(path) if isinstance(path, str | Path) else None
         self._stream = None if isinstance(path, str | Path) else path
         self._lock = threading.Lock()
         self.paths: list[Path] = []
-        self.counts: dict[str, int] = {SENSORS_TOPIC: 0, RESULTS_TOPIC: 0}
+        self.counts: dict[str, int] = {
+            SENSORS_TOPIC: 0,
+            RESULTS_TOPIC: 0,
+            BUCKETS_TOPIC: 0,
+            TICKETS_TOPIC: 0,
+        }
         if scene:
             self.counts[TF_TOPIC] = 0
         self._seq = dict.fromkeys(self.counts, 0)
@@ -258,7 +338,12 @@ class McapRecorder:
         self._writer = Writer(self._file, compression=self._compression)
         self._writer.start(profile="", library="loadtwin")
         self._chan: dict[str, int] = {}
-        channels = [(SENSORS_TOPIC, SENSOR_SCHEMA), (RESULTS_TOPIC, RESULT_SCHEMA)]
+        channels = [
+            (SENSORS_TOPIC, SENSOR_SCHEMA),
+            (RESULTS_TOPIC, RESULT_SCHEMA),
+            (BUCKETS_TOPIC, BUCKET_SCHEMA),
+            (TICKETS_TOPIC, TICKET_SCHEMA),
+        ]
         if self.scene:
             channels.append((TF_TOPIC, TF_SCHEMA))
         for topic, schema in channels:
@@ -280,7 +365,7 @@ class McapRecorder:
                 self._file.close()
 
     def _write(self, topic: str, msg: dict[str, Any], log_time_ns: int | None) -> None:
-        data = json.dumps(msg, allow_nan=False, separators=(",", ":")).encode()
+        data = _encode(msg)
         ns = time.time_ns() if log_time_ns is None else log_time_ns
         with self._lock:
             if self.error is not None:
@@ -329,21 +414,30 @@ class McapRecorder:
         its chassis attitude."""
         ns = time.time_ns() if log_time_ns is None else log_time_ns
         self._write(SENSORS_TOPIC, sensor_message(pkt), ns)
-        if self.scene:
+        if self.scene and not 0.0 <= pkt.t - self._tf_t < self.tf_period_s:  # NaN t: recorded
             tf = tf_message(pkt, ns)
             if tf is not None:
                 self._write(TF_TOPIC, tf, ns)
+                self._tf_t = pkt.t
 
     def record_result(self, res: ResultPacket, log_time_ns: int | None = None) -> None:
         """Record one result packet (``log_time_ns`` default: now)."""
         self._write(RESULTS_TOPIC, result_message(res), log_time_ns)
 
     def record(self, update: ServiceUpdate) -> None:
-        """Record a service update: its sensor packet (if any) and its result."""
+        """Record a service update: its sensor packet (if any), its result, and the bucket
+        and the ticket closed at it (``/loadtwin/buckets``, ``/loadtwin/tickets``)."""
         ns = time.time_ns()
         if update.sensor is not None:
             self.record_sensor(update.sensor, ns)
         self.record_result(update.result, ns)
+        extra = update.pipeline.extra if update.pipeline is not None else None
+        if extra:
+            b = extra.get("bucket_closed")
+            if b is not None:
+                self._write(BUCKETS_TOPIC, _json_safe(b.as_dict()), ns)
+            for ticket in extra.get("tickets") or ():
+                self._write(TICKETS_TOPIC, _json_safe(ticket), ns)
 
     def abort(self) -> None:
         """Stop without finishing the file (it stays recoverable); idempotent."""

@@ -38,10 +38,11 @@ not the other way round.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -232,6 +233,13 @@ class Service:
         with self._lock:
             out, self._outbox = self._outbox, []
             return out
+
+    @contextlib.contextmanager
+    def paused(self) -> Iterator[None]:
+        """Hold the stream while the caller changes the pipeline's state (an operator's zero,
+        a new load): no packet is processed meanwhile."""
+        with self._lock:
+            yield
 
     def counters(self) -> Counters:
         """Snapshot of the counts."""

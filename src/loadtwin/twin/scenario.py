@@ -161,6 +161,7 @@ BUILTIN = (
     "tip-test",
     "tip-test-ballast",
     "hold",
+    "truck-loading",
 )
 """Built-in scenario names (``src/loadtwin/twin/scenarios/NAME.toml``)."""
 
