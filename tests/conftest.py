@@ -6,9 +6,9 @@ when CI=true, where they fail: CI must not skip them silently.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -28,37 +28,25 @@ CHROMIUM_ARGS = [
 ]
 
 
-BROWSER_NICE = 10
-"""Scheduling niceness of the browser under test (its threads and its autogroup). Without a
-GPU, chromium draws WebGL in software (about 1.3 cores for viser's 3D view), and as root it
-raises its own threads' priority (nice -8); on a 2-core CI machine it then starves the 1 kHz
-service it displays (measured: 449 packets shed at 500 Hz with the browser, 0 without). In
-the field the display is another device; here the browser yields the CPU to the service."""
+SERVICE_NICE = -10
+"""Scheduling niceness of the test process while a browser test runs (then restored).
+
+Without a GPU, chromium draws WebGL in software (about 1.3 cores for viser's 3D view) and, as
+root, raises its own threads' priority; on a 2-core CI machine the browser, the other xdist
+worker and the 1 kHz service under test then want three cores. The service losing them makes
+it shed packets (the page shows unknown); the browser losing them makes the page lag (measured:
+0.2 DOM updates/s with the browser at nice 10). The other worker's tests do not depend on
+timing, so the browser tests' own process (the service, the display, Playwright, and the
+processes it starts: the replay sender, the browser) runs at a higher priority. In the field
+the display is another device. Without the privilege (not root) the priority stays as it is."""
 
 
-def _renice_chromium(stop: threading.Event, period: float = 1.0) -> None:
-    """Every ``period`` s, set every thread of this user's chromium processes to
-    :data:`BROWSER_NICE` (the browser starts threads as pages load)."""
-    me = os.getuid()
-    while not stop.wait(period):
-        for proc in Path("/proc").iterdir():
-            if not proc.name.isdigit():
-                continue
-            try:
-                if proc.stat().st_uid != me or b"chromium" not in (proc / "cmdline").read_bytes():
-                    continue
-                # with autogroup scheduling (Linux default) the browser's session is its own
-                # group, and groups share the CPU as equals whatever the threads' nice: the
-                # group's nice is what counts
-                ag = proc / "autogroup"
-                if ag.exists() and not ag.read_text().rstrip().endswith(f"nice {BROWSER_NICE}"):
-                    ag.write_text(str(BROWSER_NICE))
-                for task in (proc / "task").iterdir():
-                    tid = int(task.name)
-                    if os.getpriority(os.PRIO_PROCESS, tid) != BROWSER_NICE:
-                        os.setpriority(os.PRIO_PROCESS, tid, BROWSER_NICE)
-            except (OSError, ValueError):  # gone meanwhile, or not ours
-                continue
+def _set_nice(value: int) -> int:
+    """Set this thread's niceness (threads started later inherit it); returns the old one."""
+    old = os.getpriority(os.PRIO_PROCESS, 0)
+    with contextlib.suppress(OSError):
+        os.setpriority(os.PRIO_PROCESS, 0, value)
+    return old
 
 
 def _free_port(kinds: tuple[int, ...]) -> int:
@@ -115,15 +103,15 @@ def chromium_browser() -> Iterator[Any]:
         from playwright.sync_api import sync_playwright
     except ImportError:
         _unavailable("playwright is not installed (pip install -e '.[test]')")
-    with sync_playwright() as pw:
-        browser = pw.chromium.launch(
-            executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS
-        )
-        stop = threading.Event()
-        nicer = threading.Thread(target=_renice_chromium, args=(stop,), daemon=True)
-        nicer.start()
-        try:
-            yield browser
-        finally:
-            stop.set()
-            browser.close()
+    old_nice = _set_nice(SERVICE_NICE)
+    try:
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(
+                executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS
+            )
+            try:
+                yield browser
+            finally:
+                browser.close()
+    finally:
+        _set_nice(old_nice)

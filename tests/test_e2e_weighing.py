@@ -33,13 +33,19 @@ import pytest
 from loadtwin.commands.serve import load_estimator, start_service
 from loadtwin.display import TESTIDS, parse_readout
 from loadtwin.machine import load_machine
+from loadtwin.realtime.link import LinkConfig
 
 pytestmark = pytest.mark.browser
 DISPLAY_HZ = 10.0  # display pushes/s: readable in a cab, and leaves the CPU to the 1 kHz service
 # Replay at half speed: the service, the display, Playwright and the browser's software WebGL
 # share 2 cores on CI; at full speed the service sheds now and then, and a bucket whose window
 # lost samples is flagged (as it should be; tests/test_link_faults.py covers that path).
-SPEED = 1.0
+SPEED = 0.5
+# ... and with a lag budget of 0.5 s before the service sheds (default 0.1 s): a stall of the
+# shared CPU then delays results (flagged LAGGING) instead of cutting the stream, whose gaps
+# make the estimate invalid for its settling time and the bucket flagged `invalid` (the safe
+# behaviour, tested on its own in tests/test_link_faults.py; here the scale is under test).
+LINK = LinkConfig(lag_s=0.5, max_age_s=1.0)
 
 REPO = Path(__file__).resolve().parents[1]
 MACHINE = load_machine()
@@ -85,6 +91,7 @@ def test_truck_loading_on_the_page(
         http=("127.0.0.1", free_tcp_port),
         tickets=tickets,
         target_kg=TARGET,
+        link=LINK,
         display_rate_hz=DISPLAY_HZ,
     )
     replay = None

@@ -243,7 +243,7 @@ def test_demo_runs_by_itself_and_stops_on_ctrl_c(tmp_path: Path, free_port: int)
         env,
     )
     try:
-        lines = _wait_for(proc, r"work cycle, 300 kg", 90.0)
+        lines = _wait_for(proc, r"loading a truck: five buckets", 90.0)
         text = "".join(lines)
         assert "calibration saved to" in text and str(tmp_path / "cache" / "loadtwin") in text
         assert f"operator display at http://127.0.0.1:{free_port}/" in text

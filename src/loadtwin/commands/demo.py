@@ -5,9 +5,11 @@ exactly as a machine would (``encode_sensor`` of each twin sample, to the servic
 the service (the same as ``loadtwin serve``) estimates the payload, assesses the stability and
 feeds the browser display. The script, repeated until Ctrl-C or ``--duration``:
 
-1. a work cycle (fill, lift, hold, lower, dump) with 300 kg;
-2. the same with 800 kg;
-3. a heavy load (2400 kg) filled, carried low, then raised toward the tipping limit (status
+1. loading a truck toward a 3000 kg target: five buckets (620, 780, 540, 700, 450 kg) filled,
+   lifted to the side board, held, tipped and emptied (the ``truck-loading`` scenario); the
+   display weighs each bucket, adds it into the load and shows the remaining weight; the load
+   closes (its ticket issued) when a bucket brings it within reach of the target;
+2. a heavy load (2400 kg) filled, carried low, then raised toward the tipping limit (status
    DANGER), held, lowered and dumped.
 
 The estimator (``dynamic`` with the options beyond the paper: friction terms by one least
@@ -134,9 +136,11 @@ class Segment:
     payload: float | None = None
 
 
+TARGET_KG = 3000.0
+"""The demo truck's target weight [kg]."""
+
 SEGMENTS: tuple[Segment, ...] = (
-    Segment("work cycle, 300 kg", "work-cycle", 300.0),
-    Segment("work cycle, 800 kg", "work-cycle", 800.0),
+    Segment(f"loading a truck: five buckets toward {TARGET_KG:.0f} kg", "truck-loading", None),
     Segment("heavy load (2400 kg) raised toward the tipping limit", "heavy", None),
 )
 
@@ -379,7 +383,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         serving: Serving = start_service(
-            machine, estimator, udp=udp, http=http, stability_machine=stab
+            machine, estimator, udp=udp, http=http, stability_machine=stab, target_kg=TARGET_KG
         )
     except OSError as e:
         print(f"{PROG}: cannot bind: {e}", file=sys.stderr)
