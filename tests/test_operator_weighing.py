@@ -18,8 +18,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from loadtwin.machine import load_machine
-from loadtwin.weighing import (
+from loadtwin.estimation.weighing import (
     BucketTracker,
     LoadBook,
     WeighingConfig,
@@ -29,8 +28,9 @@ from loadtwin.weighing import (
     weigh_log,
     write_ticket,
 )
-from loadtwin.weighing.events import BucketRecord
-from loadtwin.weighing.loads import read_tickets_csv
+from loadtwin.estimation.weighing.events import BucketRecord
+from loadtwin.estimation.weighing.loads import read_tickets_csv
+from loadtwin.machine import load_machine
 
 MACHINE = load_machine()
 FS = MACHINE.spec.loader.rated_payload  # [kg] full scale

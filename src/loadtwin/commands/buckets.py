@@ -2,7 +2,7 @@
 loads of a log.
 
 The calibration's estimator runs over the log's sensor channels (never ``true_*``), then the
-bucket detector and the load book of ``loadtwin.weighing`` take its per-sample estimate,
+bucket detector and the load book of ``loadtwin.estimation.weighing`` take its per-sample estimate,
 sample by sample: the same code ``serve`` runs per packet, so the buckets are the ones the
 display shows for the same log. ``--json`` prints one object ``{"buckets": [{"t_start",
 "t_end", "weight_kg", "sigma_kg", "method", "flags", ...}], "loads": [{"total_kg",
@@ -43,9 +43,9 @@ def _kg(x: object) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from loadtwin.estimation import load_calibration
+    from loadtwin.estimation.weighing import WeighingConfig, weigh_estimate, write_ticket
     from loadtwin.io import read_log
     from loadtwin.machine import load_machine
-    from loadtwin.weighing import WeighingConfig, weigh_estimate, write_ticket
 
     if args.target is not None and not (math.isfinite(args.target) and args.target > 0):
         raise SystemExit(

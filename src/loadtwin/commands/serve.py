@@ -41,6 +41,7 @@ from loadtwin.display import OperatorDisplay
 from loadtwin.display.adapter import DisplayBridge, geometry_from_machine
 from loadtwin.errors import LoadtwinError
 from loadtwin.estimation import load_calibration
+from loadtwin.estimation.weighing import write_ticket
 from loadtwin.machine import Machine, load_machine
 from loadtwin.realtime.can_source import CanInput, CanServer, open_bus
 from loadtwin.realtime.link import LinkConfig, SourceGate, read_key
@@ -49,7 +50,6 @@ from loadtwin.realtime.recorder import McapRecorder
 from loadtwin.realtime.service import Service
 from loadtwin.realtime.stream import SensorWatchdog
 from loadtwin.realtime.udp import UdpServer, parse_hostport
-from loadtwin.weighing import write_ticket
 
 __all__ = ["BindError", "Serving", "load_estimator", "register", "run", "start_service"]
 

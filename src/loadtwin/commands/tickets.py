@@ -58,7 +58,7 @@ def read_tickets(paths: list[str]) -> list[dict[str, Any]]:
 
 def run(args: argparse.Namespace) -> int:
     from loadtwin.errors import LogFormatError
-    from loadtwin.weighing import day_summary, write_ticket
+    from loadtwin.estimation.weighing import day_summary, write_ticket
 
     try:
         tickets = read_tickets(args.records)

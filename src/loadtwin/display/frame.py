@@ -67,7 +67,7 @@ def _rotation(value: object, name: str) -> FloatArray:
 
 @dataclass(frozen=True)
 class WeighView:
-    """What the operator's scale shows (``loadtwin.weighing``), already as plain numbers.
+    """What the operator's scale shows (``loadtwin.estimation.weighing``), already as plain numbers.
 
     Attributes:
         state: The bucket detector's state: ``empty``, ``filling``, ``loaded``, ``dumping``.
@@ -135,7 +135,7 @@ class DisplayFrame:
         t: time of this state [s].
         link_text: the link's state (lagging, data age, counters); "" when not known.
         payload_shown: the operator's payload [kg]: its average restarts at every fill and
-            dump event (``loadtwin.weighing``); NaN: use ``payload_mvrms``.
+            dump event (``loadtwin.estimation.weighing``); NaN: use ``payload_mvrms``.
         payload_shown_sigma: its standard deviation [kg].
         weighing: the scale's buckets and load (None: not known).
     """

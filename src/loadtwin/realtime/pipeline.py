@@ -47,6 +47,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from loadtwin.dynamics import attitude_matrix, vehicle_com
+from loadtwin.estimation.weighing import EVENT_CODES, BucketTracker, WeighingConfig
+from loadtwin.estimation.weighing.loads import LoadBook
 from loadtwin.kinematics import (
     arm_phi_from_reading,
     loader_points,
@@ -69,8 +71,6 @@ from loadtwin.stability import (
     assess,
     support_polygon,
 )
-from loadtwin.weighing import EVENT_CODES, BucketTracker, WeighingConfig
-from loadtwin.weighing.loads import LoadBook
 
 __all__ = [
     "RULE_NAMES",
@@ -259,8 +259,8 @@ class AssessmentPipeline:
 
     Attributes:
         samples: Samples processed.
-        buckets: The :class:`~loadtwin.weighing.BucketTracker`.
-        loads: The :class:`~loadtwin.weighing.loads.LoadBook` (closed buckets go into its
+        buckets: The :class:`~loadtwin.estimation.weighing.BucketTracker`.
+        loads: The :class:`~loadtwin.estimation.weighing.loads.LoadBook` (closed buckets go into its
             open load).
         stability: The :class:`~loadtwin.stability.FastVehicleStability` in use.
         monitor: The :class:`~loadtwin.stability.StatusMonitor`.

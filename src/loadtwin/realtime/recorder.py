@@ -82,13 +82,14 @@ TICKETS_TOPIC = "/loadtwin/tickets"
 
 BUCKET_SCHEMA: dict[str, Any] = {
     "title": "loadtwin.Bucket",
-    "description": "A weighed bucket (loadtwin.weighing.BucketRecord): times [s], weight and "
-    "sigma [kg], method, flags",
+    "description": "A weighed bucket (loadtwin.estimation.weighing.BucketRecord): times [s], "
+    "weight and sigma [kg], method, flags",
     "type": "object",
 }
 TICKET_SCHEMA: dict[str, Any] = {
     "title": "loadtwin.Ticket",
-    "description": "A closed load (loadtwin.weighing.LoadBook.close): totals [kg], buckets, job",
+    "description": "A closed load (loadtwin.estimation.weighing.LoadBook.close): totals [kg], "
+    "buckets, job",
     "type": "object",
 }
 

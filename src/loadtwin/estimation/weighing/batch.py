@@ -10,8 +10,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from loadtwin.weighing.events import BucketRecord, BucketTracker, WeighingConfig
-from loadtwin.weighing.loads import LoadBook
+from loadtwin.estimation.weighing.events import BucketRecord, BucketTracker, WeighingConfig
+from loadtwin.estimation.weighing.loads import LoadBook
 
 __all__ = ["WeighRun", "weigh_estimate", "weigh_log"]
 

@@ -1,7 +1,8 @@
 """Loads (a truck, a trailer, a hopper): buckets added toward a target, tickets, a day summary.
 
-A :class:`LoadBook` takes the bucket records of :class:`~loadtwin.weighing.BucketTracker` as
-they close. A clean bucket (no flag) is added to the open load at once; a flagged one (a jerk,
+A :class:`LoadBook` takes the bucket records of
+:class:`~loadtwin.estimation.weighing.BucketTracker` as they close. A clean bucket (no flag) is
+added to the open load at once; a flagged one (a jerk,
 a bucket that never settled, a short window, …) is **held** as pending: it is listed with its
 flags but not in the total until the operator accepts it (:meth:`LoadBook.accept`) or
 discards it (:meth:`LoadBook.discard`). A total is never silently wrong: it says how much is
@@ -28,7 +29,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from loadtwin.weighing.events import BucketRecord
+from loadtwin.estimation.weighing.events import BucketRecord
 
 __all__ = [
     "JOB_FIELDS",
