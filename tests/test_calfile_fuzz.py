@@ -175,3 +175,60 @@ def test_machine_file_whole_file_faults(tmp_path: Path) -> None:
     f.write_text(reference_text().replace("mass = 5300.0", "mass = " + "9" * 5000, 1))
     with pytest.raises(MachineFileError, match="digits"):
         load_machine(f)
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any]]:
+    """A calibration file of each method (synthetic logs at 0 and 500 kg)."""
+    logs = [
+        synthetic_log(payload=0.0, duration=20.0, seed=0),
+        synthetic_log(payload=500.0, duration=20.0, seed=1),
+    ]
+    out = {}
+    for method in ("dynamic", "static", "interpolation"):
+        p = tmp_path_factory.mktemp("cal") / f"{method}.json"
+        make_estimator(method, MACHINE).calibrate(logs, [0.0, 500.0]).save(p)
+        out[method] = json.loads(p.read_text())
+    return out
+
+
+def _reshaped(value: Any) -> list[tuple[str, Any]]:
+    """Wrong shapes of a learned value: shorter, longer, a number for a list, a list for a
+    number, a ragged nesting."""
+    if isinstance(value, list):
+        cases = [("short", value[:-1]), ("long", [*value, value[-1]]), ("scalar", 1.0)]
+        if value and isinstance(value[0], list):
+            cases.append(("ragged", [value[0][:-1], *value[1:]]))
+        return cases
+    return [("list", [value, value])]
+
+
+@pytest.mark.parametrize("method", ["dynamic", "static", "interpolation"])
+def test_learned_values_of_the_wrong_shape_are_refused_by_name(
+    saved: dict[str, dict[str, Any]], tmp_path: Path, method: str
+) -> None:
+    """Issue 15: a calibration with a short ``pi_`` was loaded and then failed every packet.
+    Every shape-checked learned value, made shorter, longer, a number or a list, is refused at
+    load, naming the field; the unchanged file still loads."""
+    doc = saved[method]
+    f = tmp_path / "c.json"
+    f.write_text(json.dumps(doc))
+    load_calibration(f, MACHINE)  # the good file loads
+    cls = type(make_estimator(method, MACHINE))
+    tried = 0
+    for name in cls.learned_shapes:
+        for kind, bad in _reshaped(doc["learned"][name]):
+            d = json.loads(json.dumps(doc))
+            d["learned"][name] = bad
+            f.write_text(json.dumps(d))
+            with pytest.raises(CalibrationFileError) as ei:
+                load_calibration(f, MACHINE)
+            assert f"learned.{name}" in str(ei.value), (kind, name, str(ei.value))
+            tried += 1
+    assert tried > len(cls.learned_shapes)  # every field, most in several ways
+    for bad_delays in ({"pitch": 0, "arm": 0}, {**doc["learned"]["delays_"], "arm": 1.5}):
+        d = json.loads(json.dumps(doc))
+        d["learned"]["delays_"] = bad_delays
+        f.write_text(json.dumps(d))
+        with pytest.raises(CalibrationFileError, match=r"learned\.delays_"):
+            load_calibration(f, MACHINE)

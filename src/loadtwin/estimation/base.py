@@ -116,6 +116,9 @@ class PayloadEstimator(abc.ABC):
 
     method: ClassVar[str] = ""
     learned_names: ClassVar[tuple[str, ...]] = ("dt_", "delays_", "eta_")
+    learned_shapes: ClassVar[dict[str, tuple[int, ...]]] = {"eta_": (4,)}
+    """Shapes of the learned arrays, checked when a calibration file is loaded (``-1``: any
+    length; ``()``: one number)."""
     diag_names: ClassVar[tuple[str, ...]] = ()
 
     def __init__(
@@ -344,7 +347,11 @@ class PayloadEstimator(abc.ABC):
         for n in cls.learned_names:
             if n not in learned:
                 raise CalibrationFileError("missing learned value", path=path, field=f"learned.{n}")
+            _check_learned(n, learned[n], cls.learned_shapes.get(n), path)
             setattr(est, n, est._learned_from_json(n, learned[n]))
+        bad = est._inconsistent()
+        if bad is not None:
+            raise CalibrationFileError(bad[1], path=path, field=f"learned.{bad[0]}")
         est._calibration_logs = doc.get("calibration_logs", [])
         est.zeros = list(doc.get("zeros") or [])
         est._after_load()
@@ -357,6 +364,11 @@ class PayloadEstimator(abc.ABC):
         if value is None:
             return math.nan
         return value
+
+    def _inconsistent(self) -> tuple[str, str] | None:
+        """Hook: ``(field, reason)`` when learned values of the right shapes disagree with
+        each other (checked when a calibration file is loaded), else None."""
+        return None
 
     def _after_load(self) -> None:  # noqa: B027 - an optional hook: nothing to rebuild by default
         """Hook: rebuild caches after loading."""
@@ -509,3 +521,52 @@ class PayloadEstimator(abc.ABC):
     def _stream_step(self, state: Any, raw: list[float]) -> tuple[Any, ...]:
         """``(payload_mass, payload_sigma, valid, *diagnostics)`` for one sample."""
         ...
+
+
+DELAY_KEYS = ("pitch", "arm", "implement", "pressure")
+"""The channel groups of ``delays_`` [samples]."""
+
+
+def _shape(value: Any) -> tuple[int, ...] | None:
+    """The shape of a number or a rectangular nested list of numbers (None: anything else)."""
+    if value is None or (isinstance(value, int | float) and not isinstance(value, bool)):
+        return ()
+    if not isinstance(value, list):
+        return None
+    inner = {_shape(v) for v in value}
+    if len(inner) > 1:
+        return None
+    sub = inner.pop() if inner else ()
+    return None if sub is None else (len(value), *sub)
+
+
+def _check_learned(name: str, value: Any, shape: tuple[int, ...] | None, path: str) -> None:
+    """Refuse a learned value of the wrong shape (a short ``pi_``, a list where a number goes),
+    naming the field, instead of loading a calibration that then fails every sample."""
+    field = f"learned.{name}"
+    if name == "delays_":
+        if not isinstance(value, dict) or set(value) != set(DELAY_KEYS):
+            raise CalibrationFileError(
+                f"must map {', '.join(DELAY_KEYS)} to delays in samples", path=path, field=field
+            )
+        for k, v in value.items():
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 100_000:
+                raise CalibrationFileError(
+                    f"{v!r}: a delay is a whole number of samples in [0, 100000]",
+                    path=path,
+                    field=f"{field}.{k}",
+                )
+        return
+    if shape is None:
+        return
+    got = _shape(value)
+    if (
+        got is None
+        or len(got) != len(shape)
+        or any(w not in (-1, g) for w, g in zip(shape, got, strict=True))
+    ):
+        want = "one number" if not shape else "x".join("N" if w < 0 else str(w) for w in shape)
+        have = (
+            "not numbers" if got is None else ("one number" if not got else "x".join(map(str, got)))
+        )
+        raise CalibrationFileError(f"expected {want} value(s), got {have}", path=path, field=field)

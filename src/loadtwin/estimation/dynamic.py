@@ -141,6 +141,18 @@ class DynamicEstimator(PayloadEstimator):
         "latency_s_",
         "report_",
     )
+    learned_shapes: ClassVar[dict[str, tuple[int, ...]]] = {
+        "dt_": (),
+        "eta_": (4,),
+        "pi_": (6,),
+        "friction_arm_": (len(FRICTION_TERMS),),
+        "friction_imp_": (len(FRICTION_TERMS),),
+        "range_": (3, 2),
+        "s_res_": (3,),
+        "condition_number_": (),
+        "residual_rms_": (2,),
+        "latency_s_": (),
+    }
     diag_names: ClassVar[tuple[str, ...]] = (
         "denominator",
         "tau34_excess",

@@ -60,6 +60,15 @@ class InterpolationEstimator(LiftEstimator):
         "fit_rms_",
         "sigma_cal_",
     )
+    learned_shapes: ClassVar[dict[str, tuple[int, ...]]] = {
+        "dt_": (),
+        "eta_": (4,),
+        "loads_": (-1,),
+        "coefs_": (-1, -1),
+        "window_": (2,),
+        "fit_rms_": (-1,),
+        "sigma_cal_": (),
+    }
     sum_names = ("m", "m2")
 
     def __init__(
@@ -152,6 +161,19 @@ class InterpolationEstimator(LiftEstimator):
         self.window_ = [lo, hi]
         self.fit_rms_ = np.array(rms)
         self.sigma_cal_ = float(np.sqrt(np.mean(np.square(rms))) * slope)
+
+    def _inconsistent(self) -> tuple[str, str] | None:
+        n = len(self.loads_)
+        if n < 2:
+            return "loads_", f"{n} calibration load(s): interpolation needs at least 2"
+        if np.shape(self.coefs_) != (n, self.degree + 1):
+            return "coefs_", (
+                f"shape {np.shape(self.coefs_)}: one curve of {self.degree + 1} coefficients "
+                f"per load of learned.loads_ ({n})"
+            )
+        if len(self.fit_rms_) != n:
+            return "fit_rms_", f"{len(self.fit_rms_)} values: one per load of learned.loads_ ({n})"
+        return None
 
     def _learned_from_json(self, name: str, value: Any) -> Any:
         if name == "coefs_":

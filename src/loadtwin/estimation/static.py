@@ -65,6 +65,15 @@ class StaticEstimator(LiftEstimator):
         "cog_shift_",
         "window_",
     )
+    learned_shapes: ClassVar[dict[str, tuple[int, ...]]] = {
+        "dt_": (),
+        "eta_": (4,),
+        "r3_": (),
+        "alpha3_": (),
+        "fit_rms_": (),
+        "cog_shift_": (2,),
+        "window_": (2,),
+    }
     sum_names = ("lt", "ll", "tt")
 
     def __init__(
