@@ -94,10 +94,19 @@ def test_smoke_json_is_complete(smoke: tuple[dict[str, Any], Path, str]) -> None
     # goals: measured, or marked not applicable at this size (the 1-hour ones)
     g = doc["goals"]
     startup = {"startup_help", "startup_version", "startup_machine_check"}
-    assert set(g) == {"twin_rtf", "batch_dynamic", "stream", "latency_p99", "peak_rss", *startup}
+    assert set(g) == {
+        "twin_rtf",
+        "batch_dynamic",
+        "stream",
+        "latency_p99",
+        "capacity",
+        "peak_rss",
+        *startup,
+    }
     for k in ("twin_rtf", "stream", "latency_p99", *startup):
         assert isinstance(g[k]["met"], bool), k
     assert g["batch_dynamic"]["met"] is None and g["peak_rss"]["met"] is None
+    assert g["capacity"]["met"] is None  # the smoke ladder's one low rate says nothing of 3 kHz
     # wall time of every section
     wt = doc["wall_time_s"]
     assert set(wt) == {*SECTIONS, "total"} and all(_num(v) for v in wt.values())
@@ -115,6 +124,16 @@ def test_smoke_json_is_complete(smoke: tuple[dict[str, Any], Path, str]) -> None
         assert agree[q]["compared"] > 0, q
     assert s["latency"]["received"] > 0 and s["latency"]["baseline_stats"]["received"] > 0
     assert s["twin"]["mujoco_step_us"] > 0
+    # capacity: the real serve and the transport-only baseline each ran the ladder, with the
+    # serve counters read back (every datagram accounted for) and the results' ages
+    ca = s["capacity"]
+    for steps in (ca["steps"], ca["baseline_steps"]):
+        assert steps, ca
+        for st in steps:
+            assert st["received"] + st["kernel_drops"] == st["sent"], st
+            assert st["results"] + st["shed"] <= st["received"], st
+            assert st["results"] > 0 and _num(st["age_p99_ms"]) and st["age_p99_ms"] >= 0, st
+            assert isinstance(st["holds"], bool)
     su = s["startup"]
     assert su["baseline_s"] > 0 and len(su["baseline_runs_s"]) == su["runs"] >= 1
     assert set(su["commands"]) == {"help", "version", "machine_check"}

@@ -1,17 +1,26 @@
 """Quick variant of the must-show accuracy table (issue 14): the default ``dynamic``
-calibration (calibration-carry empty and with 2/3 of rated) on work cycles never calibrated on.
-The full table (3 builds, 0 … rated) is generated into docs/estimators.md by
-``python -m loadtwin.studies.estimator_report --accuracy``."""
+calibration (calibration-carry empty and with 2/3 of rated) on work cycles never calibrated on,
+on both built-in machines. The full table (3 builds × 0 … rated × both machines) is generated
+into docs/estimators.md by ``python -m loadtwin.studies.estimator_report --accuracy``."""
 
 from __future__ import annotations
+
+import pytest
 
 from loadtwin.studies.estimator_report import accuracy_rows, format_accuracy
 
 
-def test_default_calibration_on_work_cycles_quick():
-    rows = accuracy_rows("reference", builds=(1,), payloads=(0.0, 500.0))
+@pytest.mark.parametrize(
+    ("machine", "payloads"), [("reference", (0.0, 1500.0)), ("compact", (0.0, 500.0))]
+)
+def test_default_calibration_on_work_cycles_quick(machine: str, payloads: tuple[float, ...]):
+    """Build 1 at 0 kg and at the rated payload (the calibration's known load is 2/3 of it: the
+    rated payload is extrapolated, the hardest row). The goal is 1 % of rated for the 10 s
+    moving mean the operator reads; the single 1 kHz estimate is measured in the docs' table
+    table, not asserted."""
+    rows = accuracy_rows(machine, builds=(1,), payloads=payloads)
     text = format_accuracy(rows)
-    assert "reference: mean over builds and payloads" in text
+    assert f"{machine}: mean over builds and payloads" in text
     for r in rows:
         assert r["verdict"] != "refused"
         assert r["fs_mvmean_percent"] <= 1.0, r  # the goal: 1 % of the rated payload

@@ -185,7 +185,9 @@ def test_calibration_file_refusals(case, logs, tmp_path):
     with pytest.raises(CalibrationFileError, match="settings"):
         load_calibration(bad, "reference")
     del doc["settings"]["no_such_setting"]
-    del doc["learned"][type(est).learned_names[-1]]
+    cls = type(est)
+    required = [n for n in cls.learned_names if n not in cls.learned_defaults]
+    del doc["learned"][required[-1]]
     bad.write_text(json.dumps(doc))
     with pytest.raises(CalibrationFileError, match="learned"):
         load_calibration(bad, "reference")

@@ -3,6 +3,8 @@ line loss, noise, latency): identification, damping compensation, refusals, opti
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -152,3 +154,44 @@ def test_payload_cog_in_blocks_equals_whole(monkeypatch):
 def test_streaming_cost_and_filter_delay(real):
     est = paper_dynamic().calibrate(real["cal0"])
     assert est.filter_delay == pytest.approx(4 / (2 * np.pi * 1.5), rel=1e-12)
+
+
+def test_sigma_grows_with_the_load_as_the_known_payload_log_shows(real, tmp_path):
+    """σ² = σ²_residual + s_load·M̂²: ``s_load_`` comes from the known-payload calibration log
+    alone (its squared errors beyond the residual model's variance); an empty log alone gives
+    0. With it, the truth lies inside ±2σ on the loaded test log at least as often as without,
+    and no less than 90 % (the accuracy table's honesty bar); σ is unchanged at 0 kg. A file
+    written before ``s_load_`` existed loads with 0."""
+    empty = DynamicEstimator().calibrate(real["cal0"], 0.0)
+    assert empty.s_load_ == 0.0
+    both = DynamicEstimator().calibrate([real["cal0"], real["cal475"]], [0.0, 475.0])
+    assert both.s_load_ > 0.0
+    out = both.estimate(real["test"])
+    v = out["valid"].to_numpy(bool)
+    m, s = out["payload_mass"].to_numpy()[v], out["payload_sigma"].to_numpy()[v]
+    truth = real["test"].df["true_payload_mass"].to_numpy()[v]
+    inside = float(np.mean(np.abs(m - truth) <= 2 * s))
+    s_res = np.sqrt(np.maximum(s**2 - both.s_load_ * m**2, 0.0))
+    inside_without = float(np.mean(np.abs(m - truth) <= 2 * s_res))
+    print(f"inside ±2σ: {inside:.3f} with the load term, {inside_without:.3f} without")
+    assert inside >= max(inside_without, 0.9), (inside, inside_without)
+    # at 0 kg the load term vanishes: σ is the residual model's
+    e0 = both.estimate(real["cal0"])
+    v0 = e0["valid"].to_numpy(bool)
+    m0, s0 = e0["payload_mass"].to_numpy()[v0], e0["payload_sigma"].to_numpy()[v0]
+    assert float(np.median(both.s_load_ * m0**2 / s0**2)) < 0.01
+    # batch = stream with the load term
+    both.reset()
+    rows = [
+        both.update({"t": t, **{k: real["test"].df[k].iloc[i] for k in both.channels()}})
+        for i, t in enumerate(real["test"].df["t"].to_numpy()[:3000])
+    ]
+    sg = np.array([r["payload_sigma"] for r in rows])
+    ok = np.isfinite(sg)
+    np.testing.assert_allclose(sg[ok], out["payload_sigma"].to_numpy()[:3000][ok], rtol=1e-9)
+    # an older file (no s_load_) loads with 0
+    p = both.save(tmp_path / "c.json")
+    doc = json.loads(p.read_text())
+    del doc["learned"]["s_load_"]
+    p.write_text(json.dumps(doc))
+    assert DynamicEstimator.load(p).s_load_ == 0.0

@@ -119,6 +119,8 @@ class PayloadEstimator(abc.ABC):
     learned_shapes: ClassVar[dict[str, tuple[int, ...]]] = {"eta_": (4,)}
     """Shapes of the learned arrays, checked when a calibration file is loaded (``-1``: any
     length; ``()``: one number)."""
+    learned_defaults: ClassVar[dict[str, Any]] = {}
+    """Learned values added after files were written: their value when a file has none."""
     diag_names: ClassVar[tuple[str, ...]] = ()
 
     def __init__(
@@ -206,6 +208,7 @@ class PayloadEstimator(abc.ABC):
             for lg, pl in zip(loaded, payloads, strict=True)
         ]
         self._fit(cols, payloads)
+        self._fit_sigma(cols, payloads)
         self.reset()
         self._self_check = self._estimate_back(loaded, cols, payloads)
         return self
@@ -228,6 +231,11 @@ class PayloadEstimator(abc.ABC):
         self.eta_ = self._eta_setting()
         self.delays_ = self._machine_delays(dt) if self.latency == "machine" else Delays().as_dict()
         return loaded, payloads, cols
+
+    def _fit_sigma(  # noqa: B027 - an optional hook
+        self, cols: list[dict[str, F64]], payloads: list[float | None]
+    ) -> None:
+        """Hook: fit what the estimate's σ needs from the calibration logs (after ``_fit``)."""
 
     def _estimate_back(
         self, loaded: list[Log], cols: list[dict[str, F64]], payloads: list[float | None]
@@ -345,6 +353,9 @@ class PayloadEstimator(abc.ABC):
             raise CalibrationFileError(f"bad settings: {exc}", path=path, field="settings") from exc
         learned = doc["learned"]
         for n in cls.learned_names:
+            if n not in learned and n in cls.learned_defaults:
+                setattr(est, n, cls.learned_defaults[n])
+                continue
             if n not in learned:
                 raise CalibrationFileError("missing learned value", path=path, field=f"learned.{n}")
             _check_learned(n, learned[n], cls.learned_shapes.get(n), path)

@@ -140,6 +140,7 @@ class DynamicEstimator(PayloadEstimator):
         "residual_rms_",
         "latency_s_",
         "report_",
+        "s_load_",
     )
     learned_shapes: ClassVar[dict[str, tuple[int, ...]]] = {
         "dt_": (),
@@ -152,7 +153,9 @@ class DynamicEstimator(PayloadEstimator):
         "condition_number_": (),
         "residual_rms_": (2,),
         "latency_s_": (),
+        "s_load_": (),
     }
+    learned_defaults: ClassVar[dict[str, Any]] = {"s_load_": 0.0}
     diag_names: ClassVar[tuple[str, ...]] = (
         "denominator",
         "tau34_excess",
@@ -590,6 +593,36 @@ class DynamicEstimator(PayloadEstimator):
             v = v & (o.abs(e23) <= a) & (o.abs(e234) <= a)
         return v, inr, dist
 
+    def _sigma(self, o: Any, var34: Any, den: Any, M: Any, dist: Any) -> Any:
+        """σ of the payload [kg]: the residual model's torque variance through the
+        denominator (eq. 13), the load-proportional part identified from the known-payload
+        calibration logs (:meth:`_fit_sigma`), widened outside the calibrated range."""
+        s_load = float(getattr(self, "s_load_", 0.0))
+        return o.sqrt(var34 / (den * den) + s_load * M * M) * (1.0 + self.extrapolation_gain * dist)
+
+    def _fit_sigma(self, cols: list[dict[str, F64]], payloads: list[float | None]) -> None:
+        """The load-proportional variance ``s_load_`` [-] of σ² = σ²_residual + s_load·M̂²:
+        the excess of the mean squared error over the mean residual variance on the
+        calibration logs with a known non-zero payload, per kg² of that payload (the gain
+        errors the empty log cannot show: η, seal friction under pressure). 0 without such a
+        log."""
+        self.s_load_ = 0.0
+        self._kp = None
+        num = den_ = 0.0
+        for c, pl in zip(cols, payloads, strict=True):
+            if pl is None or pl <= 0.0:
+                continue
+            r = self._batch(c)
+            v = np.asarray(r["valid"], dtype=bool) & np.isfinite(r["payload_mass"])
+            if v.sum() < 10:
+                continue
+            e2 = (r["payload_mass"][v] - pl) ** 2
+            s2 = r["payload_sigma"][v] ** 2
+            num += float(np.sum(e2 - s2))
+            den_ += float(v.sum()) * pl * pl
+        if den_ > 0.0:
+            self.s_load_ = max(0.0, num / den_)
+
     # --- batch -------------------------------------------------------------------------------
     def _batch(self, cols: dict[str, F64]) -> dict[str, NDArray[Any]]:
         o = self._frontend().batch(cols)
@@ -614,7 +647,7 @@ class DynamicEstimator(PayloadEstimator):
             )
             e23, e234 = o.e2 + o.e3, o.e2 + o.e3 + o.e4
             valid, inr, dist = self._valid(VECTOR, o.ok, den, o.t2, o.t3, o.t4, e23, e234)
-            sigma = np.sqrt(var34) / np.abs(den) * (1.0 + self.extrapolation_gain * dist)
+            sigma = self._sigma(VECTOR, var34, den, M, dist)
             res: dict[str, NDArray[Any]] = {
                 "denominator": den,
                 "tau34_excess": d34,
@@ -683,7 +716,7 @@ class DynamicEstimator(PayloadEstimator):
         )
         e23, e234 = e2 + e3, e2 + e3 + e4
         valid, inr, dist = self._valid(SCALAR, ok, den, t2, t3, t4, e23, e234)
-        sigma = math.sqrt(var34) / abs(den) * (1.0 + self.extrapolation_gain * dist) if den else nan
+        sigma = self._sigma(SCALAR, var34, den, M, dist) if den else nan
         extra: tuple[float, ...] = ()
         if est:
             s = _S(t2, t3, t4, w2, w3, w4, e2, e3, e4)

@@ -621,6 +621,7 @@ def accuracy_rows(
     cache: str | Path | None = None,
     settings: dict[str, Any] | None = None,
     preset: str | None = None,
+    known_fraction: float = 2.0 / 3.0,
 ) -> list[dict[str, Any]]:
     """The must-show accuracy table: per build (machine as built, its own sensors), the default
     ``dynamic`` calibrated on ``calibration-carry`` empty and with a known load of 2/3 of the
@@ -645,7 +646,7 @@ def accuracy_rows(
 
     m = load_machine(machine)
     rated = rated_payload(m)
-    known = round(2.0 * rated / 3.0, -1)
+    known = round(known_fraction * rated, -1)
     pls = list(payloads) if payloads is not None else [0.0, rated / 3, 2 * rated / 3, rated]
     memo: dict[Any, Log] = {}
 
@@ -768,9 +769,17 @@ def format_accuracy(rows: Sequence[dict[str, Any]]) -> str:
         e = np.mean([r["fs_percent"] for r in rs if r["fs_percent"] is not None])
         emv = np.mean([r["fs_mvmean_percent"] for r in rs if r["fs_mvmean_percent"] is not None])
         cov = np.mean([r["coverage"] for r in rs])
+        worst = max(
+            (r for r in rs if r["fs_mvmean_percent"] is not None),
+            key=lambda r: r["fs_mvmean_percent"],
+        )
+        low = min(rs, key=lambda r: r["coverage"])
         out.append(
             f"{name}: mean over builds and payloads: M̂ {e:.2f} % of rated, M̂_MvMean "
-            f"{emv:.2f} % of rated (goal ≤ 1 %); coverage {100 * cov:.1f} % (goal ≥ 95 %)."
+            f"{emv:.2f} % of rated (goal ≤ 1 %); coverage {100 * cov:.1f} % (goal ≥ 95 %). "
+            f"Worst row of M̂_MvMean: {worst['fs_mvmean_percent']:.2f} % (build "
+            f"{worst['build']}, {worst['payload_kg']:.0f} kg); lowest coverage: "
+            f"{100 * low['coverage']:.1f} % (build {low['build']}, {low['payload_kg']:.0f} kg)."
         )
     return "\n".join(out)
 
@@ -783,7 +792,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="machine-as-built seed of every run")
     p.add_argument("--cache", default=None, metavar="DIR", help="cache twin logs here")
     p.add_argument("--sections", default="damping,options,payloads,methods,work-cycles")
-    p.add_argument("--machine", default="reference")
+    p.add_argument(
+        "--machine",
+        default=None,
+        help="machine (built-in name or file); --accuracy: a comma-separated list "
+        "(default: both built-in machines, reference,compact)",
+    )
     p.add_argument(
         "--accuracy",
         action="store_true",
@@ -797,15 +811,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--preset", default=None, help="accuracy table: a preset instead of defaults")
     args = p.parse_args(argv)
     if args.accuracy:
-        rows = accuracy_rows(
-            args.machine,
-            [int(b) for b in args.builds.split(",")],
-            None if args.payloads is None else [float(x) for x in args.payloads.split(",")],
-            args.cache,
-            preset=args.preset,
-        )
+        args.machine = args.machine or "reference,compact"
+        rows = [
+            r
+            for name in args.machine.split(",")
+            for r in accuracy_rows(
+                name,
+                [int(b) for b in args.builds.split(",")],
+                None if args.payloads is None else [float(x) for x in args.payloads.split(",")],
+                args.cache,
+                preset=args.preset,
+            )
+        ]
         print(format_accuracy(rows))
         return 0
+    args.machine = args.machine or "reference"
     if args.source == "twin":
         src = twin_source(args.seed, args.cache, args.machine)
     else:

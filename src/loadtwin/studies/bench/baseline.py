@@ -138,6 +138,7 @@ class BaselinePipeline:
         self.fr_arm = tuple(float(v) for v in est.friction_arm_)
         self.fr_imp = tuple(float(v) for v in est.friction_imp_)
         self.s_res = np.asarray(est.s_res_, dtype=float)
+        self.s_load = float(getattr(est, "s_load_", 0.0))
         self.range = np.asarray(est.range_, dtype=float)
         self.dmin = 0.3 * m.g * m.a3 if est.min_denominator is None else float(est.min_denominator)
         self.accel_gate = None if est.accel_gate is None else float(est.accel_gate)
@@ -265,7 +266,7 @@ class BaselinePipeline:
             e23 = qdd[0] + qdd[1]
             w23 = qd[0] + qd[1]
             var34 = self.s_res[0] + self.s_res[1] * e23 * e23 + self.s_res[2] * w23 * w23
-            sigma = np.sqrt(var34) / np.abs(den)
+            sigma = np.sqrt(var34 / (den * den) + self.s_load * mass * mass)
         r = self.range
         inr = bool(np.all((q >= r[:, 0]) & (q <= r[:, 1])))
         valid = ok and inr and bool(np.abs(den[0]) >= self.dmin)

@@ -36,6 +36,8 @@ class Size:
         lift_duration_s: ``yung2016`` logs (None: the scenario's own).
         lift_phase: The lift the lift methods calibrate on (Yung et al.: high speed, mid angle).
         startup_runs: Runs of each command of the start-up section (median).
+        capacity_rates_hz: Packet rates of the capacity ladder [Hz]; capacity_s: sending
+            time per rate [s].
     """
 
     name: str
@@ -54,6 +56,8 @@ class Size:
     lift_duration_s: float | None
     lift_phase: str
     startup_runs: int
+    capacity_rates_hz: tuple[float, ...]
+    capacity_s: float
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -80,6 +84,8 @@ SIZES: dict[str, Size] = {
         lift_duration_s=None,
         lift_phase=YUNG_PHASE,
         startup_runs=9,
+        capacity_rates_hz=(1000.0, 2000.0, 3000.0, 4000.0, 6000.0, 8000.0),
+        capacity_s=6.0,
     ),
     "quick": Size(
         name="quick",
@@ -98,6 +104,8 @@ SIZES: dict[str, Size] = {
         lift_duration_s=None,
         lift_phase=YUNG_PHASE,
         startup_runs=5,
+        capacity_rates_hz=(1000.0, 2000.0, 3000.0, 4000.0),
+        capacity_s=3.0,
     ),
     "smoke": Size(
         name="smoke",
@@ -116,5 +124,7 @@ SIZES: dict[str, Size] = {
         lift_duration_s=18.0,
         lift_phase=YUNG_FIRST_PHASE,
         startup_runs=1,
+        capacity_rates_hz=(500.0,),
+        capacity_s=0.5,
     ),
 }

@@ -153,6 +153,21 @@ def summary_rows(doc: dict[str, Any]) -> list[list[str]]:
                 "",
             ]
         )
+    ca = doc.get("sections", {}).get("capacity")
+    if ca:
+        top = ca["steps"][-1] if ca.get("steps") else {}
+        rows.append(
+            [
+                "capacity of `loadtwin serve` (display, recorder) fed by `loadtwin replay`: "
+                "highest rate of the ladder with no shed/drop/loss and result age p99 ≤ "
+                f"50 ms [Hz] (last step tried: {_num(top.get('rate_hz'), '.0f')} Hz, age p99 "
+                f"{_num(top.get('age_p99_ms'), '.1f')} ms, shed {top.get('shed', '-')})",
+                _num(ca.get("capacity_hz"), ".0f"),
+                f"transport only {_num(ca.get('baseline_capacity_hz'), '.0f')}",
+                f"{_num(ca.get('capacity_vs_transport'), '.2f')}×",
+                _goal_cell(g.get("capacity")),
+            ]
+        )
     su = doc.get("sections", {}).get("startup")
     if su:
         for k, c in su["commands"].items():
@@ -196,6 +211,7 @@ HEADLINE = (
     ("twin_rtf", "twin real-time factor [×]", True),
     ("stream_us_per_sample", "streaming pipeline [µs/sample]", False),
     ("latency_p99_ms", "latency p99 [ms]", False),
+    ("capacity_hz", "serve capacity [Hz]", True),
     ("cpu_share", "CPU share at 1 kHz", False),
     ("peak_rss_mb_max", "peak memory, batch [MB]", False),
 )

@@ -13,6 +13,7 @@ from typing import Any
 import loadtwin
 from loadtwin.studies.bench.accuracy import bench_accuracy
 from loadtwin.studies.bench.batch import bench_batch
+from loadtwin.studies.bench.capacity import bench_capacity
 from loadtwin.studies.bench.config import ONE_HOUR, SIZES, Size
 from loadtwin.studies.bench.fixtures import Fixtures
 from loadtwin.studies.bench.latency import bench_latency
@@ -21,7 +22,7 @@ from loadtwin.studies.bench.startup import bench_startup
 from loadtwin.studies.bench.stream import bench_stream
 from loadtwin.studies.bench.twin import bench_twin
 
-SECTIONS = ("startup", "setup", "twin", "batch", "stream", "latency", "accuracy")
+SECTIONS = ("startup", "setup", "twin", "batch", "stream", "latency", "capacity", "accuracy")
 """Sections in run order (``setup``: twin logs and calibrations, used by the last three)."""
 
 SCHEMA = "loadtwin-bench/1"
@@ -31,6 +32,7 @@ GOALS = {
     "batch_dynamic": (">=", 2.0e6, "≥ 2 M samples/s"),
     "stream": ("<=", 20.0, "≤ 20 µs/sample"),
     "latency_p99": ("<=", 5.0, "p99 ≤ 5 ms"),
+    "capacity": (">=", 3000.0, "≥ 3 kHz (display and recorder on, no lag)"),
     "peak_rss": ("<", 2048.0, "< 2 GB"),
     "startup_help": ("<=", 0.5, "≤ 0.5 s"),
     "startup_version": ("<=", 0.5, "≤ 0.5 s"),
@@ -69,6 +71,7 @@ def assemble(
     ba = (sections.get("batch") or {}).get("per_method") or {}
     st = sections.get("stream") or {}
     la = sections.get("latency") or {}
+    ca = sections.get("capacity") or {}
     ac = sections.get("accuracy") or {}
     su = (sections.get("startup") or {}).get("commands") or {}
     peak = {k: v["peak_rss_mb"] for k, v in ba.items()}
@@ -88,6 +91,7 @@ def assemble(
         "latency_p50_ms": la.get("p50_ms"),
         "latency_p99_ms": la.get("p99_ms"),
         "cpu_share": la.get("cpu_share"),
+        "capacity_hz": ca.get("capacity_hz"),
         "startup_s": {k: v["median_s"] for k, v in su.items()},
         "accuracy": {
             k: {"E_percent": v["E_percent"], "E_mvrms_percent": v["E_mvrms_percent"]}
@@ -101,6 +105,7 @@ def assemble(
             "latency_transport_p50_ms": (la.get("baseline_stats") or {}).get("p50_ms"),
             "latency_transport_p99_ms": (la.get("baseline_stats") or {}).get("p99_ms"),
             "cpu_share_transport": (la.get("baseline_stats") or {}).get("cpu_share"),
+            "capacity_transport_hz": ca.get("baseline_capacity_hz"),
             "startup_python_s": (sections.get("startup") or {}).get("baseline_s"),
             "accuracy_reference": {k: v["reference"] for k, v in ac.items() if v.get("reference")},
         },
@@ -111,6 +116,7 @@ def assemble(
             "stream_speedup_vs_baseline": st.get("speedup_vs_baseline"),
             "latency_p99_vs_transport": la.get("p99_ratio"),
             "cpu_share_vs_transport": la.get("cpu_share_ratio"),
+            "capacity_vs_transport": ca.get("capacity_vs_transport"),
             "startup_vs_python": {k: v["ratio_vs_baseline"] for k, v in su.items()},
         },
         "goals": {
@@ -122,6 +128,7 @@ def assemble(
             ),
             "stream": _goal("stream", st.get("us_per_sample")),
             "latency_p99": _goal("latency_p99", la.get("p99_ms")),
+            "capacity": _goal("capacity", ca.get("capacity_hz"), size.name != "smoke"),
             "peak_rss": _goal(
                 "peak_rss", max(peak.values()) if peak else None, size.batch_samples >= ONE_HOUR
             ),
@@ -164,7 +171,9 @@ def run_bench(
     unknown = [s for s in want if s not in SECTIONS]
     if unknown:
         raise ValueError(f"unknown section(s) {unknown}; choose from {', '.join(SECTIONS)}")
-    if any(s in want for s in ("stream", "latency", "accuracy")) and "setup" not in want:
+    if any(s in want for s in ("stream", "latency", "capacity", "accuracy")) and (
+        "setup" not in want
+    ):
         want.insert(0, "setup")
     want = [s for s in SECTIONS if s in want]
     machine = describe_machine()
@@ -183,6 +192,7 @@ def run_bench(
         "batch": lambda: bench_batch(sz, progress=say),
         "stream": lambda: bench_stream(fx, sz),
         "latency": lambda: bench_latency(fx, sz),
+        "capacity": lambda: bench_capacity(fx, sz),
         "accuracy": lambda: bench_accuracy(fx),
     }
     results: dict[str, Any] = {}
@@ -192,7 +202,17 @@ def run_bench(
     say(f"loadtwin bench ({sz.name}): sections {', '.join(want)}")
     try:
         for name in want:
-            if name != "setup" and "setup" in errors and name in ("stream", "latency", "accuracy"):
+            if (
+                name != "setup"
+                and "setup" in errors
+                and name
+                in (
+                    "stream",
+                    "latency",
+                    "capacity",
+                    "accuracy",
+                )
+            ):
                 errors[name] = "skipped: setup failed"
                 continue
             t0 = time.perf_counter()
