@@ -5,6 +5,8 @@ into docs/estimators.md by ``python -m loadtwin.studies.estimator_report --accur
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from loadtwin.studies.estimator_report import accuracy_rows, format_accuracy
@@ -21,6 +23,12 @@ def test_default_calibration_on_work_cycles_quick(machine: str, payloads: tuple[
     rows = accuracy_rows(machine, builds=(1,), payloads=payloads)
     text = format_accuracy(rows)
     assert f"{machine}: mean over builds and payloads" in text
+    # the generated table in the docs holds these very rows (same seeds): it is not stale
+    doc = (Path(__file__).resolve().parents[1] / "docs/estimators.md").read_text("utf-8")
+    table = doc.split("<!-- accuracy:begin", 1)[1].split("<!-- accuracy:end -->", 1)[0]
+    for line in text.splitlines():
+        if line.startswith(f"| {machine} |"):
+            assert line in table, f"docs/estimators.md is stale (regenerate it):\n{line}"
     for r in rows:
         assert r["verdict"] != "refused"
         assert r["fs_mvmean_percent"] <= 1.0, r  # the goal: 1 % of the rated payload

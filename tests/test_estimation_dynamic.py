@@ -159,11 +159,12 @@ def test_streaming_cost_and_filter_delay(real):
 def test_sigma_grows_with_the_load_as_the_known_payload_log_shows(real, tmp_path):
     """σ² = σ²_residual + s_load·M̂²: ``s_load_`` comes from the known-payload calibration log
     alone (its squared errors beyond the residual model's variance); an empty log alone gives
-    0. With it, the truth lies inside ±2σ on the loaded test log at least as often as without,
+    the assumed ``gain_sigma²``. With it, the truth lies inside ±2σ on the loaded test log at least as often as without,
     and no less than 90 % (the accuracy table's honesty bar); σ is unchanged at 0 kg. A file
     written before ``s_load_`` existed loads with 0."""
     empty = DynamicEstimator().calibrate(real["cal0"], 0.0)
-    assert empty.s_load_ == 0.0
+    assert empty.s_load_ == pytest.approx(empty.gain_sigma**2)  # the assumed scale uncertainty
+    assert DynamicEstimator(gain_sigma=0.0).calibrate(real["cal0"], 0.0).s_load_ == 0.0
     both = DynamicEstimator().calibrate([real["cal0"], real["cal475"]], [0.0, 475.0])
     assert both.s_load_ > 0.0
     out = both.estimate(real["test"])

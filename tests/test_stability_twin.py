@@ -4,6 +4,9 @@ docs/stability.md by ``python -m loadtwin.studies.stability_validation --write d
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -13,7 +16,13 @@ from loadtwin.machine import load_machine
 from loadtwin.stability import VehicleStability, support_polygon
 from loadtwin.stability.dynamic import DynamicStability
 from loadtwin.stability.report import cog_error, first_lift, lifted_wheels
-from loadtwin.studies.stability_validation import TipCase, run_tip_case, tip_table, validate_tip
+from loadtwin.studies.stability_validation import (
+    K_SIGMA,
+    TipCase,
+    run_tip_case,
+    tip_table,
+    validate_tip,
+)
 from loadtwin.twin.simulate import Twin
 
 G = 9.81
@@ -160,16 +169,39 @@ def test_operator_prediction_with_the_weighed_machine(tip_results):
 
 def test_tip_with_estimated_payload():
     """The estimated payload (dynamic estimator calibrated on the twin's calibration log)
-    shifts the predicted tip by the estimator's own error; its error at the tip is within 3σ."""
+    shifts the predicted tip by the conservative payload's error (m̂ + 2σ, what the allowable
+    weight is computed from); its error at the tip is within 3σ, and the allowable weight
+    reaches 0 no later than 1 % above the twin's tip (issue 17, item 4)."""
     (r,) = validate_tip([LEVEL], estimate=True)
     e = r.estimated
     assert e is not None and "skipped" not in e
     assert abs(e["error"]) < 3.0 * e["sigma"]
     err_est = (e["tip"] - e["twin_tip"]) / e["twin_tip"]
     err_known = (r.predicted - e["twin_tip"]) / e["twin_tip"]
-    assert abs(err_est - err_known) <= abs(e["error"]) / e["twin_tip"] + 0.005
+    cons = e["error"] + K_SIGMA * e["sigma"]
+    assert abs(err_est - err_known) <= abs(cons) / e["twin_tip"] + 0.005
+    assert e["tip"] <= 1.01 * e["twin_tip"], e
     md = tip_table([r])
     assert md.count("\n") == 3 and "level" in md
+
+
+def test_generated_tip_table_never_allows_more_than_the_twin_carries():
+    """docs/stability.md (``python -m loadtwin.studies.stability_validation --write``): in every
+    tip case, the tip with the estimated payload (where m̂ + 2σ reaches the operator's tipping
+    payload) is at most 1 % above the twin's; a stale or unsafe table fails here."""
+    doc = (Path(__file__).resolve().parents[1] / "docs/stability.md").read_text("utf-8")
+    table = doc.split("<!-- tip-table -->", 1)[1].split("<!-- /tip-table -->", 1)[0]
+    lines = [ln for ln in table.strip().splitlines() if ln.startswith("|")]
+    head = [c.strip() for c in lines[0].strip("|").split("|")]
+    col = next(i for i, c in enumerate(head) if c.startswith("tip with estimate m̂ + 2σ"))
+    errors = []
+    for ln in lines[2:]:
+        cell = [c.strip() for c in ln.strip("|").split("|")][col]
+        m = re.search(r"\(([-+]\d+\.\d+) %\)", cell)
+        assert m, cell
+        errors.append(float(m.group(1)))
+    assert len(errors) == 18
+    assert max(errors) <= 1.0, errors
 
 
 # --- COG against the truth -------------------------------------------------------------------

@@ -124,6 +124,8 @@ class DynamicEstimator(PayloadEstimator):
         range_margin: Margin around the calibrated angle range [rad].
         max_condition: Refuse a calibration whose column-normalized design is worse [-].
         max_latency_s: Search range of ``latency="identify"`` [s].
+        gain_sigma: Relative standard uncertainty of the scale when no calibration log has a
+            known non-zero payload [-] (*assumed* default; see :meth:`_fit_sigma`).
     """
 
     method = "dynamic"
@@ -184,6 +186,7 @@ class DynamicEstimator(PayloadEstimator):
         range_margin: float = 0.05,
         max_condition: float = 1.0e4,
         max_latency_s: float = 0.25,
+        gain_sigma: float = 0.05,
         cutoff_hz: float = 1.5,
         zeta: float = 1.0,
         filter_order: int = 4,
@@ -213,6 +216,9 @@ class DynamicEstimator(PayloadEstimator):
         self.range_margin = range_margin
         self.max_condition = max_condition
         self.max_latency_s = max_latency_s
+        if not (math.isfinite(gain_sigma) and 0.0 <= gain_sigma <= 1.0):
+            raise ValueError(f"gain_sigma must be in [0, 1], got {gain_sigma}")
+        self.gain_sigma = gain_sigma
 
     # --- settings helpers --------------------------------------------------------------------
     def _diag_names(self) -> tuple[str, ...]:
@@ -604,8 +610,11 @@ class DynamicEstimator(PayloadEstimator):
         """The load-proportional variance ``s_load_`` [-] of σ² = σ²_residual + s_load·M̂²:
         the excess of the mean squared error over the mean residual variance on the
         calibration logs with a known non-zero payload, per kg² of that payload (the gain
-        errors the empty log cannot show: η, seal friction under pressure). 0 without such a
-        log."""
+        errors the empty log cannot show: η, seal friction under pressure). Without such a
+        log the gain is not measured at all: ``gain_sigma²`` (a relative standard uncertainty
+        of the scale, *assumed*: a third of the η_P span 0.85…1.15 the check accepts), so that
+        the conservative payload m̂ + 2σ covers a scale that was never checked against a known
+        load."""
         self.s_load_ = 0.0
         self._kp = None
         num = den_ = 0.0
@@ -620,8 +629,7 @@ class DynamicEstimator(PayloadEstimator):
             s2 = r["payload_sigma"][v] ** 2
             num += float(np.sum(e2 - s2))
             den_ += float(v.sum()) * pl * pl
-        if den_ > 0.0:
-            self.s_load_ = max(0.0, num / den_)
+        self.s_load_ = max(0.0, num / den_) if den_ > 0.0 else float(self.gain_sigma) ** 2
 
     # --- batch -------------------------------------------------------------------------------
     def _batch(self, cols: dict[str, F64]) -> dict[str, NDArray[Any]]:

@@ -685,8 +685,10 @@ def accuracy_rows(
         est = make_estimator("dynamic", m, preset=preset, **(settings or {}))
         est.calibrate(cal, [0.0, known])
         verdict = est.check().verdict
-        for i, pl in enumerate(pls):
-            lg = log("work-cycle", float(pl), 100 * b + 10 + i, b)
+        for pl in pls:
+            # the seed follows the payload's place on the default grid (0, 1/3, 2/3, 1 × rated),
+            # so that a subset of payloads reproduces those rows of the full table exactly
+            lg = log("work-cycle", float(pl), 100 * b + 10 + round(3.0 * pl / rated), b)
             out = est.estimate(lg)
             t = out["t"].to_numpy(float)
             tr = lg.df["true_payload_mass"].to_numpy(float)

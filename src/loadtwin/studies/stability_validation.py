@@ -38,6 +38,10 @@ from loadtwin.twin.scenario import builtin_text, load_scenario, parse_scenario_d
 from loadtwin.twin.simulate import Twin, simulate
 from loadtwin.twin.weighbridge import weighbridge
 
+K_SIGMA = 2.0
+"""Coverage factor of the conservative payload m̂ + k·σ the allowable weight is computed from
+(``AssessmentPipeline``'s default)."""
+
 # --- validation on the twin: the tip test ---------------------------------------------------
 # The tip test (twin scenario ``tip-test``): a load raised to an arm height, then grown at a
 # constant rate until both rear tyres lift off. The predicted tipping payload is the tipping
@@ -162,8 +166,9 @@ class TipResult:
             by its valves (``lock=False``): ``twin_tip`` of that run, ``at_tip`` (estimate at
             it), ``sigma``, ``error`` (estimate − true there), ``valid`` (the estimator's
             flag there) and ``valid_fraction`` (over the ramp), ``tip`` (true payload when the
-            estimate reaches ``predicted``: the tip predicted with the estimated payload; if it
-            does not before the twin tips, ``predicted − error``, with ``extrapolated``), or
+            conservative payload m̂ + 2σ reaches ``predicted``: where the allowable weight
+            reaches 0; if it does not before the twin tips, ``predicted − (m̂ + 2σ − true)``
+            there, with ``extrapolated``), or
             ``skipped`` with the reason.
     """
 
@@ -405,17 +410,21 @@ def run_tip_case(
     if estimator is not None:
         e = estimator.estimate(df)
         m_hat = e["payload_mass"].to_numpy(float)
+        sig = e["payload_sigma"].to_numpy(float)
         true = df["true_payload_mass"].to_numpy(float)
-        # every finite estimate counts; `valid` (the estimator's own flag: e.g. outside its
-        # calibrated range of angles) is reported beside it
-        fin = np.isfinite(m_hat)
-        cross = np.flatnonzero(fin[i0 : i_tip + 1] & (m_hat[i0 : i_tip + 1] >= m_pred))
-        err = float(m_hat[i_tip] - true[i_tip]) if fin[i_tip] else None
+        # what the allowable weight is computed from (AssessmentPipeline): the conservative
+        # end m̂ + k·σ; every finite estimate counts; `valid` (the estimator's own flag: e.g.
+        # outside its calibrated range of angles) is reported beside it
+        m_cons = m_hat + K_SIGMA * sig
+        fin = np.isfinite(m_cons)
+        cross = np.flatnonzero(fin[i0 : i_tip + 1] & (m_cons[i0 : i_tip + 1] >= m_pred))
+        err = float(m_hat[i_tip] - true[i_tip]) if np.isfinite(m_hat[i_tip]) else None
+        err_c = float(m_cons[i_tip] - true[i_tip]) if fin[i_tip] else None
         tip: float | None
-        if cross.size:  # the estimate reached the predicted tipping payload before the tip
+        if cross.size:  # the allowable weight reached 0 before the tip
             tip, extrapolated = float(true[i0 + cross[0]]), False
-        else:  # it would have, at the true payload m_pred − (estimate − true)
-            tip, extrapolated = (None if err is None else m_pred - err), True
+        else:  # it would have, at the true payload m_pred − (m̂ + kσ − true)
+            tip, extrapolated = (None if err_c is None else m_pred - err_c), True
         estimated = {
             "twin_tip": float(true[i_tip]),
             "at_tip": float(m_hat[i_tip]) if fin[i_tip] else None,
@@ -513,7 +522,7 @@ def tip_table(results: list[TipResult]) -> str:
         "| error | drawing, not weighed | rigid (compliance off) | as-built "
         "| rigid, attitude at tip | rigid as-built, attitude at tip "
         "| Δpitch meas./pred. [mrad] "
-        "| estimate − true at tip [kg] (σ) | tip with estimate [kg] (error) "
+        "| estimate − true at tip [kg] (σ) | tip with estimate m̂ + 2σ [kg] (error) "
         "| twin tip, arm not locked [kg] |\n"
         "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     )

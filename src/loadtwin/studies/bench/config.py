@@ -84,7 +84,7 @@ SIZES: dict[str, Size] = {
         lift_duration_s=None,
         lift_phase=YUNG_PHASE,
         startup_runs=9,
-        capacity_rates_hz=(1000.0, 2000.0, 3000.0, 4000.0, 6000.0, 8000.0),
+        capacity_rates_hz=(1000.0, 1500.0, 2000.0, 3000.0, 4000.0, 6000.0, 8000.0),
         capacity_s=6.0,
     ),
     "quick": Size(
@@ -104,7 +104,7 @@ SIZES: dict[str, Size] = {
         lift_duration_s=None,
         lift_phase=YUNG_PHASE,
         startup_runs=5,
-        capacity_rates_hz=(1000.0, 2000.0, 3000.0, 4000.0),
+        capacity_rates_hz=(1000.0, 1500.0, 2000.0, 3000.0, 4000.0),
         capacity_s=3.0,
     ),
     "smoke": Size(
