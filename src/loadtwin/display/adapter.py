@@ -322,8 +322,6 @@ def frame_from_update(machine: Machine, update: ServiceUpdate) -> DisplayFrame |
 
 
 def _banner_faults() -> int:
-    from loadtwin.realtime.packets import Fault
-
     return int(
         Fault.STALE | Fault.FROZEN | Fault.PIPELINE_ERROR | Fault.STUCK | Fault.LAG | Fault.RECORDER
     )

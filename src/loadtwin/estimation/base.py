@@ -38,6 +38,7 @@ from loadtwin.errors import (
     NotCalibratedError,
 )
 from loadtwin.estimation.calfile import read_calibration, write_calibration
+from loadtwin.estimation.check import check_calibration
 from loadtwin.estimation.frontend import INPUTS, Delays, Frontend, FrontendConfig
 from loadtwin.io.logs import Log, read_log, validate_log, with_channels
 from loadtwin.machine import Machine, load_machine
@@ -325,8 +326,6 @@ class PayloadEstimator(abc.ABC):
     def check(self) -> Any:
         """The calibration's own check (:func:`~loadtwin.estimation.check.check_calibration`):
         parameters with standard errors, findings, a verdict."""
-        from loadtwin.estimation.check import check_calibration
-
         self._check()
         rep = check_calibration(self)
         rep.findings = list(getattr(self, "_prefit_findings", [])) + rep.findings

@@ -46,6 +46,7 @@ from the calibration residuals (heteroscedastic in θ̈23, θ̇23) and the param
 
 from __future__ import annotations
 
+import datetime
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -57,7 +58,8 @@ from numpy.typing import NDArray
 
 from loadtwin.dynamics import loader_regressor, physical_parameters
 from loadtwin.errors import CalibrationError
-from loadtwin.estimation.base import PayloadEstimator
+from loadtwin.estimation.base import PayloadEstimator, as_log
+from loadtwin.estimation.check import rated_payload
 from loadtwin.estimation.identify import (
     Samples,
     build_problem,
@@ -73,6 +75,7 @@ from loadtwin.estimation.model import (
     VECTOR,
     Cyl,
     KernelParams,
+    jacobian,
     payload_cog_kernel,
     payload_kernel,
 )
@@ -474,12 +477,6 @@ class DynamicEstimator(PayloadEstimator):
             CalibrationError: too few steady samples, or a shift above ``limit_kg`` ("not
                 empty?").
         """
-        import datetime
-
-        from loadtwin.dynamics import loader_regressor
-        from loadtwin.estimation.base import as_log
-        from loadtwin.estimation.check import rated_payload
-
         self._check()
         lg = as_log(log, self.channels())
         cols = self._columns(lg, self.dt_)
@@ -508,7 +505,6 @@ class DynamicEstimator(PayloadEstimator):
         y4 = loader_regressor(q, qd, qdd, m.a2, m.a3, m.g)[:, 0, :]
         r4 = tau4[use] - y4 @ np.asarray(self.pi_, dtype=float)
         arm, imp = self._cyls()
-        from loadtwin.estimation.model import jacobian
 
         J3 = jacobian(VECTOR, arm, o.t3[use])
         J4 = jacobian(VECTOR, imp, o.t4[use])

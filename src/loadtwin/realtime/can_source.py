@@ -45,6 +45,7 @@ from loadtwin.io.channelmap import load_map
 from loadtwin.io.fusion import FusedSample
 from loadtwin.io.schema import SENSOR_CHANNELS, SENSOR_NAMES
 from loadtwin.realtime.packets import SEQ_MOD, SensorPacket
+from loadtwin.realtime.replay import load_log
 
 if TYPE_CHECKING:
     from loadtwin.realtime.recorder import McapRecorder
@@ -363,8 +364,6 @@ def run_can_replay(path: str, source: CanInput, speed: float) -> int:
     Returns:
         Exit code: 0 done, 1 bus error, 2 bad arguments, log, DBC or map, 130 interrupted.
     """
-    from loadtwin.realtime.replay import load_log
-
     prog = "loadtwin replay"
     try:
         if math.isnan(speed) or speed < 0.0:

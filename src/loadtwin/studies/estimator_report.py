@@ -32,11 +32,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from loadtwin.estimation import make_estimator
+from loadtwin.estimation.check import rated_payload
 from loadtwin.estimation.metrics import evaluate, table
 from loadtwin.estimation.presets import ALL_OPTIONS, CARRY, PAPER
 from loadtwin.estimation.synthetic import synthetic_log
 from loadtwin.io.logs import Log, read_log
+from loadtwin.machine import load_machine
 from loadtwin.studies.reproduce.data import Run
 from loadtwin.twin.simulate import simulate
 
@@ -387,8 +391,6 @@ def loaded_figures(
     resp. every sample, within ``GOAL_FS_PERCENT``; at 0 kg the mean in kg), plus the judged
     spans ``loaded_s`` / ``window_part_s`` [s].
     """
-    import numpy as np
-
     t = out["t"].to_numpy(dtype=float)
     tr = test.df["true_payload_mass"].to_numpy(dtype=float)
     ph = _phase_times(test)
@@ -638,12 +640,6 @@ def accuracy_rows(
     estimate / the moving mean over the valid judged samples; the moving mean only where its
     whole window is judged), ``fs_percent`` (the same over the rated payload).
     """
-    import numpy as np
-
-    from loadtwin.estimation.check import rated_payload
-    from loadtwin.machine import load_machine
-    from loadtwin.twin.simulate import simulate
-
     m = load_machine(machine)
     rated = rated_payload(m)
     known = round(known_fraction * rated, -1)
@@ -749,8 +745,6 @@ def accuracy_rows(
 
 def format_accuracy(rows: Sequence[dict[str, Any]]) -> str:
     """The accuracy table (Markdown) with its summary line per machine."""
-    import numpy as np
-
     cols = [
         ("machine", "machine", "s"),
         ("build", "build", "d"),

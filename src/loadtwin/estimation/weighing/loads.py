@@ -29,6 +29,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from loadtwin.errors import LogFormatError
 from loadtwin.estimation.weighing.events import BucketRecord
 
 __all__ = [
@@ -306,8 +307,6 @@ def read_tickets_csv(path: str | Path) -> list[dict[str, Any]]:
     Raises:
         loadtwin.errors.LogFormatError: Not a tickets file (names the file and the column).
     """
-    from loadtwin.errors import LogFormatError
-
     p = Path(path)
     with p.open(encoding="utf-8", newline="") as f:
         r = csv.DictReader(f)

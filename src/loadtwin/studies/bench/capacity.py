@@ -22,6 +22,7 @@ assertions (the machine is shared and noisy).
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -44,6 +45,7 @@ from loadtwin.io.logs import Log, write_log
 from loadtwin.realtime.packets import decode_result
 from loadtwin.realtime.service import Service
 from loadtwin.realtime.udp import UdpServer
+from loadtwin.studies.bench.latency import TransportPipeline
 
 __all__ = ["MAX_P99_AGE_S", "bench_capacity", "measure_capacity", "transport_main"]
 
@@ -298,10 +300,6 @@ def measure_capacity(
 def transport_main(argv: Sequence[str] | None = None) -> int:
     """The baseline's server child: ``Service(TransportPipeline())`` on an ephemeral UDP port
     until SIGINT, then its counters as JSON to ``--stats FILE``."""
-    import argparse
-
-    from loadtwin.studies.bench.latency import TransportPipeline
-
     p = argparse.ArgumentParser(prog="python -m loadtwin.studies.bench.capacity")
     p.add_argument("--stats", required=True)
     p.add_argument("--publish", required=True)
