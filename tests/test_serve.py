@@ -181,8 +181,29 @@ def _start(argv: list[str], env: dict[str, str] | None = None) -> subprocess.Pop
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
-        env={**os.environ, **(env or {})},
+        # a child that does not exit can be made to print every thread's stack (SIGABRT)
+        env={**os.environ, "PYTHONFAULTHANDLER": "1", **(env or {})},
     )
+
+
+STOP_S = 60.0
+"""Longest wait for a process to exit after SIGINT [s]. Idle it takes ~0.1 s; twice in full
+-n 2 runs on this 2-core machine a child printed its summary and then did not exit within
+20 s (not reproduced alone, nor with CPU hogs beside it), so the bound is generous and an
+overrun shows where the child hangs."""
+
+
+def _communicate_after_stop(proc: subprocess.Popen[str]) -> str:
+    """Wait for the stopped child; past :data:`STOP_S`, dump its threads' stacks and fail."""
+    t0 = time.monotonic()
+    try:
+        out, _ = proc.communicate(timeout=STOP_S)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGABRT)  # faulthandler prints every thread's traceback
+        out = _communicate_after_stop(proc)
+        raise AssertionError(f"no exit {STOP_S:.0f} s after SIGINT; its threads:\n{out}") from None
+    print(f"exited {time.monotonic() - t0:.2f} s after SIGINT")
+    return out
 
 
 def _wait_for(proc: subprocess.Popen[str], pattern: str, timeout: float) -> list[str]:
@@ -217,7 +238,7 @@ def test_serve_ctrl_c_stops_cleanly(runs: dict[str, Path], free_port: int) -> No
         lines = _wait_for(proc, r"running \(Ctrl-C to stop\)", 60.0)
         assert any(f"operator display at http://127.0.0.1:{free_port}/" in x for x in lines)
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=20.0)
+        out = _communicate_after_stop(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -249,7 +270,7 @@ def test_demo_runs_by_itself_and_stops_on_ctrl_c(tmp_path: Path, free_port: int)
         assert f"operator display at http://127.0.0.1:{free_port}/" in text
         time.sleep(3.0)
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=20.0)
+        out = _communicate_after_stop(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -333,7 +354,7 @@ def test_serve_sighup_stops_cleanly_and_writes_stats(runs: dict[str, Path], tmp_
         time.sleep(1.0)
         assert stats.exists()  # the periodic write
         proc.send_signal(signal.SIGHUP)
-        out, _ = proc.communicate(timeout=20.0)
+        out = _communicate_after_stop(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
