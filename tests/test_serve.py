@@ -183,14 +183,20 @@ def _start(argv: list[str], env: dict[str, str] | None = None) -> subprocess.Pop
         text=True,
         # a child that does not exit can be made to print every thread's stack (SIGABRT)
         env={**os.environ, "PYTHONFAULTHANDLER": "1", **(env or {})},
+        # Ctrl-C as from a terminal: a test run launched in the background (nohup, `&`, CI
+        # runners) hands its children an ignored SIGINT, which Python keeps, and the child
+        # then never sees the Ctrl-C these tests send (seen in a background full run)
+        preexec_fn=_default_sigint,
     )
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 STOP_S = 60.0
-"""Longest wait for a process to exit after SIGINT [s]. Idle it takes ~0.1 s; twice in full
--n 2 runs on this 2-core machine a child printed its summary and then did not exit within
-20 s (not reproduced alone, nor with CPU hogs beside it), so the bound is generous and an
-overrun shows where the child hangs."""
+"""Longest wait for a process to exit after SIGINT [s]. Idle it takes ~0.1 s; the bound is
+generous for a loaded 2-core machine, and an overrun shows where the child hangs."""
 
 
 def _communicate_after_stop(proc: subprocess.Popen[str]) -> str:

@@ -126,7 +126,9 @@ def _start(cmd: list[str]) -> tuple[subprocess.Popen[str], tuple[str, int]]:
 
 def _stop(proc: subprocess.Popen[str]) -> None:
     if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
+        # SIGTERM, not SIGINT: a bench started in the background (nohup, `&`) passes an
+        # ignored SIGINT on to its children, and both servers stop cleanly on SIGTERM
+        proc.send_signal(signal.SIGTERM)
         try:
             proc.wait(30.0)
         except subprocess.TimeoutExpired:
@@ -299,7 +301,7 @@ def measure_capacity(
 
 def transport_main(argv: Sequence[str] | None = None) -> int:
     """The baseline's server child: ``Service(TransportPipeline())`` on an ephemeral UDP port
-    until SIGINT, then its counters as JSON to ``--stats FILE``."""
+    until SIGINT or SIGTERM, then its counters as JSON to ``--stats FILE``."""
     p = argparse.ArgumentParser(prog="python -m loadtwin.studies.bench.capacity")
     p.add_argument("--stats", required=True)
     p.add_argument("--publish", required=True)
@@ -311,7 +313,8 @@ def transport_main(argv: Sequence[str] | None = None) -> int:
     print(f"transport: sensor packets to udp {h}:{pt}", flush=True)
     print("transport: running", flush=True)
     stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     while not stop.is_set():
         stop.wait(0.1)
     server.stop()
