@@ -18,6 +18,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pandas as pd
+
 ROOT = Path(__file__).resolve().parents[1]
 SKIP = ("serve", "replay", "tickets", "reproduce", "bench")
 
@@ -43,6 +45,7 @@ def readme_commands() -> list[str]:
 def test_the_readme_lists_the_own_machine_commands():
     verbs = {shlex.split(c)[1] for c in readme_commands() if c.startswith("loadtwin")}
     assert {"machine", "simulate", "calibrate", "estimate", "zero", "stability", "buckets"} <= verbs
+    assert "study" in verbs
 
 
 def test_readme_own_machine_commands_run_as_written(tmp_path):
@@ -59,6 +62,7 @@ def test_readme_own_machine_commands_run_as_written(tmp_path):
     env["PATH"] = f"{bindir}{os.pathsep}{env['PATH']}"
     env["PYTHONPATH"] = str(ROOT / "src") + os.pathsep + env.get("PYTHONPATH", "")
     env["MPLBACKEND"] = "Agg"
+    env["LOADTWIN_STUDY_MAX_CELLS"] = "1"  # a study: its first cell (its calibration and one run)
     estimate = None
     for cmd in readme_commands():
         r = subprocess.run(
@@ -67,6 +71,8 @@ def test_readme_own_machine_commands_run_as_written(tmp_path):
         assert r.returncode == 0, f"{cmd}\n{r.stdout[-2000:]}\n{r.stderr[-3000:]}"
         if cmd.startswith("loadtwin estimate") and "--json" in cmd:
             estimate = json.loads(r.stdout)
+    study = pd.read_parquet(tmp_path / "study/table.parquet")  # its first cell, computed
+    assert len(study) == 1 and study["error"].isna().all() and study["fs_percent"].notna().all()
     assert estimate is not None, "the README has no `loadtwin estimate ... --json`"
     assert estimate["E_mvrms_percent"] is not None
     assert estimate["E_mvrms_percent"] <= 2.0, estimate

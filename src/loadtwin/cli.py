@@ -32,6 +32,7 @@ VERBS: dict[str, str] = {
     "tickets": "the tickets (closed loads) of a serve recording",
     "log": "import CAN files / ROS 2 bags as logs, export logs as bags / CAN files",
     "demo": "the twin as a live machine + the service + the browser display",
+    "study": "Monte-Carlo studies over machines, builds, payloads and slopes on Dask",
     "bench": "benchmark twin, estimators, pipeline, service and accuracy against baselines",
 }
 """Verb → its one-line help (the same text its module registers; a test checks they agree).

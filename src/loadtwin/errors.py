@@ -60,6 +60,12 @@ class ScenarioFileError(FileFormatError):
     kind = "scenario"
 
 
+class StudySpecError(FileFormatError):
+    """A study specification (TOML) is invalid."""
+
+    kind = "study"
+
+
 class LogFormatError(FileFormatError):
     """A sensor log is malformed (missing column, wrong unit, bad rows)."""
 

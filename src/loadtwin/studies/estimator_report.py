@@ -674,73 +674,98 @@ def accuracy_rows(
 
     rows = []
     for b in builds:
-        cal = [
-            log("calibration-carry", 0.0, 100 * b + 1, b),
-            log("calibration-carry", known, 100 * b + 3, b, {"start_loaded": True}),
-        ]
-        est = make_estimator("dynamic", m, preset=preset, **(settings or {}))
-        est.calibrate(cal, [0.0, known])
-        verdict = est.check().verdict
+        est = calibrate_build(m, b, known, log, preset=preset, settings=settings)
         for pl in pls:
-            # the seed follows the payload's place on the default grid (0, 1/3, 2/3, 1 × rated),
-            # so that a subset of payloads reproduces those rows of the full table exactly
-            lg = log("work-cycle", float(pl), 100 * b + 10 + round(3.0 * pl / rated), b)
-            out = est.estimate(lg)
-            t = out["t"].to_numpy(float)
-            tr = lg.df["true_payload_mass"].to_numpy(float)
-            mm = out["payload_mass"].to_numpy(float)
-            sg = out["payload_sigma"].to_numpy(float)
-            mv = out["payload_mass_mvmean"].to_numpy(float)
-            ph = _phase_times(lg)
-            d = float(est.filter_delay)
-            judged = np.ones(t.size, dtype=bool)
-            spans = []
-            if "fill" in ph:
-                spans.append((ph["fill"][0], ph["fill"][1] + d))
-            if "dump" in ph:
-                end = ph["emptied"][1] if "emptied" in ph else ph["dump"][1]
-                spans.append((ph["dump"][0], end + d))
-            for a0, a1 in spans:
-                judged &= ~((t >= a0) & (t <= a1))
-            # the estimator's start-up (the state filter settling on the log's first samples;
-            # once per stream on a machine, not once per cycle) is not part of the work cycle
-            cfg = est._frontend().cfg
-            startup = (cfg.settle + max(est.delays_.values())) * est.dt_ + d
-            judged &= t >= t[0] + startup
-            win_ok = judged.copy()  # the moving mean's whole window judged
-            w = float(est.window_s)
-            for a0, a1 in spans:
-                win_ok &= ~((t >= a0) & (t <= a1 + w))
-            v = out["valid"].to_numpy(bool) & judged & np.isfinite(mm)
-            n = max(int(judged.sum()), 1)
-            err = np.abs(mm - tr)
-            inside = float(np.mean(err[v] <= 2.0 * sg[v])) if v.any() else 0.0
-            vm = v & win_ok & np.isfinite(mv)
-            rows.append(
-                {
-                    "machine": m.name,
-                    "build": b,
-                    "payload_kg": float(pl),
-                    "verdict": verdict,
-                    "valid": float(v.sum() / n),
-                    "in_2sigma": inside,
-                    "coverage": float(v.sum() / n) if inside >= ACCURACY_TWO_SIGMA else 0.0,
-                    "extrapolated": float(np.mean(out["extrapolated"].to_numpy(bool)[v]))
-                    if v.any() and "extrapolated" in out
-                    else 0.0,
-                    "abs_error_kg": float(np.mean(err[v])) if v.any() else None,
-                    "abs_error_mvmean_kg": float(np.mean(np.abs(mv - tr)[vm]))
-                    if vm.any()
-                    else None,
-                    "rated_kg": rated,
-                }
-            )
-            r = rows[-1]
-            for k in ("abs_error_kg", "abs_error_mvmean_kg"):
-                r[k.replace("abs_error", "fs").replace("_kg", "_percent")] = (
-                    None if r[k] is None else 100.0 * r[k] / rated
-                )
+            lg = log("work-cycle", float(pl), work_cycle_seed(b, float(pl), rated), b)
+            rows.append(judge_work_cycle(est, lg, build=b, payload=float(pl), rated=rated))
     return rows
+
+
+def work_cycle_seed(build: int, payload: float, rated: float) -> int:
+    """The run seed of the accuracy table's work cycle at ``payload`` [kg] for ``build``: it
+    follows the payload's place on the default grid (0, 1/3, 2/3, 1 × ``rated``), so that a
+    subset of payloads reproduces those rows of the full table exactly."""
+    return 100 * build + 10 + round(3.0 * payload / rated)
+
+
+def calibrate_build(
+    m: Any,
+    build: int,
+    known: float,
+    log: Callable[..., Log],
+    *,
+    preset: str | None = None,
+    settings: dict[str, Any] | None = None,
+) -> Any:
+    """The default ``dynamic`` calibrated on ``calibration-carry`` empty and with ``known`` [kg]
+    for the machine as built ``build``; ``log(scenario, payload, seed, build, overrides)``
+    gives the runs."""
+    cal = [
+        log("calibration-carry", 0.0, 100 * build + 1, build),
+        log("calibration-carry", known, 100 * build + 3, build, {"start_loaded": True}),
+    ]
+    est = make_estimator("dynamic", m, preset=preset, **(settings or {}))
+    est.calibrate(cal, [0.0, known])
+    return est
+
+
+def judge_work_cycle(
+    est: Any, lg: Log, *, build: int, payload: float, rated: float
+) -> dict[str, Any]:
+    """One row of the accuracy table (:func:`accuracy_rows`): ``est`` over the work cycle
+    ``lg`` with the payload ``payload`` [kg], judged as described there."""
+    verdict = est.check().verdict
+    out = est.estimate(lg)
+    t = out["t"].to_numpy(float)
+    tr = lg.df["true_payload_mass"].to_numpy(float)
+    mm = out["payload_mass"].to_numpy(float)
+    sg = out["payload_sigma"].to_numpy(float)
+    mv = out["payload_mass_mvmean"].to_numpy(float)
+    ph = _phase_times(lg)
+    d = float(est.filter_delay)
+    judged = np.ones(t.size, dtype=bool)
+    spans = []
+    if "fill" in ph:
+        spans.append((ph["fill"][0], ph["fill"][1] + d))
+    if "dump" in ph:
+        end = ph["emptied"][1] if "emptied" in ph else ph["dump"][1]
+        spans.append((ph["dump"][0], end + d))
+    for a0, a1 in spans:
+        judged &= ~((t >= a0) & (t <= a1))
+    # the estimator's start-up (the state filter settling on the log's first samples;
+    # once per stream on a machine, not once per cycle) is not part of the work cycle
+    cfg = est._frontend().cfg
+    startup = (cfg.settle + max(est.delays_.values())) * est.dt_ + d
+    judged &= t >= t[0] + startup
+    win_ok = judged.copy()  # the moving mean's whole window judged
+    w = float(est.window_s)
+    for a0, a1 in spans:
+        win_ok &= ~((t >= a0) & (t <= a1 + w))
+    v = out["valid"].to_numpy(bool) & judged & np.isfinite(mm)
+    n = max(int(judged.sum()), 1)
+    err = np.abs(mm - tr)
+    inside = float(np.mean(err[v] <= 2.0 * sg[v])) if v.any() else 0.0
+    vm = v & win_ok & np.isfinite(mv)
+    r: dict[str, Any] = {
+        "machine": est.machine.name,
+        "build": build,
+        "payload_kg": float(payload),
+        "verdict": verdict,
+        "valid": float(v.sum() / n),
+        "in_2sigma": inside,
+        "coverage": float(v.sum() / n) if inside >= ACCURACY_TWO_SIGMA else 0.0,
+        "extrapolated": float(np.mean(out["extrapolated"].to_numpy(bool)[v]))
+        if v.any() and "extrapolated" in out
+        else 0.0,
+        "abs_error_kg": float(np.mean(err[v])) if v.any() else None,
+        "abs_error_mvmean_kg": float(np.mean(np.abs(mv - tr)[vm])) if vm.any() else None,
+        "rated_kg": rated,
+    }
+    for k in ("abs_error_kg", "abs_error_mvmean_kg"):
+        r[k.replace("abs_error", "fs").replace("_kg", "_percent")] = (
+            None if r[k] is None else 100.0 * r[k] / rated
+        )
+    return r
 
 
 def format_accuracy(rows: Sequence[dict[str, Any]]) -> str:

@@ -1,0 +1,292 @@
+"""Running a study on dask.distributed: cells cached by the hash of their inputs and the code.
+
+:func:`run_study` expands the spec into cells, skips every cell whose result is already in
+``OUT/cells/`` (its key: :func:`cell_key`, over the kind, the inputs, the machine file's
+content and :func:`code_hash`), and submits the rest, with their dependencies (``OUT/needs/``),
+to a dask cluster: a ``LocalCluster`` on 127.0.0.1 (one single-threaded worker process per
+core, or ``workers``) or the scheduler at ``scheduler`` (``tcp://HOST:PORT``). Each result is
+written as it arrives, atomically (temporary file + rename), so that a study killed at any
+moment keeps every finished cell, and the next run computes only the missing ones.
+
+Output: ``OUT/table.parquet`` (one row per cell: every input, every metric, ``error``,
+``wall_s`` [s] of the cell on its worker, ``key``), ``OUT/summary.md`` and ``OUT/summary.csv``
+(:mod:`loadtwin.studies.study.summary`), ``OUT/plots/*.png``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+from distributed import Client, Future, LocalCluster, as_completed
+from tqdm import tqdm
+
+import loadtwin
+from loadtwin.machine import load_machine
+from loadtwin.studies.study.cells import KINDS, execute_cell, execute_need
+from loadtwin.studies.study.spec import StudySpec, spec_cells
+
+_CODE_HASH: str | None = None
+
+
+def code_hash() -> str:
+    """SHA-256 (16 hex) over the package's sources and data files (``*.py``, ``*.toml``,
+    ``*.dbc``): a changed estimator, twin or built-in machine never reuses a cached cell."""
+    global _CODE_HASH
+    if _CODE_HASH is None:
+        root = Path(loadtwin.__file__).parent
+        h = hashlib.sha256()
+        files = [p for ext in ("py", "toml", "dbc") for p in root.rglob(f"*.{ext}")]
+        for p in sorted(files):
+            h.update(str(p.relative_to(root)).encode())
+            h.update(p.read_bytes())
+        _CODE_HASH = h.hexdigest()[:16]
+    return _CODE_HASH
+
+
+def _digest(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:20]
+
+
+def cell_key(kind: str, inputs: dict[str, Any], machine_hash: str, code: str) -> str:
+    """The cache key of a cell (or of a dependency: ``kind`` ``"need:payload"``)."""
+    return _digest({"kind": kind, "inputs": inputs, "machine": machine_hash, "code": code})
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that a kill leaves either the old file or the new one."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+@dataclass
+class StudyResult:
+    """What :func:`run_study` did: the ``table``, how many cells it ``computed`` now, found
+    ``cached``, ``failed`` (a result that is an error raised on purpose by loadtwin, such as a
+    diverged run: cached like any result), ``lost`` (an exception on the worker or a lost
+    worker: not cached, run again next time), its ``wall_s`` [s] (from the first submission to
+    the last result, the cluster's start excluded: ``startup_s`` [s]), and the ``workers``."""
+
+    table: pd.DataFrame
+    out: Path
+    computed: int = 0
+    cached: int = 0
+    failed: int = 0
+    lost: int = 0
+    wall_s: float = 0.0
+    startup_s: float = 0.0
+    workers: int = 0
+    errors: list[str] = field(default_factory=list)
+
+    @property
+    def throughput(self) -> float:
+        """Computed cells per second of wall time [1/s]."""
+        return self.computed / self.wall_s if self.wall_s > 0 else float("nan")
+
+
+@contextmanager
+def study_client(workers: int | None = None, scheduler: str | None = None) -> Iterator[Client]:
+    """A dask client: to ``scheduler`` (``tcp://HOST:PORT``) or to a new ``LocalCluster`` on
+    127.0.0.1 with ``workers`` single-threaded worker processes (default: one per core)."""
+    if scheduler is not None:
+        with Client(scheduler, timeout="30s") as c:
+            yield c
+        return
+    n = workers or os.cpu_count() or 1
+    with (
+        LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address="127.0.0.1:0",  # its HTTP server starts anyway: loopback, any port
+            silence_logs=logging.ERROR,
+        ) as cluster,
+        Client(cluster) as c,
+    ):
+        yield c
+
+
+def _warm(c: Client) -> int:
+    """Import the library on every worker (outside the timed part); → the number of workers."""
+
+    def imp() -> bool:
+        import loadtwin.studies.study.cells  # noqa: F401  (a worker's first import)
+
+        return True
+
+    c.wait_for_workers(1, timeout=60)
+    return len(c.run(imp))
+
+
+def run_study(
+    spec: StudySpec,
+    out: str | Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: bool = True,
+    on_result: Callable[[int, int], None] | None = None,
+    max_cells: int | None = None,
+) -> StudyResult:
+    """Run ``spec`` into the directory ``out`` (module docstring); cached cells are not rerun.
+
+    Args:
+        workers: Worker processes of the local cluster (default one per core).
+        scheduler: Address of a running dask scheduler instead of a local cluster.
+        progress: A progress bar on stderr.
+        on_result: Called with (finished, total) after each new result (tests use it).
+        max_cells: Only the spec's first cells (a quick look at a long study).
+    """
+    out = Path(out)
+    (out / "cells").mkdir(parents=True, exist_ok=True)
+    (out / "needs").mkdir(exist_ok=True)
+    kind = KINDS[spec.kind]
+    cells = spec_cells(spec)[:max_cells]
+    code = code_hash()
+    mhash = {m: load_machine(m).hash for m in sorted({c["machine"] for c in cells})}
+    keys = [cell_key(spec.kind, c, mhash[c["machine"]], code) for c in cells]
+    results: dict[str, dict[str, Any]] = {}
+    for k in keys:
+        p = out / "cells" / f"{k}.json"
+        if p.exists():
+            try:
+                results[k] = json.loads(p.read_text())
+            except (OSError, ValueError):  # unreadable: compute again
+                p.unlink(missing_ok=True)
+    res = StudyResult(table=pd.DataFrame(), out=out, cached=len(set(results)))
+    todo = [(k, c) for k, c in dict(zip(keys, cells, strict=True)).items() if k not in results]
+    if todo:
+        t_start = time.perf_counter()
+        with study_client(workers, scheduler) as client:
+            res.workers = _warm(client)
+            res.startup_s = time.perf_counter() - t_start
+            t0 = time.perf_counter()
+            _compute(
+                client,
+                spec.kind,
+                kind.need,
+                todo,
+                mhash,
+                code,
+                out,
+                results,
+                res,
+                progress,
+                on_result,
+            )
+            res.wall_s = time.perf_counter() - t0
+    res.table = _table(spec, cells, keys, results)
+    res.table.to_parquet(out / "table.parquet", index=False)
+    return res
+
+
+def _compute(
+    client: Client,
+    kind_name: str,
+    need_of: Callable[[dict[str, Any]], dict[str, Any] | None],
+    todo: list[tuple[str, dict[str, Any]]],
+    mhash: dict[str, str],
+    code: str,
+    out: Path,
+    results: dict[str, dict[str, Any]],
+    res: StudyResult,
+    progress: bool,
+    on_result: Callable[[int, int], None] | None,
+) -> None:
+    need_futs: dict[str, Future[bytes]] = {}
+    need_vals: dict[str, bytes] = {}
+    futs: list[Future[Any]] = []
+    what: dict[Any, tuple[str, str]] = {}  # future key → ("cell" | "need", cache key)
+    for k, c in todo:
+        ni = need_of(c)
+        arg: Any = None
+        if ni is not None:
+            nk = cell_key(f"need:{kind_name}", ni, mhash[c["machine"]], code)
+            np_ = out / "needs" / f"{nk}.bin"
+            if nk in need_vals:
+                arg = need_vals[nk]
+            elif nk in need_futs:
+                arg = need_futs[nk]
+            elif np_.exists():
+                arg = need_vals[nk] = np_.read_bytes()
+            else:
+                f = client.submit(execute_need, kind_name, ni, key=f"need-{nk}", pure=False)
+                need_futs[nk] = arg = f
+                what[f.key] = ("need", nk)
+                futs.append(f)
+        fc: Future[dict[str, Any]] = client.submit(
+            execute_cell, kind_name, c, arg, key=f"cell-{k}", pure=False
+        )
+        what[fc.key] = ("cell", k)
+        futs.append(fc)
+    total = len(todo) + res.cached
+    bar = tqdm(total=total, initial=res.cached, unit="cell", disable=not progress, file=sys.stderr)
+    try:
+        for f in as_completed(futs):
+            role, key = what[f.key]
+            if f.status != "finished":
+                exc = f.exception()
+                if role == "cell":
+                    res.lost += 1
+                    res.errors.append(f"{key}: {type(exc).__name__}: {exc}")
+                    results[key] = {"error": f"{type(exc).__name__}: {exc}", "wall_s": None}
+                    bar.update(1)
+                continue
+            value = f.result()
+            if role == "need":
+                _write_atomic(out / "needs" / f"{key}.bin", value)
+                continue
+            if "error" in value:
+                res.failed += 1
+                res.errors.append(f"{key}: {value['error']}")
+            results[key] = value
+            _write_atomic(out / "cells" / f"{key}.json", json.dumps(value, allow_nan=True).encode())
+            res.computed += 1
+            bar.update(1)
+            if on_result is not None:
+                on_result(res.computed + res.cached, total)
+    finally:
+        bar.close()
+
+
+def _table(
+    spec: StudySpec,
+    cells: list[dict[str, Any]],
+    keys: list[str],
+    results: dict[str, dict[str, Any]],
+) -> pd.DataFrame:
+    metrics = list(KINDS[spec.kind].metrics)
+    rows = []
+    for c, k in zip(cells, keys, strict=True):
+        r = results.get(k, {})
+        m = r.get("metrics") or {}
+        rows.append(
+            {
+                **c,
+                **{name: m.get(name) for name in metrics},
+                "error": r.get("error"),
+                "wall_s": r.get("wall_s"),
+                "key": k,
+            }
+        )
+    df = pd.DataFrame(rows)
+    for name in metrics:  # numbers with None → float columns with NaN
+        vals = [v for v in df[name] if v is not None]
+        if vals and all(isinstance(v, int | float) and not isinstance(v, bool) for v in vals):
+            df[name] = df[name].astype(float)
+    return df
