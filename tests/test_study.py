@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -19,12 +20,12 @@ import pandas as pd
 import pytest
 from distributed import Client
 
-from loadtwin.errors import StudySpecError
+from loadtwin.errors import MachineFileError, StudySpecError
 from loadtwin.estimation.check import rated_payload
 from loadtwin.machine import load_machine
 from loadtwin.studies.estimator_report import format_accuracy
 from loadtwin.studies.study import builtin_specs, load_spec, parse_spec, run_study
-from loadtwin.studies.study.cells import PAYLOAD, execute_cell, execute_need
+from loadtwin.studies.study.cells import PAYLOAD, Resources, execute_cell, execute_need
 from loadtwin.studies.study.spec import spec_cells
 from loadtwin.studies.study.summary import summarize, write_summary
 
@@ -158,6 +159,39 @@ def test_local_cluster_runs_caches_and_summarizes(tmp_path: Path) -> None:
 WORKER_ARGS = ("--nworkers", "2", "--nthreads", "1", "--no-dashboard", "--host", "127.0.0.1")
 
 
+def test_machine_and_scenario_files_are_read_where_the_spec_is(tmp_path: Path) -> None:
+    """A spec names its own files relative to itself; the client reads them (workers get the
+    loaded machine, so a cluster's workers need not see the file), and their content is part
+    of the cache key: an edited machine file computes again."""
+    root = Path(__file__).resolve().parents[1]
+    d = tmp_path / "spec"
+    d.mkdir()
+    shutil.copy(root / "src/loadtwin/machine/compact.toml", d / "mine.toml")
+    shutil.copy(root / "src/loadtwin/twin/scenarios/hold.toml", d / "my-hold.toml")
+    text = (
+        'name = "files"\nkind = "twin"\n[settings]\nmachine = "mine.toml"\n'
+        'scenario = "my-hold.toml"\nduration_s = 1.0\n[factors]\nbuild = [1, 2]\n'
+    )
+    (d / "files.toml").write_text(text)
+    spec, _ = load_spec(d / "files.toml")  # run from the test's cwd, not the spec's
+    r1 = run_study(spec, tmp_path / "out", workers=1, progress=False)
+    assert (r1.computed, r1.lost, r1.failed) == (2, 0, 0), r1.errors
+    assert list(r1.table.machine) == ["mine.toml"] * 2
+    r2 = run_study(spec, tmp_path / "out", workers=1, progress=False)
+    assert (r2.computed, r2.cached) == (0, 2)
+    m = (d / "mine.toml").read_text()
+    (d / "mine.toml").write_text(m.replace("[loader]", "# edited\n[loader]", 1) + "\n")
+    assert m != (d / "mine.toml").read_text()
+    r3 = run_study(load_spec(d / "files.toml")[0], tmp_path / "out", workers=1, progress=False)
+    assert (r3.computed, r3.cached) == (0, 2)  # a comment is not content
+    (d / "mine.toml").write_text(m.replace("rated_payload = 500.0", "rated_payload = 600.0"))
+    r4 = run_study(load_spec(d / "files.toml")[0], tmp_path / "out", workers=1, progress=False)
+    assert (r4.computed, r4.cached) == (2, 0)  # another machine: computed again
+    (d / "mine.toml").write_text(m.replace("[loader]", "[loader]\nbogus = 1", 1))
+    with pytest.raises(MachineFileError, match=r"mine\.toml.*bogus"):
+        run_study(load_spec(d / "files.toml")[0], tmp_path / "out", workers=1, progress=False)
+
+
 def _dask() -> str:
     return str(Path(sys.executable).parent / "dask")
 
@@ -257,8 +291,9 @@ def test_a_payload_cell_reproduces_the_accuracy_table_row() -> None:
             "build = 1\npayload_fraction = 0.0\n"
         )
     )[0]
-    cal = execute_need("payload", PAYLOAD.need(inputs) or {})
-    got = execute_cell("payload", inputs, cal)
+    res = Resources(load_machine("compact"))
+    cal = execute_need("payload", PAYLOAD.need(inputs) or {}, res)
+    got = execute_cell("payload", inputs, cal, res)
     assert "error" not in got, got
     m = load_machine("compact")
     row = {"machine": m.name, "build": 1, "rated_kg": rated_payload(m), **got["metrics"]}

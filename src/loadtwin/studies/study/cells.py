@@ -36,7 +36,7 @@ from loadtwin.errors import LoadtwinError
 from loadtwin.estimation import load_calibration
 from loadtwin.estimation.check import rated_payload
 from loadtwin.io.logs import Log
-from loadtwin.machine import load_machine
+from loadtwin.machine import Machine
 from loadtwin.studies.estimator_report import (
     FILLS_ITSELF,
     calibrate_build,
@@ -51,6 +51,7 @@ from loadtwin.studies.stability_validation import (
     run_tip_case,
     weighed_machine,
 )
+from loadtwin.twin.scenario import Scenario
 from loadtwin.twin.simulate import simulate
 
 INF = math.inf
@@ -70,17 +71,28 @@ class FactorDef:
 
 
 @dataclass(frozen=True)
+class Resources:
+    """Loaded by the client for a cell: the ``machine`` (its file read once, where the spec
+    is) and, for the ``twin`` kind, the ``scenario`` (None: the kind's built-in)."""
+
+    machine: Machine
+    scenario: Scenario | None = None
+
+
+@dataclass(frozen=True)
 class Kind:
-    """A kind of cell. ``run(inputs, need)`` → metrics; ``need(inputs)`` → the dependency's
-    inputs (or None: no dependency); ``build_need(need_inputs)`` → the dependency (bytes)."""
+    """A kind of cell. ``run(inputs, need, res)`` → metrics; ``need(inputs)`` → the
+    dependency's inputs (or None: no dependency); ``build_need(need_inputs, res)`` → the
+    dependency (bytes). ``res`` holds what the client loaded for the cell (:class:`Resources`:
+    the machine, the scenario), so that workers read no file."""
 
     name: str
     factors: dict[str, FactorDef]
     metrics: dict[str, str]
     """metric → "lower" or "higher" (the better direction) or "info"."""
-    run: Callable[[dict[str, Any], bytes | None], dict[str, Any]]
+    run: Callable[[dict[str, Any], bytes | None, Resources], dict[str, Any]]
     need: Callable[[dict[str, Any]], dict[str, Any] | None] = field(default=lambda _: None)
-    build_need: Callable[[dict[str, Any]], bytes] | None = None
+    build_need: Callable[[dict[str, Any], Resources], bytes] | None = None
     plots: tuple[str, ...] = ()
 
 
@@ -102,21 +114,21 @@ def _slopes(inputs: dict[str, Any]) -> dict[str, Any]:
 # --- twin ----------------------------------------------------------------------------------
 
 
-def run_twin(inputs: dict[str, Any], need: bytes | None = None) -> dict[str, Any]:
+def run_twin(inputs: dict[str, Any], need: bytes | None, res: Resources) -> dict[str, Any]:
     """One twin run → its response (the ``twin`` kind's metrics)."""
     ov = _slopes(inputs)
     if inputs["payload_kg"] > 0 and inputs["scenario"] not in FILLS_ITSELF:
         ov["start_loaded"] = True
-    res = simulate(
-        inputs["scenario"],
-        inputs["machine"],
+    run = simulate(
+        res.scenario or inputs["scenario"],
+        res.machine,
         payload=inputs["payload_kg"],
         seed=inputs["seed"],
         build_seed=inputs["build"],
         duration=inputs["duration_s"] or None,
         overrides=ov,
     )
-    df = res.df
+    df = run.df
     fz = df[["true_fz_fl", "true_fz_fr", "true_fz_rl", "true_fz_rr"]].to_numpy(float)
     return {
         "max_abs_pitch_deg": float(np.degrees(np.abs(df["true_pitch"]).max())),
@@ -133,7 +145,7 @@ TWIN = Kind(
         "machine": MACHINE,
         "build": BUILD,
         "seed": FactorDef(int, 0, "run seed (sensor noise, per-run drift)", (0, 2**31 - 1)),
-        "scenario": FactorDef(str, "hold", "built-in scenario"),
+        "scenario": FactorDef(str, "hold", "built-in scenario or scenario file"),
         "payload_kg": FactorDef(float, 0.0, "payload", (0.0, 20000.0), "kg"),
         "slope_pitch_deg": SLOPE_PITCH,
         "slope_roll_deg": SLOPE_ROLL,
@@ -166,9 +178,9 @@ def payload_need(inputs: dict[str, Any]) -> dict[str, Any]:
     return {k: inputs[k] for k in ("machine", "build", "preset", "known_fraction")}
 
 
-def build_calibration(need: dict[str, Any]) -> bytes:
+def build_calibration(need: dict[str, Any], res: Resources) -> bytes:
     """The calibration file (JSON bytes) of :func:`payload_need`'s inputs."""
-    m = load_machine(need["machine"])
+    m = res.machine
     known = round(need["known_fraction"] * rated_payload(m), -1)
 
     def log(scenario: str, payload: float, seed: int, build: int, ov: Any = None) -> Log:
@@ -180,10 +192,10 @@ def build_calibration(need: dict[str, Any]) -> bytes:
         return est.save(Path(d) / "cal.json").read_bytes()
 
 
-def run_payload(inputs: dict[str, Any], need: bytes | None) -> dict[str, Any]:
+def run_payload(inputs: dict[str, Any], need: bytes | None, res: Resources) -> dict[str, Any]:
     """One work cycle estimated with the cell's calibration → the accuracy row's metrics."""
     assert need is not None
-    m = load_machine(inputs["machine"])
+    m = res.machine
     with tempfile.TemporaryDirectory(prefix="loadtwin-study-") as d:
         p = Path(d) / "cal.json"
         p.write_bytes(need)
@@ -243,11 +255,11 @@ PAYLOAD = Kind(
 # --- tip -----------------------------------------------------------------------------------
 
 
-def run_tip(inputs: dict[str, Any], need: bytes | None = None) -> dict[str, Any]:
+def run_tip(inputs: dict[str, Any], need: bytes | None, res: Resources) -> dict[str, Any]:
     """One tip test on the machine as built ``build`` (its seed: weighing, twin, calibration)."""
     b = int(inputs["build"])
     case = TipCase(inputs["arm_height"], inputs["ground"], inputs["rear_ballast"])
-    machine = inputs["machine"]
+    machine = res.machine
     wf = weighed_machine(machine, seed=b, rear_ballast=case.rear_ballast)
     r, _ = run_tip_case(case, machine=machine, seed=b, lock=True, weighing=wf)
     out: dict[str, Any] = {
@@ -302,20 +314,22 @@ TIP = Kind(
 KINDS: dict[str, Kind] = {k.name: k for k in (TWIN, PAYLOAD, TIP)}
 
 
-def execute_cell(kind: str, inputs: dict[str, Any], need: bytes | None) -> dict[str, Any]:
+def execute_cell(
+    kind: str, inputs: dict[str, Any], need: bytes | None, res: Resources
+) -> dict[str, Any]:
     """Run one cell (on a worker) → ``{"metrics": …, "wall_s": …}`` or, for an error raised
     on purpose by loadtwin (a diverged run, a refused calibration: deterministic, so cached
     like a result), ``{"error": message, …}``."""
     t0 = time.perf_counter()
     try:
-        metrics = KINDS[kind].run(inputs, need)
+        metrics = KINDS[kind].run(inputs, need, res)
     except LoadtwinError as exc:
         return {"error": f"{type(exc).__name__}: {exc}", "wall_s": time.perf_counter() - t0}
     return {"metrics": metrics, "wall_s": time.perf_counter() - t0}
 
 
-def execute_need(kind: str, need_inputs: dict[str, Any]) -> bytes:
+def execute_need(kind: str, need_inputs: dict[str, Any], res: Resources) -> bytes:
     """Build one dependency (on a worker)."""
     build = KINDS[kind].build_need
     assert build is not None
-    return build(need_inputs)
+    return build(need_inputs, res)

@@ -32,9 +32,12 @@ from distributed import Client, Future, LocalCluster, as_completed
 from tqdm import tqdm
 
 import loadtwin
+from loadtwin.machine import BUILTIN as BUILTIN_MACHINES
 from loadtwin.machine import load_machine
-from loadtwin.studies.study.cells import KINDS, execute_cell, execute_need
+from loadtwin.studies.study.cells import KINDS, Resources, execute_cell, execute_need
 from loadtwin.studies.study.spec import StudySpec, spec_cells
+from loadtwin.twin.scenario import BUILTIN as BUILTIN_SCENARIOS
+from loadtwin.twin.scenario import load_scenario
 
 _CODE_HASH: str | None = None
 
@@ -61,6 +64,44 @@ def _digest(obj: Any) -> str:
 def cell_key(kind: str, inputs: dict[str, Any], machine_hash: str, code: str) -> str:
     """The cache key of a cell (or of a dependency: ``kind`` ``"need:payload"``)."""
     return _digest({"kind": kind, "inputs": inputs, "machine": machine_hash, "code": code})
+
+
+def _file(name: str, builtin: Any, base: Path | None) -> str | Path:
+    """A built-in name as is; a relative file name from the spec's directory."""
+    if name in builtin:
+        return name
+    p = Path(name)
+    return p if p.is_absolute() or base is None else base / p
+
+
+def load_resources(
+    spec: StudySpec, cells: list[dict[str, Any]]
+) -> tuple[list[Resources], list[str]]:
+    """Per cell, what the client loads for it (:class:`Resources`: machine files read here,
+    not on the workers) and the hash of their content (part of the cache key).
+
+    Raises:
+        MachineFileError, ScenarioFileError: naming the file.
+    """
+    machines: dict[str, Any] = {}
+    mh: dict[str, str] = {}  # the whole file's content, the twin's section included
+    scenarios: dict[str, Any] = {}
+    out, hashes = [], []
+    for c in cells:
+        m = c["machine"]
+        if m not in machines:
+            machines[m] = load_machine(_file(m, BUILTIN_MACHINES, spec.base_dir))
+            mh[m] = _digest(machines[m].to_dict())
+        sc, sh = None, ""
+        if spec.kind == "twin":
+            name = c["scenario"]
+            if name not in scenarios:
+                obj = load_scenario(_file(name, BUILTIN_SCENARIOS, spec.base_dir))
+                scenarios[name] = (obj, _digest(obj.model_dump(mode="json")))
+            sc, sh = scenarios[name]
+        out.append(Resources(machines[m], sc))
+        hashes.append(mh[m] + sh)
+    return out, hashes
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
@@ -158,8 +199,8 @@ def run_study(
     kind = KINDS[spec.kind]
     cells = spec_cells(spec)[:max_cells]
     code = code_hash()
-    mhash = {m: load_machine(m).hash for m in sorted({c["machine"] for c in cells})}
-    keys = [cell_key(spec.kind, c, mhash[c["machine"]], code) for c in cells]
+    resources, rhash = load_resources(spec, cells)
+    keys = [cell_key(spec.kind, c, h, code) for c, h in zip(cells, rhash, strict=True)]
     results: dict[str, dict[str, Any]] = {}
     for k in keys:
         p = out / "cells" / f"{k}.json"
@@ -169,7 +210,11 @@ def run_study(
             except (OSError, ValueError):  # unreadable: compute again
                 p.unlink(missing_ok=True)
     res = StudyResult(table=pd.DataFrame(), out=out, cached=len(set(results)))
-    todo = [(k, c) for k, c in dict(zip(keys, cells, strict=True)).items() if k not in results]
+    todo, seen = [], set()
+    for k, c, r, h in zip(keys, cells, resources, rhash, strict=True):
+        if k not in results and k not in seen:
+            seen.add(k)
+            todo.append((k, c, r, h))
     if todo:
         t_start = time.perf_counter()
         with study_client(workers, scheduler) as client:
@@ -181,7 +226,6 @@ def run_study(
                 spec.kind,
                 kind.need,
                 todo,
-                mhash,
                 code,
                 out,
                 results,
@@ -199,8 +243,7 @@ def _compute(
     client: Client,
     kind_name: str,
     need_of: Callable[[dict[str, Any]], dict[str, Any] | None],
-    todo: list[tuple[str, dict[str, Any]]],
-    mhash: dict[str, str],
+    todo: list[tuple[str, dict[str, Any], Resources, str]],
     code: str,
     out: Path,
     results: dict[str, dict[str, Any]],
@@ -212,11 +255,11 @@ def _compute(
     need_vals: dict[str, bytes] = {}
     futs: list[Future[Any]] = []
     what: dict[Any, tuple[str, str]] = {}  # future key → ("cell" | "need", cache key)
-    for k, c in todo:
+    for k, c, r, h in todo:
         ni = need_of(c)
         arg: Any = None
         if ni is not None:
-            nk = cell_key(f"need:{kind_name}", ni, mhash[c["machine"]], code)
+            nk = cell_key(f"need:{kind_name}", ni, h, code)
             np_ = out / "needs" / f"{nk}.bin"
             if nk in need_vals:
                 arg = need_vals[nk]
@@ -225,12 +268,12 @@ def _compute(
             elif np_.exists():
                 arg = need_vals[nk] = np_.read_bytes()
             else:
-                f = client.submit(execute_need, kind_name, ni, key=f"need-{nk}", pure=False)
+                f = client.submit(execute_need, kind_name, ni, r, key=f"need-{nk}", pure=False)
                 need_futs[nk] = arg = f
                 what[f.key] = ("need", nk)
                 futs.append(f)
         fc: Future[dict[str, Any]] = client.submit(
-            execute_cell, kind_name, c, arg, key=f"cell-{k}", pure=False
+            execute_cell, kind_name, c, arg, r, key=f"cell-{k}", pure=False
         )
         what[fc.key] = ("cell", k)
         futs.append(fc)

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator
 
 from loadtwin.errors import StudySpecError
 from loadtwin.machine.tomlfile import line_of, locate_keys, read_toml, validate
@@ -73,6 +73,12 @@ class StudySpec(BaseModel):
     seed: int = Field(default=0, ge=0, le=2**32 - 1)
     factors: dict[str, Factor] = Field(default_factory=dict)
     settings: dict[str, Any] = Field(default_factory=dict)
+    _base: Path | None = PrivateAttr(default=None)
+
+    @property
+    def base_dir(self) -> Path | None:
+        """The spec file's directory: relative machine and scenario files are read from it."""
+        return self._base
 
     @field_validator("factors")
     @classmethod
@@ -223,6 +229,8 @@ def parse_spec(text: str, path: str | Path | None = None) -> StudySpec:
         raise StudySpecError(
             detail, path=path, field=field, line=line_of(field, locate_keys(text))
         ) from None
+    if path is not None:
+        spec._base = Path(path).resolve().parent
     return spec
 
 
