@@ -6,6 +6,7 @@ machine to itself (``loadtwin study throughput --scaling``; docs/studies.md)."""
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 import shutil
@@ -20,11 +21,12 @@ import pandas as pd
 import pytest
 from distributed import Client
 
+from loadtwin.cli import main
 from loadtwin.errors import MachineFileError, StudySpecError
 from loadtwin.estimation.check import rated_payload
 from loadtwin.machine import load_machine
 from loadtwin.studies.estimator_report import format_accuracy
-from loadtwin.studies.study import builtin_specs, load_spec, parse_spec, run_study
+from loadtwin.studies.study import builtin_specs, engine, load_spec, parse_spec, run_study
 from loadtwin.studies.study.cells import PAYLOAD, Resources, execute_cell, execute_need
 from loadtwin.studies.study.spec import spec_cells
 from loadtwin.studies.study.summary import summarize, write_summary
@@ -300,3 +302,30 @@ def test_a_payload_cell_reproduces_the_accuracy_table_row() -> None:
     line = next(x for x in format_accuracy([row]).splitlines() if x.startswith("| compact |"))
     doc = (Path(__file__).resolve().parents[1] / "docs/estimators.md").read_text("utf-8")
     assert line in doc.split("<!-- accuracy:begin", 1)[1], line
+
+
+def test_a_full_disk_stops_the_study_naming_the_file_and_keeps_the_cells(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Fault injection: the third cell's write fails with ENOSPC."""
+    spec_path = tmp_path / "small.toml"
+    spec_path.write_text(SMALL.format(n=4, d=1.0))
+    out = tmp_path / "out"
+    real = engine._write_atomic
+    writes = []
+
+    def full(path: Path, data: bytes) -> None:
+        writes.append(path)
+        if len(writes) == 3:
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        real(path, data)
+
+    monkeypatch.setattr(engine, "_write_atomic", full)
+    argv = ["study", str(spec_path), "--out", str(out), "--workers", "1", "--no-progress"]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert f"cannot write {writes[2]}: No space left on device" in err and "kept" in err
+    assert len(list((out / "cells").glob("*.json"))) == 2
+    monkeypatch.setattr(engine, "_write_atomic", real)
+    assert main(argv) == 0
+    assert "2 computed, 2 from the cache" in capsys.readouterr().out

@@ -87,16 +87,22 @@ def run(args: argparse.Namespace) -> int:
             return 2
         max_cells = int(limit)
         print(f"only the first {max_cells} cells ({MAX_CELLS_ENV})", file=sys.stderr)
-    res = run_study(
-        spec,
-        out,
-        workers=args.workers,
-        scheduler=args.scheduler,
-        progress=not args.no_progress,
-        max_cells=max_cells,
-    )
+    try:
+        res = run_study(
+            spec,
+            out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            progress=not args.no_progress,
+            max_cells=max_cells,
+        )
+        md = write_summary(spec, res.table, out, header=f"Run: `loadtwin study {args.spec}`.\n")
+    except OSError as exc:  # a full disk, a read-only directory: the cells written stay
+        where = exc.filename or out
+        print(f"loadtwin study: cannot write {where}: {exc.strerror or exc}", file=sys.stderr)
+        print("  the cells already written are kept; run again to resume", file=sys.stderr)
+        return 1
     where = args.scheduler or f"local cluster of {res.workers} worker(s)"
-    md = write_summary(spec, res.table, out, header=f"Run: `loadtwin study {args.spec}`.\n")
     summary = {
         "cells": len(res.table),
         "computed": res.computed,
