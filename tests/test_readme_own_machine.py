@@ -55,7 +55,10 @@ def test_readme_own_machine_commands_run_as_written(tmp_path):
     bindir.mkdir()
     shim = bindir / "loadtwin"
     shim.write_text(
-        f"#!{sys.executable}\nimport sys\nfrom loadtwin.cli import main\nsys.exit(main())\n"
+        # as pip writes a console script: guarded, so that a process started by spawn (the
+        # study's dask workers) can import it without running the command again
+        f"#!{sys.executable}\nimport sys\nfrom loadtwin.cli import main\n"
+        'if __name__ == "__main__":\n    sys.exit(main())\n'
     )
     shim.chmod(0o755)
     env = dict(os.environ)

@@ -329,3 +329,20 @@ def test_a_full_disk_stops_the_study_naming_the_file_and_keeps_the_cells(
     monkeypatch.setattr(engine, "_write_atomic", real)
     assert main(argv) == 0
     assert "2 computed, 2 from the cache" in capsys.readouterr().out
+
+
+def test_an_unguarded_script_gets_the_reason_not_a_traceback(tmp_path: Path) -> None:
+    """Dask starts its workers by spawn, which imports the caller's main script: a script
+    that calls loadtwin without ``if __name__ == '__main__':`` is told so, exit code 1."""
+    spec_path = tmp_path / "small.toml"
+    spec_path.write_text(SMALL.format(n=1, d=1.0))
+    script = tmp_path / "unguarded.py"
+    argv = ["study", str(spec_path), "--out", str(tmp_path / "out"), "--workers", "1"]
+    script.write_text(f"import sys\nfrom loadtwin.cli import main\nsys.exit(main({argv!r}))\n")
+    r = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=180, cwd=tmp_path
+    )
+    assert r.returncode == 1, r.stderr[-2000:]
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("loadtwin study: error: the local dask workers did not start"), last
+    assert "if __name__ == '__main__':" in last

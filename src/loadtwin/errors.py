@@ -117,6 +117,10 @@ class SimulationDivergedError(LoadtwinError):
         super().__init__(msg)
 
 
+class StudyError(LoadtwinError):
+    """A study could not run (its cluster did not start or cannot be reached)."""
+
+
 class PacketError(LoadtwinError):
     """A UDP packet cannot be decoded (size, magic, version, NaN, range)."""
 

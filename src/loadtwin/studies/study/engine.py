@@ -32,6 +32,7 @@ from distributed import Client, Future, LocalCluster, as_completed
 from tqdm import tqdm
 
 import loadtwin
+from loadtwin.errors import StudyError
 from loadtwin.machine import BUILTIN as BUILTIN_MACHINES
 from loadtwin.machine import load_machine
 from loadtwin.studies.study.cells import KINDS, Resources, execute_cell, execute_need
@@ -144,21 +145,30 @@ def study_client(workers: int | None = None, scheduler: str | None = None) -> It
     """A dask client: to ``scheduler`` (``tcp://HOST:PORT``) or to a new ``LocalCluster`` on
     127.0.0.1 with ``workers`` single-threaded worker processes (default: one per core)."""
     if scheduler is not None:
-        with Client(scheduler, timeout="30s") as c:
-            yield c
+        try:
+            client = Client(scheduler, timeout="30s")
+        except (OSError, TimeoutError) as exc:
+            raise StudyError(f"cannot reach the dask scheduler at {scheduler}: {exc}") from None
+        with client:
+            yield client
         return
     n = workers or os.cpu_count() or 1
-    with (
-        LocalCluster(
+    try:
+        cluster = LocalCluster(
             n_workers=n,
             threads_per_worker=1,
             processes=True,
             host="127.0.0.1",
             dashboard_address="127.0.0.1:0",  # its HTTP server starts anyway: loopback, any port
             silence_logs=logging.ERROR,
-        ) as cluster,
-        Client(cluster) as c,
-    ):
+        )
+    except RuntimeError as exc:  # "Nanny failed to start"
+        raise StudyError(
+            f"the local dask workers did not start ({exc}); they are new Python processes that "
+            "import the main script: a script that calls loadtwin must guard its call with "
+            "`if __name__ == '__main__':`"
+        ) from None
+    with cluster, Client(cluster) as c:
         yield c
 
 
