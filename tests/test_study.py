@@ -346,3 +346,23 @@ def test_an_unguarded_script_gets_the_reason_not_a_traceback(tmp_path: Path) -> 
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith("loadtwin study: error: the local dask workers did not start"), last
     assert "if __name__ == '__main__':" in last
+
+
+def test_the_code_hash_covers_what_computes_a_cell_and_not_the_orchestration() -> None:
+    import hashlib
+
+    root = Path(engine.__file__).resolve().parents[2]  # the loadtwin package
+    rels = sorted(
+        p.relative_to(root).as_posix()
+        for ext in ("py", "toml", "dbc")
+        for p in root.rglob(f"*.{ext}")
+    )
+    kept = [r for r in rels if not r.startswith(engine.ORCHESTRATION)]
+    assert "studies/study/cells.py" in kept and "twin/hydraulics.py" in kept
+    assert "estimation/dynamic.py" in kept and "machine/compact.toml" in kept
+    assert "studies/study/engine.py" not in kept and "commands/study.py" not in kept
+    h = hashlib.sha256()
+    for r in kept:
+        h.update(r.encode())
+        h.update((root / r).read_bytes())
+    assert engine.code_hash() == h.hexdigest()[:16]

@@ -104,9 +104,10 @@ estimator preset, tip-test case, …) and runs one cell per combination on
 the kinds of cell and their metrics are in `loadtwin.studies.study.spec` and
 `loadtwin.studies.study.cells`; `loadtwin study --list` lists the built-in specs
 (`src/loadtwin/studies/study/specs/`). Every cell is cached in the output directory by the hash
-of its inputs, the machine file and the package's code: a study killed at any moment keeps its
-finished cells, and running it again computes only the missing ones (a changed estimator or
-twin computes everything again).
+of its inputs, the machine and scenario files and the package's code (all of it except the
+engine's own orchestration: `ORCHESTRATION` in `loadtwin.studies.study.engine`): a study killed
+at any moment keeps its finished cells, and running it again computes only the missing ones (a
+changed estimator or twin computes everything again).
 
 ```bash
 loadtwin study payload-builds --out study-payload   # LocalCluster, one worker per core

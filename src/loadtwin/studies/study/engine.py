@@ -43,16 +43,34 @@ from loadtwin.twin.scenario import load_scenario
 _CODE_HASH: str | None = None
 
 
+ORCHESTRATION = (
+    "cli.py",
+    "commands/",
+    "studies/study/__init__.py",
+    "studies/study/docs.py",
+    "studies/study/engine.py",
+    "studies/study/spec.py",
+    "studies/study/specs/",
+    "studies/study/summary.py",
+)
+"""Package files left out of :func:`code_hash`: they choose, schedule, store and summarize
+cells (whose inputs are in the key) but compute no result; editing them keeps the cache."""
+
+
 def code_hash() -> str:
     """SHA-256 (16 hex) over the package's sources and data files (``*.py``, ``*.toml``,
-    ``*.dbc``): a changed estimator, twin or built-in machine never reuses a cached cell."""
+    ``*.dbc``) except :data:`ORCHESTRATION`: a changed estimator, twin, built-in machine or
+    kind of cell never reuses a cached cell."""
     global _CODE_HASH
     if _CODE_HASH is None:
         root = Path(loadtwin.__file__).parent
         h = hashlib.sha256()
         files = [p for ext in ("py", "toml", "dbc") for p in root.rglob(f"*.{ext}")]
         for p in sorted(files):
-            h.update(str(p.relative_to(root)).encode())
+            rel = p.relative_to(root).as_posix()
+            if rel.startswith(ORCHESTRATION):
+                continue
+            h.update(rel.encode())
             h.update(p.read_bytes())
         _CODE_HASH = h.hexdigest()[:16]
     return _CODE_HASH
