@@ -366,3 +366,28 @@ def test_the_code_hash_covers_what_computes_a_cell_and_not_the_orchestration() -
         h.update(r.encode())
         h.update((root / r).read_bytes())
     assert engine.code_hash() == h.hexdigest()[:16]
+
+
+def test_the_docs_tables_are_builtin_specs_of_the_same_runs() -> None:
+    """``accuracy`` and ``tip-validation`` are the cells of docs/estimators.md's accuracy table
+    and docs/stability.md's tip table (same machines, builds, payloads, cases, seeds)."""
+    from loadtwin.studies.estimator_report import work_cycle_seed
+    from loadtwin.studies.stability_validation import TipCase, tip_cases
+
+    acc = spec_cells(load_spec("accuracy")[0])
+    want = set()
+    for name in ("reference", "compact"):
+        rated = rated_payload(load_machine(name))
+        for b in (1, 2, 3):
+            for pl in (0.0, rated / 3, 2 * rated / 3, rated):  # accuracy_rows' default grid
+                want.add((name, b, round(pl, 6), work_cycle_seed(b, pl, rated)))
+    got = set()
+    for c in acc:
+        rated = rated_payload(load_machine(c["machine"]))
+        pl = c["payload_fraction"] * rated
+        got.add((c["machine"], c["build"], round(pl, 6), work_cycle_seed(c["build"], pl, rated)))
+    assert got == want and len(acc) == 24
+    tips = spec_cells(load_spec("tip-validation")[0])
+    cases = {TipCase(c["arm_height"], c["ground"], c["rear_ballast"]) for c in tips}
+    assert cases == set(tip_cases()) and {c["build"] for c in tips} == {0}
+    assert all(c["machine"] == "reference" and c["estimate"] for c in tips)
