@@ -391,3 +391,16 @@ def test_the_docs_tables_are_builtin_specs_of_the_same_runs() -> None:
     cases = {TipCase(c["arm_height"], c["ground"], c["rear_ballast"]) for c in tips}
     assert cases == set(tip_cases()) and {c["build"] for c in tips} == {0}
     assert all(c["machine"] == "reference" and c["estimate"] for c in tips)
+
+
+def test_scaling_measures_one_worker_against_two(capsys: pytest.CaptureFixture[str]) -> None:
+    """The benchmark's plumbing on a small spec (the figure itself is measured alone:
+    docs/studies.md); its JSON is what docs generation reads with ``--scaling``."""
+    from loadtwin.studies.study.docs import scaling
+
+    fig = scaling(_small(4, 1.0), workers=2)
+    assert [r["workers"] for r in fig["runs"]] == [1, 2]
+    assert all(r["cells"] == 4 and r["wall_s"] > 0 for r in fig["runs"])
+    assert fig["speedup"] == pytest.approx(
+        fig["runs"][1]["throughput"] / fig["runs"][0]["throughput"]
+    )

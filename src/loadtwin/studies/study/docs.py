@@ -9,6 +9,7 @@ empty cache, the machine otherwise idle), and writes the page with the figures a
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import shutil
@@ -41,6 +42,8 @@ def scaling(spec: StudySpec, workers: int = 2, progress: bool = False) -> dict[s
             r = run_study(spec, d, workers=n, progress=progress)
         finally:
             shutil.rmtree(d, ignore_errors=True)
+        if r.lost or r.failed:
+            raise RuntimeError(f"scaling with {n} worker(s): cells failed: {r.errors[:3]}")
         runs.append(
             {
                 "workers": r.workers,
@@ -55,7 +58,9 @@ def scaling(spec: StudySpec, workers: int = 2, progress: bool = False) -> dict[s
         "spec": spec.name,
         "cells": len(spec_cells(spec)),
         "runs": runs,
-        "speedup": runs[1]["throughput"] / runs[0]["throughput"],
+        "speedup": runs[1]["throughput"] / runs[0]["throughput"]
+        if runs[0]["throughput"] > 0
+        else float("nan"),
         "goal": SCALING_GOAL,
         "cores": os.cpu_count(),
     }
@@ -196,22 +201,25 @@ def _scaling_table(fig: dict[str, Any]) -> str:
 
 
 def write_page(
-    path: Path, cache: Path, workers: int | None, command: str, skip_scaling: bool = False
+    path: Path, cache: Path, workers: int | None, command: str, scaling_file: Path | None = None
 ) -> str:
-    """Run the studies (cached in ``cache``) and the scaling, write the page → its text."""
+    """Measure the scaling (first, while the machine is otherwise idle: or read it from
+    ``scaling_file``, the JSON of ``loadtwin study throughput --scaling --json``), run the
+    studies (cached in ``cache``), write the page → its text."""
     img = path.parent / "img"
+    if scaling_file is not None:
+        fig = json.loads(scaling_file.read_text("utf-8"))
+    else:
+        fig = scaling(load_spec("throughput")[0], 2)
+    scaling_table = _scaling_table(fig)
+    n_scale = fig["cells"]
     pay, _ = load_spec("payload-builds")
     tip, _ = load_spec("tip-builds")
     rp = run_study(pay, cache / pay.name, workers=workers)
     rt = run_study(tip, cache / tip.name, workers=workers)
-    if skip_scaling:
-        scaling_table = "(not measured in this run: `--skip-scaling`)"
-        n_scale = 0
-    else:
-        thr, _ = load_spec("throughput")
-        fig = scaling(thr, 2)
-        scaling_table = _scaling_table(fig)
-        n_scale = fig["cells"]
+    for r in (rp, rt):
+        if r.lost:
+            raise RuntimeError(f"{r.lost} cells lost: {r.errors[:3]}")
     dp, dt = rp.table, rt.table
     est = dt["est_error_pct"].to_numpy(float)
     fin = est[np.isfinite(est)]
@@ -250,10 +258,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--write", required=True, metavar="DOC")
     p.add_argument("--cache", default=str(Path.home() / ".cache" / "loadtwin" / "studies"))
     p.add_argument("--workers", type=int, default=None)
-    p.add_argument("--skip-scaling", action="store_true", help="no scaling measurement")
+    p.add_argument(
+        "--scaling",
+        metavar="JSON",
+        help="the scaling measured apart (loadtwin study throughput --scaling --json)",
+    )
     a = p.parse_args(argv)
     cmd = "python -m loadtwin.studies.study.docs --write " + a.write
-    write_page(Path(a.write), Path(a.cache), a.workers, cmd, a.skip_scaling)
+    if a.scaling:
+        cmd += " --scaling SCALING.json (loadtwin study throughput --scaling --json)"
+    write_page(Path(a.write), Path(a.cache), a.workers, cmd, Path(a.scaling) if a.scaling else None)
     return 0
 
 
