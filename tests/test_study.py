@@ -396,7 +396,7 @@ def test_the_docs_tables_are_builtin_specs_of_the_same_runs() -> None:
 def test_scaling_measures_one_worker_against_two(capsys: pytest.CaptureFixture[str]) -> None:
     """The benchmark's plumbing on a small spec (the figure itself is measured alone:
     docs/studies.md); its JSON is what docs generation reads with ``--scaling``."""
-    from loadtwin.studies.study.docs import scaling
+    from loadtwin.studies.study.engine import scaling
 
     fig = scaling(_small(4, 1.0), workers=2)
     assert [r["workers"] for r in fig["runs"]] == [1, 2]

@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from loadtwin.studies.study import builtin_specs, load_spec, run_study
-    from loadtwin.studies.study.docs import scaling
+    from loadtwin.studies.study.engine import scaling
     from loadtwin.studies.study.summary import write_summary
 
     if args.list:

@@ -255,6 +255,10 @@ PAYLOAD = Kind(
 # --- tip -----------------------------------------------------------------------------------
 
 
+def _pct(x: float | None) -> float | None:
+    return None if x is None else 100.0 * x
+
+
 def run_tip(inputs: dict[str, Any], need: bytes | None, res: Resources) -> dict[str, Any]:
     """One tip test on the machine as built ``build`` (its seed: weighing, twin, calibration)."""
     b = int(inputs["build"])
@@ -265,10 +269,8 @@ def run_tip(inputs: dict[str, Any], need: bytes | None, res: Resources) -> dict[
     out: dict[str, Any] = {
         "twin_tip_kg": r.twin_tip,
         "predicted_kg": r.predicted,
-        "error_pct": None if r.error() is None else 100.0 * float(r.error() or 0.0),
-        "drawing_error_pct": None
-        if r.error(r.drawing) is None
-        else 100.0 * float(r.error(r.drawing) or 0.0),
+        "error_pct": _pct(r.error()),
+        "drawing_error_pct": _pct(r.error(r.drawing)),
         "est_twin_tip_kg": None,
         "est_tip_kg": None,
         "est_error_pct": None,

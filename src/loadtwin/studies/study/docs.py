@@ -12,8 +12,6 @@ import argparse
 import json
 import os
 import platform
-import shutil
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -23,47 +21,9 @@ import numpy as np
 import pandas as pd
 
 from loadtwin import __version__
-from loadtwin.studies.study.engine import code_hash, run_study
-from loadtwin.studies.study.spec import StudySpec, load_spec, spec_cells
+from loadtwin.studies.study.engine import SCALING_GOAL, code_hash, run_study, scaling
+from loadtwin.studies.study.spec import StudySpec, load_spec
 from loadtwin.studies.study.summary import plot_study, summarize
-
-SCALING_GOAL = 1.8
-"""Issue 19: 2 workers give at least this throughput ratio over 1 worker."""
-
-
-def scaling(spec: StudySpec, workers: int = 2, progress: bool = False) -> dict[str, Any]:
-    """Throughput of ``spec`` with 1 worker and with ``workers``, each from an empty cache
-    (computed cells per second of wall time from the first submission to the last result;
-    the cluster's start and the workers' first import are timed apart) → figures."""
-    runs = []
-    for n in (1, workers):
-        d = Path(tempfile.mkdtemp(prefix="loadtwin-scaling-"))
-        try:
-            r = run_study(spec, d, workers=n, progress=progress)
-        finally:
-            shutil.rmtree(d, ignore_errors=True)
-        if r.lost or r.failed:
-            raise RuntimeError(f"scaling with {n} worker(s): cells failed: {r.errors[:3]}")
-        runs.append(
-            {
-                "workers": r.workers,
-                "cells": r.computed,
-                "wall_s": r.wall_s,
-                "startup_s": r.startup_s,
-                "throughput": r.throughput,
-                "cell_cpu_s_mean": float(r.table["wall_s"].mean()),
-            }
-        )
-    return {
-        "spec": spec.name,
-        "cells": len(spec_cells(spec)),
-        "runs": runs,
-        "speedup": runs[1]["throughput"] / runs[0]["throughput"]
-        if runs[0]["throughput"] > 0
-        else float("nan"),
-        "goal": SCALING_GOAL,
-        "cores": os.cpu_count(),
-    }
 
 
 def _by_machine(spec: StudySpec, df: pd.DataFrame, metrics: Sequence[str]) -> str:

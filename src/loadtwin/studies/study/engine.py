@@ -19,7 +19,9 @@ import hashlib
 import json
 import logging
 import os
+import shutil
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -237,7 +239,7 @@ def run_study(
                 results[k] = json.loads(p.read_text())
             except (OSError, ValueError):  # unreadable: compute again
                 p.unlink(missing_ok=True)
-    res = StudyResult(table=pd.DataFrame(), out=out, cached=len(set(results)))
+    res = StudyResult(table=pd.DataFrame(), out=out, cached=len(results))
     todo, seen = [], set()
     for k, c, r, h in zip(keys, cells, resources, rhash, strict=True):
         if k not in results and k not in seen:
@@ -361,3 +363,42 @@ def _table(
         if vals and all(isinstance(v, int | float) and not isinstance(v, bool) for v in vals):
             df[name] = df[name].astype(float)
     return df
+
+
+SCALING_GOAL = 1.8
+"""Issue 19: 2 workers give at least this throughput ratio over 1 worker."""
+
+
+def scaling(spec: StudySpec, workers: int = 2, progress: bool = False) -> dict[str, Any]:
+    """Throughput of ``spec`` with 1 worker and with ``workers``, each from an empty cache
+    (computed cells per second of wall time from the first submission to the last result;
+    the cluster's start and the workers' first import are timed apart) → figures."""
+    runs = []
+    for n in (1, workers):
+        d = Path(tempfile.mkdtemp(prefix="loadtwin-scaling-"))
+        try:
+            r = run_study(spec, d, workers=n, progress=progress)
+        finally:
+            shutil.rmtree(d, ignore_errors=True)
+        if r.lost or r.failed:
+            raise RuntimeError(f"scaling with {n} worker(s): cells failed: {r.errors[:3]}")
+        runs.append(
+            {
+                "workers": r.workers,
+                "cells": r.computed,
+                "wall_s": r.wall_s,
+                "startup_s": r.startup_s,
+                "throughput": r.throughput,
+                "cell_cpu_s_mean": float(r.table["wall_s"].mean()),
+            }
+        )
+    return {
+        "spec": spec.name,
+        "cells": len(spec_cells(spec)),
+        "runs": runs,
+        "speedup": runs[1]["throughput"] / runs[0]["throughput"]
+        if runs[0]["throughput"] > 0
+        else float("nan"),
+        "goal": SCALING_GOAL,
+        "cores": os.cpu_count(),
+    }

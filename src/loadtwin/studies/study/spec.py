@@ -175,7 +175,7 @@ def _values(f: Factor) -> list[Any]:
     return list(f)
 
 
-def spec_cells_unchecked(spec: StudySpec) -> list[dict[str, Any]]:
+def spec_cells(spec: StudySpec) -> list[dict[str, Any]]:
     """The cells' inputs (every factor of the kind: given, fixed or default), in a stable order."""
     defs = KINDS[spec.kind].factors
     fixed = {k: fd.default for k, fd in defs.items()}
@@ -206,11 +206,6 @@ def spec_cells_unchecked(spec: StudySpec) -> list[dict[str, Any]]:
         cell.update({k: defs[k].type(v) if defs[k].type is not str else v for k, v in r.items()})
         out.append({k: cell[k] for k in defs})  # the kind's factor order
     return out
-
-
-def spec_cells(spec: StudySpec) -> list[dict[str, Any]]:
-    """The validated spec's cells (:func:`spec_cells_unchecked`)."""
-    return spec_cells_unchecked(spec)
 
 
 def parse_spec(text: str, path: str | Path | None = None) -> StudySpec:
