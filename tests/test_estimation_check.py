@@ -20,8 +20,11 @@ PRESSURES = ("p_arm_cap", "p_arm_rod", "p_imp_cap", "p_imp_rod")
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
     """One tractor (build seed 4): calibration-carry empty and with 500 kg, an empty hold and a
-    500 kg hold at rest."""
+    500 kg hold at rest; and the 500 kg calibration-carry on the harsh twin (``stress``:
+    Table 1's C_HC as a physical damper)."""
+    from loadtwin.machine import load_machine
     from loadtwin.twin.simulate import simulate
+    from loadtwin.twin.variants import twin_machine
 
     d = tmp_path_factory.mktemp("check")
     out = {}
@@ -30,12 +33,14 @@ def logs(tmp_path_factory):
         ("cal500", "calibration-carry", 500.0, 2, None),
         ("hold0", "hold", 0.0, 3, 6.0),
         ("hold500", "hold", 500.0, 5, 6.0),
+        ("cal500_stress", "calibration-carry", 500.0, 2, None),
     ):
         ov = {"start_loaded": True} if pl > 0 else None
         p = d / f"{name}.parquet"
+        twin = "stress" if name.endswith("_stress") else "fitted"
         simulate(
             sc,
-            "reference",
+            twin_machine(load_machine("reference"), twin),
             payload=pl,
             seed=seed,
             build_seed=4,
@@ -121,9 +126,9 @@ def test_check_calibration_reports_parameters_and_refuses_absurd_values(logs):
 
 def test_static_boom_cog_outside_the_arm_is_refused(logs):
     """The issue's absurd calibration: ``static`` on calibration-carry (sine excitation and
-    steady lifts, with the cylinders' damping the method neglects) puts the boom COG beyond
-    the arm's tip; the check refuses it, naming the COG."""
-    est = make_estimator("static").calibrate([logs["cal500"]], [500.0])
+    steady lifts, with the cylinders' damping the method neglects: the harsh twin's Table 1
+    C_HC) puts the boom COG beyond the arm's tip; the check refuses it, naming the COG."""
+    est = make_estimator("static").calibrate([logs["cal500_stress"]], [500.0])
     a3 = est.machine.a3
     assert est.r3_ > a3
     rep = est.check()

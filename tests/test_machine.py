@@ -42,8 +42,8 @@ def test_reference_has_table1_values():
     )
     assert (ld.arm_cylinder.bore, ld.arm_cylinder.rod_diameter) == (0.1475, 0.0381)
     assert (ld.implement_cylinder.bore, ld.implement_cylinder.rod_diameter) == (0.1079, 0.0165)
-    td = m.twin.damping
-    assert (td.arm_cylinder, td.implement_cylinder) == (3.9e5, 1.15e5)
+    st = m.twin.stress  # Table 1's C_HC: the harsh twin's physical damping
+    assert st is not None and (st.arm_cylinder, st.implement_cylinder) == (3.9e5, 1.15e5)
     assert m.rated_payload == 1500.0
     assert m.a2 == pytest.approx(2.97, abs=0.001)
     assert m.tractor_mass == 6000.0

@@ -198,12 +198,12 @@ def test_axle_fields_by_type(tmp_path) -> None:
 
 def test_twin_settings_are_outside_the_identity() -> None:
     ref = load_machine("reference")
-    edited = builtin_text("reference").replace("line_loss = 1.25e11", "line_loss = 0.0")
+    edited = builtin_text("reference").replace("line_loss = 1.25e10", "line_loss = 0.0")
     m = parse_machine(edited)
     assert m.twin.hydraulics.line_loss == 0.0 and m.hash == ref.hash
-    # a machine file without [twin] gets the defaults: the reference's values
+    # a machine file without [twin] gets the defaults: the reference's values (no harsh twin)
     bare = builtin_text("reference").split("# ====")[0]
-    assert parse_machine(bare).twin == ref.twin
+    assert parse_machine(bare).twin == ref.twin.model_copy(update={"stress": None})
     w = ref.with_twin({"hydraulics": {"line_loss": 0.0}, "damping": {"arm_cylinder": 1.0}})
     assert w.hash == ref.hash and w.twin.hydraulics.line_loss == 0.0
     assert w.twin.damping.arm_cylinder == 1.0 and w.twin.hydraulics.max_flow == 2.0e-3
@@ -297,7 +297,7 @@ def test_twin_settings_reach_the_log_and_the_reproduce_cache_key(tmp_path) -> No
     from loadtwin.studies.reproduce.data import Run
 
     p = tmp_path / "m.toml"
-    p.write_text(builtin_text("reference").replace("line_loss = 1.25e11", "line_loss = 0.0"))
+    p.write_text(builtin_text("reference").replace("line_loss = 1.25e10", "line_loss = 0.0"))
     assert load_machine(p).hash == load_machine("reference").hash
     assert Run.make("hold", 0.0).key() != Run.make("hold", 0.0, machine=str(p)).key()
     meta = Twin(p, "hold", seed=0).run(0.01).metadata

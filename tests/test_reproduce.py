@@ -15,12 +15,16 @@ from pathlib import Path
 import pytest
 
 from loadtwin.cli import main
-from loadtwin.studies.reproduce import LogCache, Settings, run_experiment
+from loadtwin.errors import MachineFileError
+from loadtwin.machine import load_machine
+from loadtwin.studies.reproduce import LogCache, Settings, papers_result, run_experiment
 from loadtwin.studies.reproduce import docs as rdocs
+from loadtwin.studies.reproduce import fit as rfit
 from loadtwin.studies.reproduce import tuerlinckx2025 as tu
 from loadtwin.studies.reproduce import yung2016 as yu
 from loadtwin.studies.reproduce.data import Run
 from loadtwin.studies.reproduce.tables import Table, fmt, parse_tables
+from loadtwin.twin.variants import FITTED_FACTORS, Losses, twin_machine
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS_MD = ROOT / "docs" / "results.md"
@@ -39,6 +43,7 @@ def quick(tmp_path_factory: pytest.TempPathFactory) -> dict:
         (r,) = run_experiment(name, cache, s, out)
         times[name] = time.perf_counter() - t0
         res[name] = r
+    res["papers"] = papers_result(res["tuerlinckx2025"], res["yung2016"], s)
     return {
         "res": res,
         "out": out,
@@ -47,6 +52,56 @@ def quick(tmp_path_factory: pytest.TempPathFactory) -> dict:
         "cache_dir": cache_dir,
         "cold": env is None,
     }
+
+
+# --- the twin fitted to the papers (issue 17) ------------------------------------------------
+def test_fitted_twin_meets_the_fit_targets_within_10_percent(quick: dict) -> None:
+    """The frozen fit, re-evaluated on the full-length logs of the fitted twin (the built-in
+    machine file as written): each fitted target within 10 % of the paper, and the papers'
+    orderings on the same logs (the damping model beats none; Yung's static method beats
+    linear interpolation)."""
+    v = rfit.evaluate(quick["cache"], Losses(), twin="fitted")
+    for tg in rfit.TARGETS:
+        if tg.fitted:
+            assert abs(v[tg.key] / tg.paper - 1.0) <= rfit.TOLERANCE, (tg.key, v[tg.key])
+    assert v["E_comp"] < v["E_none"] and v["Emv_comp"] < v["Emv_none"], v
+    assert v["static_max"] < v["interp_max"], v
+    # the same machine reached through the stress twin and the frozen factors: the same logs
+    assert (
+        rfit.fit_runs(FITTED_FACTORS)["cal0"].key()
+        == rfit.fit_runs(Losses(), twin="fitted")["cal0"].key()
+    )
+
+
+@pytest.mark.parametrize("name", ["reference", "compact"])
+def test_builtin_losses_are_the_stress_twin_times_the_frozen_factors(name: str) -> None:
+    m = load_machine(name)
+    s = twin_machine(m, "stress")
+    assert FITTED_FACTORS.apply(s).twin == m.twin
+    assert s.twin.damping.arm_cylinder > 0 and m.twin.damping.arm_cylinder == 0.0
+    assert s.hash == m.hash  # the twin's settings are not the machine's identity
+
+
+def test_stress_twin_needs_its_table(tmp_path: Path) -> None:
+    text = (ROOT / "src/loadtwin/machine/reference.toml").read_text(encoding="utf-8")
+    head, rest = text.split("\n[twin.stress]\n", 1)
+    tail = rest.split("\n[", 1)[1]
+    f = tmp_path / "m.toml"
+    f.write_text(head + "\n[" + tail, encoding="utf-8")
+    m = load_machine(f)
+    with pytest.raises(MachineFileError, match=r"twin\.stress") as e:
+        twin_machine(m, "stress")
+    assert str(f) in str(e.value)
+    with pytest.raises(ValueError, match="fitted"):
+        twin_machine(m, "harsh")
+
+
+def test_papers_table_lists_every_figure_with_its_factor(quick: dict) -> None:
+    t = quick["res"]["papers"].table("F1")
+    assert len(t.rows) == sum(tg.fitted for tg in rfit.TARGETS) + len(rfit.PREDICTIONS)
+    for row in t.rows:
+        assert row[4] == pytest.approx(row[3] / row[2]), row[0]
+        assert row[5] in ("yes", "**no**")
 
 
 # --- the papers' orderings -----------------------------------------------------------------
@@ -95,8 +150,10 @@ def test_dissipation_explains_the_realistic_twins_yung_errors(quick: dict) -> No
     sm = quick["res"]["yung2016"].data["summary"]
     for meth in ("static", "interpolation"):
         real, nod, nodis = (sm[k][meth] for k in ("realistic", "no_damping", "no_dissipation"))
-        assert real["max"] > nod["max"] > nodis["max"]
-        assert real["low_speed"] > 5 * real["high_speed"]  # calibrated at high speed
+        # the fitted twin has no viscous C_HC: without it nothing changes; without the
+        # friction and line losses too, the low-speed lifts read better
+        assert real["max"] >= nod["max"] > nodis["max"]
+        assert real["low_speed"] > nodis["low_speed"]
 
 
 def test_breakdown_names_the_remaining_error(quick: dict) -> None:
@@ -104,13 +161,13 @@ def test_breakdown_names_the_remaining_error(quick: dict) -> None:
     bd = d["breakdown"]
     real = d["metrics"]["compensated"]["475"]["E_percent"]
     both = bd["without line losses and sensor timing"]["compensated"]["E_percent"]
-    assert both < 0.5 * real
-    assert bd["without line losses"]["compensated"]["E_percent"] < real
+    assert both < real
     assert bd["without sensor rates and latencies"]["compensated"]["E_percent"] < real
-    # without line losses the paper's identification returns the twin's true C_HC
+    # the identified C_HC is a lumped coefficient: above the twin's true one (0 as fitted),
+    # and the line losses inflate it
     true = d["chc"]["twin_true"]["arm"]
-    assert abs(bd["without line losses"]["chc_arm"] - true) < 0.1 * true
-    assert d["chc"]["identified"]["arm"] > true  # the line losses inflate it
+    assert d["chc"]["identified"]["arm"] > true
+    assert bd["without line losses"]["chc_arm"] < d["chc"]["identified"]["arm"]
 
 
 def test_crossover_dynamic_with_damping_model_is_robust_to_lift_speed(quick: dict) -> None:

@@ -443,7 +443,10 @@ def test_line_loss_raises_inflow_reading_lowers_outflow_zero_at_rest(nominal: Ma
         h.step(1e-3, 1.0, 1.4, 2e-3 / h.a_cap * 0.95)
     pc, pr = h.port_pressures()
     assert pc > h.p_cap and pr < h.p_rod
-    assert 1e5 < pc - h.p_cap < 10e5  # several bar at (nearly) full flow
+    # k·Q|Q| at (nearly) full flow: the machine file's drop at max_flow (0.5 bar as fitted)
+    hy = nominal.twin.hydraulics
+    full = hy.line_loss * hy.max_flow**2
+    assert 0.8 * full < pc - h.p_cap < 1.05 * full
 
 
 # The valve model of loadtwin.twin.hydraulics with each flow term as its own function: the oracle

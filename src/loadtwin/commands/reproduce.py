@@ -19,8 +19,9 @@ from loadtwin.commands import add_machine_option
 from loadtwin.studies.reproduce import run_experiment
 from loadtwin.studies.reproduce.common import Settings
 from loadtwin.studies.reproduce.data import LogCache, default_cache_dir
+from loadtwin.twin.variants import TWINS
 
-EXPERIMENTS = ("tuerlinckx2025", "yung2016", "crossover", "all")
+EXPERIMENTS = ("tuerlinckx2025", "yung2016", "crossover", "all", "fit")
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
@@ -35,7 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         "experiment",
         choices=EXPERIMENTS,
         metavar="EXPERIMENT",
-        help="tuerlinckx2025 | yung2016 | crossover | all",
+        help="tuerlinckx2025 | yung2016 | crossover | all | fit (search the twin's loss "
+        "factors again; the built-in machines hold the frozen result)",
     )
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument(
@@ -65,6 +67,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
     )
     add_machine_option(p)
     p.add_argument(
+        "--twin",
+        choices=sorted(TWINS),
+        default="fitted",
+        help="which twin: fitted (the machine file's losses, the default) or stress (the "
+        "first twin's losses, about ten times the papers')",
+    )
+    p.add_argument(
         "--docs",
         default=None,
         metavar="FILE",
@@ -73,6 +82,26 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
     )
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(run=run)
+
+
+def _fit(cache: LogCache, out: Path, quiet: bool) -> int:
+    """``loadtwin reproduce fit``: the search of :mod:`loadtwin.studies.reproduce.fit`."""
+    from loadtwin.studies.reproduce import fit as fitmod
+
+    log = None if quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    r = fitmod.fit(cache, log=log)
+    t = fitmod.search_table(r)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "fit_tables.md").write_text(t.markdown() + "\n", encoding="utf-8")
+    print(t.markdown())
+    fr = fitmod.FROZEN
+    print(
+        f"\nfound: damping ×{r.losses.damping:g}, friction ×{r.losses.friction:g}, line loss "
+        f"×{r.losses.line_loss:g} ({len(r.evaluations)} evaluations, {r.seconds:.0f} s); "
+        f"frozen in the machine files: damping ×{fr.damping:g}, friction ×{fr.friction:g}, "
+        f"line loss ×{fr.line_loss:g}"
+    )
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
@@ -85,9 +114,11 @@ def run(args: argparse.Namespace) -> int:
         jobs=max(1, args.jobs),
         verbose=not args.quiet,
     )
-    s = Settings(quick=args.quick, seed=args.seed, machine=args.machine)
+    s = Settings(quick=args.quick, seed=args.seed, machine=args.machine, twin=args.twin)
     out = Path(args.out)
     t0 = time.perf_counter()
+    if args.experiment == "fit":
+        return _fit(cache, out, args.quiet)
     results = run_experiment(
         args.experiment,
         cache,

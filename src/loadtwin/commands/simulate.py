@@ -7,8 +7,10 @@ import sys
 from typing import Any
 
 from loadtwin.commands import add_machine_option
+from loadtwin.machine import load_machine
 from loadtwin.twin.scenario import BUILTIN, parse_override
 from loadtwin.twin.simulate import simulate
+from loadtwin.twin.variants import TWINS, twin_machine
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
@@ -74,6 +76,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         metavar="KEY=VALUE",
         help="override a scenario field or [params] value (TOML value), repeatable",
     )
+    p.add_argument(
+        "--twin",
+        choices=TWINS,
+        default="fitted",
+        help="fitted (the machine file's losses, the default) or stress (its [twin.stress] "
+        "losses: the first twin's, about ten times the papers')",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--out", required=True, metavar="LOG", help="output log path")
     p.set_defaults(run=run)
@@ -84,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     overrides: dict[str, Any] = dict(parse_override(s) for s in args.set)
     res = simulate(
         args.scenario,
-        args.machine,
+        twin_machine(load_machine(args.machine), args.twin),
         payload=args.payload,
         seed=args.seed,
         build_seed=args.build_seed,

@@ -10,10 +10,12 @@ What they contain beyond the rigid model, each switchable (:class:`SyntheticSpec
 * the machine *as built*: masses, COGs and inertias perturbed within the machine file's
   tolerances (seeded);
 * the payload as a point mass at the machine's ``payload_point`` (not the implement's COG);
-* per-cylinder viscous damping ``C_HC·v`` (the machine file's ``twin.damping``), Coulomb seal
-  friction, and a line loss ``k·Q·|Q|`` between each chamber and its sensor port (the machine
-  file's ``twin.hydraulics.line_loss``): the cap reading rises on inflow, the rod reading falls on
-  outflow;
+* per-cylinder viscous damping ``C_HC·v``, Coulomb seal friction, and a line loss ``k·Q·|Q|``
+  between each chamber and its sensor port: the cap reading rises on inflow, the rod reading
+  falls on outflow. C_HC and k are the machine file's harsh ones (``twin.stress``: Table 1's
+  C_HC on the reference machine) where it has them, else its ``twin.damping`` and
+  ``twin.hydraulics.line_loss``: these logs exercise the damping model on a machine that has
+  damping (the fitted twin has none, :mod:`loadtwin.twin.variants`);
 * the sensors of the machine file: rate (sample-and-hold), latency, noise, pressure zero
   offsets and quantization.
 
@@ -193,7 +195,10 @@ def synthetic_log(
     wp = 2 * math.pi * 0.13
     ac, ar = chamber_areas(m.arm_cylinder)
     ic, ir = chamber_areas(m.implement_cylinder)
-    k_ll = m.twin.hydraulics.line_loss * spec.line_loss
+    st = m.twin.stress
+    c_arm = st.arm_cylinder if st is not None else m.twin.damping.arm_cylinder
+    c_imp = st.implement_cylinder if st is not None else m.twin.damping.implement_cylinder
+    k_ll = (st.line_loss if st is not None else m.twin.hydraulics.line_loss) * spec.line_loss
     p0 = 5.0e5
 
     def physics(t: F64) -> dict[str, F64]:
@@ -220,8 +225,8 @@ def synthetic_log(
             "dpitch": dp,
         }
         for name, F, J, v, (a_c, a_r), C in (
-            ("arm", f_arm, J3, v3, (ac, ar), m.twin.damping.arm_cylinder),
-            ("imp", f_imp, J4, v4, (ic, ir), m.twin.damping.implement_cylinder),
+            ("arm", f_arm, J3, v3, (ac, ar), c_arm),
+            ("imp", f_imp, J4, v4, (ic, ir), c_imp),
         ):
             rv = J * v  # rod velocity [m/s]
             Fc = F + spec.damping * C * rv + spec.coulomb * np.tanh(rv / 0.002)

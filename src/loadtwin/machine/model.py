@@ -276,7 +276,8 @@ class Hydraulics(_Model):
     chamber's hose and fitting volume; line_loss [Pa/(m³/s)²]: pressure drop between chamber and
     sensor port per flow squared; seal_friction [N] Coulomb seal friction at zero pressure and
     seal_friction_per_pa [N/Pa] its growth with the mean chamber pressure. Defaults: the
-    reference machine's (a 6 t tractor's load-sensing hydraulics).
+    reference machine's (a 6 t tractor's load-sensing hydraulics; the losses as fitted to the
+    papers, :mod:`loadtwin.studies.reproduce.fit`).
     """
 
     supply_pressure: Pos = 2.0e7
@@ -285,9 +286,9 @@ class Hydraulics(_Model):
     max_flow: Pos = 2.0e-3
     bulk_modulus: Pos = 1.0e9
     dead_volume: Pos = 1.0e-3
-    line_loss: NonNeg = 1.25e11
-    seal_friction: NonNeg = 300.0
-    seal_friction_per_pa: NonNeg = 1.0e-4
+    line_loss: NonNeg = 1.25e10
+    seal_friction: NonNeg = 1095.0
+    seal_friction_per_pa: NonNeg = 3.65e-4
 
     @model_validator(mode="after")
     def _order(self) -> Hydraulics:
@@ -300,10 +301,10 @@ class TwinDamping(_Model):
     """Viscous damping the twin simulates [N·s/m] (``twin.damping``): arm_cylinder and
     implement_cylinder, the coefficient C_HC of each whole function (eq. 15, Table 1); the
     radial tyre damping fl, fr, rl, rr; the front suspension's (used only if the machine has
-    one). Defaults: the reference machine's."""
+    one). Defaults: the reference machine's (C_HC as fitted to the papers: 0)."""
 
-    arm_cylinder: NonNeg = 3.9e5
-    implement_cylinder: NonNeg = 1.15e5
+    arm_cylinder: NonNeg = 0.0
+    implement_cylinder: NonNeg = 0.0
     fl: NonNeg = 2.5e3
     fr: NonNeg = 2.5e3
     rl: NonNeg = 3.0e3
@@ -345,6 +346,19 @@ class TwinSensors(_Model):
     imu_axle: ImuNoise = ImuNoise()
 
 
+class TwinStress(_Model):
+    """The harsh twin's losses (``twin.stress``, used by ``--twin stress``): the five loss
+    settings of ``twin.damping`` and ``twin.hydraulics`` that replace the fitted ones. The
+    built-in machines carry the first twin's (Table 1's C_HC as physical damping, 5 bar line
+    loss at full flow, the drawing's seal friction)."""
+
+    arm_cylinder: NonNeg
+    implement_cylinder: NonNeg
+    line_loss: NonNeg
+    seal_friction: NonNeg
+    seal_friction_per_pa: NonNeg
+
+
 class TwinSettings(_Model):
     """The twin's realism settings (``[twin]``): hydraulics, damping, sensor noise, the
     tolerances of the machine as built. Read by the simulator only; not part of the machine's
@@ -355,6 +369,7 @@ class TwinSettings(_Model):
     damping: TwinDamping = TwinDamping()
     sensors: TwinSensors = TwinSensors()
     tolerances: Tolerances = Tolerances()
+    stress: TwinStress | None = None
 
 
 class MachineSpec(_Model):

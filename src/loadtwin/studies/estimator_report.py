@@ -25,6 +25,8 @@ accuracy claim). :func:`build_report` returns the rows for ``loadtwin reproduce`
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -43,6 +45,7 @@ from loadtwin.io.logs import Log, read_log
 from loadtwin.machine import load_machine
 from loadtwin.studies.reproduce.data import Run
 from loadtwin.twin.simulate import simulate
+from loadtwin.twin.variants import TWINS, twin_machine
 
 LogSource = Callable[[str, float], Log]
 """(scenario, payload [kg]) → log."""
@@ -52,14 +55,16 @@ FILLS_ITSELF = frozenset({"work-cycle", "work-cycle-slope-pitch", "work-cycle-sl
 
 
 def twin_source(
-    seed: int = 0, cache: str | Path | None = None, machine: str = "reference"
+    seed: int = 0, cache: str | Path | None = None, machine: str = "reference", twin: str = "fitted"
 ) -> LogSource:
-    """Logs from the twin, cached as Parquet in ``cache`` (if given). A run with a payload
+    """Logs from the named ``twin`` (:mod:`loadtwin.twin.variants`), cached as Parquet in
+    ``cache`` (if given). A run with a payload
     starts loaded (the scenario's ``start_loaded``), so that its known payload is in the
     implement from the first sample; except the scenarios in ``FILLS_ITSELF`` (work cycles),
     which fill and dump as written (the truth then varies per sample)."""
 
     memo: dict[tuple[str, float], Log] = {}
+    sim_machine = twin_machine(load_machine(machine), twin)
 
     def get(scenario: str, payload: float) -> Log:
         key = (scenario, payload)
@@ -69,14 +74,14 @@ def twin_source(
         p = (
             None
             if cache is None
-            else Path(cache) / _cache_name(scenario, payload, seed, machine, ov)
+            else Path(cache) / _cache_name(scenario, payload, seed, machine, ov, twin)
         )
         if p is not None and p.exists():
             lg = read_log(p)
         else:
             if p is not None:
                 p.parent.mkdir(parents=True, exist_ok=True)
-            res = simulate(scenario, machine, payload=payload, seed=seed, out=p, overrides=ov)
+            res = simulate(scenario, sim_machine, payload=payload, seed=seed, out=p, overrides=ov)
             lg = read_log(p) if p is not None else Log(df=res.df, metadata=res.metadata)
         memo[key] = lg
         return lg
@@ -85,7 +90,12 @@ def twin_source(
 
 
 def _cache_name(
-    scenario: str, payload: float, seed: int, machine: str, overrides: dict[str, Any] | None
+    scenario: str,
+    payload: float,
+    seed: int,
+    machine: str,
+    overrides: dict[str, Any] | None,
+    twin: str = "fitted",
 ) -> str:
     """File name of a cached twin log: the key of :class:`loadtwin.studies.reproduce.data.Run` (the
     machine file's content, the resolved scenario, payload, seed, the twin's code and the
@@ -93,7 +103,9 @@ def _cache_name(
 
     if overrides is None and payload > 0:  # a work cycle fills itself: Run would start loaded
         overrides = {"start_loaded": False}
-    return Run.make(scenario, payload, seed=seed, overrides=overrides, machine=machine).filename()
+    return Run.make(
+        scenario, payload, seed=seed, overrides=overrides, machine=machine, twin=twin
+    ).filename()
 
 
 def same_machine(logs: Sequence[Log], names: Sequence[str]) -> None:
@@ -624,11 +636,13 @@ def accuracy_rows(
     settings: dict[str, Any] | None = None,
     preset: str | None = None,
     known_fraction: float = 2.0 / 3.0,
+    twin: str = "fitted",
 ) -> list[dict[str, Any]]:
-    """The must-show accuracy table: per build (machine as built, its own sensors), the default
-    ``dynamic`` calibrated on ``calibration-carry`` empty and with a known load of 2/3 of the
-    rated payload, then ``estimate`` on ``work-cycle`` runs at each payload (default 0, 1/3,
-    2/3 and 1 × rated), never calibrated on.
+    """The must-show accuracy table (on the named ``twin``, :mod:`loadtwin.twin.variants`;
+    the estimators see only the nominal machine): per build (machine as built, its own
+    sensors), the default ``dynamic`` calibrated on ``calibration-carry`` empty and with a
+    known load of 2/3 of the rated payload, then ``estimate`` on ``work-cycle`` runs at each
+    payload (default 0, 1/3, 2/3 and 1 × rated), never calibrated on.
 
     Judged samples: the whole work cycle except while the payload changes (the ``fill`` and
     ``dump``…``emptied`` phases, each plus the filter delay) and the estimator's start-up at the
@@ -641,6 +655,10 @@ def accuracy_rows(
     whole window is judged), ``fs_percent`` (the same over the rated payload).
     """
     m = load_machine(machine)
+    sim_machine = twin_machine(m, twin)
+    twin_key = hashlib.sha256(
+        json.dumps(sim_machine.twin.model_dump(mode="json"), sort_keys=True).encode()
+    ).hexdigest()[:8]
     rated = rated_payload(m)
     known = round(known_fraction * rated, -1)
     pls = list(payloads) if payloads is not None else [0.0, rated / 3, 2 * rated / 3, rated]
@@ -652,7 +670,8 @@ def accuracy_rows(
             p = None
             if cache is not None:
                 p = Path(cache) / (
-                    f"acc-{m.name}-{m.hash}-{scenario}-{payload:g}-s{seed}-b{build}.parquet"
+                    f"acc-{m.name}-{m.hash}-t{twin_key}-{scenario}-{payload:g}-s{seed}-b{build}"
+                    ".parquet"
                 )
             if p is not None and p.exists():
                 memo[key] = read_log(p)
@@ -661,7 +680,7 @@ def accuracy_rows(
                     p.parent.mkdir(parents=True, exist_ok=True)
                 res = simulate(
                     scenario,
-                    m,
+                    sim_machine,
                     payload=payload,
                     seed=seed,
                     build_seed=build,
@@ -830,6 +849,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--payloads", default=None, help="payloads [kg] of the accuracy table (default 0..rated)"
     )
     p.add_argument("--preset", default=None, help="accuracy table: a preset instead of defaults")
+    p.add_argument("--twin", default="fitted", choices=TWINS, help="which twin simulates the logs")
     args = p.parse_args(argv)
     if args.accuracy:
         args.machine = args.machine or "reference,compact"
@@ -842,13 +862,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 None if args.payloads is None else [float(x) for x in args.payloads.split(",")],
                 args.cache,
                 preset=args.preset,
+                twin=args.twin,
             )
         ]
         print(format_accuracy(rows))
         return 0
     args.machine = args.machine or "reference"
     if args.source == "twin":
-        src = twin_source(args.seed, args.cache, args.machine)
+        src = twin_source(args.seed, args.cache, args.machine, args.twin)
     else:
         src = synthetic_source(args.seed)
     rep = build_report(src, args.sections.split(","), args.machine, progress=True)

@@ -22,6 +22,18 @@ from loadtwin.studies.reproduce import crossover, tuerlinckx2025, yung2016
 from loadtwin.studies.reproduce.common import Result, Settings
 from loadtwin.studies.reproduce.data import LogCache, Run
 from loadtwin.studies.reproduce.docs import write_results
+from loadtwin.studies.reproduce.fit import comparison_table, fit_record_table, twin_values
+
+
+def papers_result(rt: Result, ry: Result, settings: Settings) -> Result:
+    """``papers``: the twin beside both papers' figures (Table F1) and the frozen fit (F0),
+    from one run's ``tuerlinckx2025`` and ``yung2016`` results."""
+    res = Result("papers", settings)
+    vals = twin_values(rt, ry)
+    res.tables += [fit_record_table(), comparison_table(vals, settings.twin)]
+    res.data = {"values": vals}
+    return res.finish()
+
 
 EXPERIMENTS = ("tuerlinckx2025", "yung2016", "crossover")
 
@@ -53,6 +65,10 @@ def run_experiment(
         r = mods[n].run(cache, settings, out)
         r.write(out)
         results.append(r)
+    if name == "all":
+        rp = papers_result(results[0], results[1], settings)
+        rp.write(out)
+        results.append(rp)
     if docs is not None:
         if name != "all":
             raise ValueError("the results page needs every experiment ('all')")
@@ -61,4 +77,12 @@ def run_experiment(
     return results
 
 
-__all__ = ["EXPERIMENTS", "LogCache", "Result", "Run", "Settings", "run_experiment"]
+__all__ = [
+    "EXPERIMENTS",
+    "LogCache",
+    "Result",
+    "Run",
+    "Settings",
+    "papers_result",
+    "run_experiment",
+]

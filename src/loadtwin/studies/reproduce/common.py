@@ -39,11 +39,14 @@ class Settings:
         quick: Shorter runs (the tests' variant); the same tables and figures.
         seed: Seed of every twin run (one machine as built, one noise realization).
         machine: Machine name or file.
+        twin: Named twin (:data:`loadtwin.twin.variants.TWINS`): ``fitted`` (the machine file
+            as written) or ``stress`` (the first twin's losses).
     """
 
     quick: bool = False
     seed: int = 0
     machine: str = "reference"
+    twin: str = "fitted"
 
 
 @dataclass
@@ -80,6 +83,7 @@ class Result:
             "quick": self.settings.quick,
             "seed": self.settings.seed,
             "machine": self.settings.machine,
+            "twin": self.settings.twin,
             "data": {k: v for k, v in self.data.items() if not str(k).startswith("_")},
             "figures": {k: str(v) for k, v in self.figures.items()},
             "tables": {

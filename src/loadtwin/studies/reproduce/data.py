@@ -36,8 +36,15 @@ import loadtwin.twin as tw
 from loadtwin import __version__
 from loadtwin.io.logs import Log, read_log, write_log
 from loadtwin.io.schema import REQUIRED_COLUMNS
-from loadtwin.machine import load_machine
+from loadtwin.machine import Machine, load_machine
 from loadtwin.twin import Effects, load_scenario, simulate
+from loadtwin.twin.variants import Losses, twin_machine
+
+
+def _triple(x: Sequence[float]) -> tuple[float, float, float]:
+    a, b, c = (float(v) for v in x)
+    return (a, b, c)
+
 
 KEEP_TRUTH = (
     "true_payload_mass",
@@ -87,6 +94,10 @@ class Run:
         overrides: Scenario overrides as sorted (key, JSON text) pairs (see :meth:`make`).
         effects: Twin effects switched *off* (names of :class:`loadtwin.twin.Effects`).
         machine: Machine name or file.
+        twin: Named twin (:func:`loadtwin.twin.variants.twin_machine`): ``fitted`` or
+            ``stress``.
+        losses: Factors on that twin's losses (damping, friction, line loss):
+            :class:`loadtwin.twin.variants.Losses`; (1, 1, 1) = as the twin has them.
     """
 
     scenario: str
@@ -96,6 +107,8 @@ class Run:
     overrides: tuple[tuple[str, str], ...] = ()
     effects_off: tuple[str, ...] = ()
     machine: str = "reference"
+    twin: str = "fitted"
+    losses: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     @classmethod
     def make(
@@ -108,6 +121,8 @@ class Run:
         overrides: dict[str, Any] | None = None,
         effects_off: Iterable[str] = (),
         machine: str = "reference",
+        twin: str = "fitted",
+        losses: Losses | tuple[float, float, float] = (1.0, 1.0, 1.0),
     ) -> Run:
         ov = tuple(sorted((k, json.dumps(v, sort_keys=True)) for k, v in (overrides or {}).items()))
         return cls(
@@ -118,6 +133,8 @@ class Run:
             ov,
             tuple(sorted(set(effects_off))),
             machine,
+            twin,
+            losses.as_tuple() if isinstance(losses, Losses) else _triple(losses),
         )
 
     def override_dict(self) -> dict[str, Any]:
@@ -138,9 +155,15 @@ class Run:
 
         return Effects().with_(**dict.fromkeys(self.effects_off, False))
 
+    def twin_machine(self) -> Machine:
+        """The machine as this run's twin simulates it (named twin, then the loss factors)."""
+        d, f, ll = self.losses
+        m = twin_machine(load_machine(self.machine), self.twin)
+        return Losses(damping=d, friction=f, line_loss=ll).apply(m)
+
     def key(self) -> str:
         """The cache key (hex, 16 characters): see the module docstring."""
-        machine = load_machine(self.machine)
+        machine = self.twin_machine()
         doc = {
             "machine_hash": machine.hash,
             "machine_twin": machine.twin.model_dump(mode="json"),
@@ -166,6 +189,10 @@ class Run:
             parts.append("overrides " + ",".join(k for k, _ in self.overrides))
         if self.effects_off:
             parts.append("without " + ",".join(self.effects_off))
+        if self.twin != "fitted":
+            parts.append(f"twin {self.twin}")
+        if self.losses != (1.0, 1.0, 1.0):
+            parts.append("losses ×{:g}/{:g}/{:g}".format(*self.losses))
         return ", ".join(parts)
 
 
@@ -175,7 +202,7 @@ def _simulate_to(run: Run, path: Path) -> tuple[str, float]:
     t0 = time.perf_counter()
     res = simulate(
         run.resolved_scenario(),
-        run.machine,
+        run.twin_machine(),
         payload=run.payload,
         seed=run.seed,
         duration=run.duration,

@@ -88,14 +88,26 @@ def calibration_runs(s: Settings, off: tuple[str, ...] = ()) -> tuple[Run, Run]:
     cal, _ = durations(s)
     if s.quick and off:
         cal = BREAKDOWN_QUICK_CAL_S
-    kw: dict[str, Any] = {"seed": s.seed, "duration": cal, "effects_off": off, "machine": s.machine}
+    kw: dict[str, Any] = {
+        "seed": s.seed,
+        "duration": cal,
+        "effects_off": off,
+        "machine": s.machine,
+        "twin": s.twin,
+    }
     return Run.make("calibration", 0.0, **kw), Run.make("calibration", FIT_PAYLOAD, **kw)
 
 
 def test_run(s: Settings, payload: float, off: tuple[str, ...] = ()) -> Run:
     _, test = durations(s)
     return Run.make(
-        "tuerlinckx2025", payload, seed=s.seed, duration=test, effects_off=off, machine=s.machine
+        "tuerlinckx2025",
+        payload,
+        seed=s.seed,
+        duration=test,
+        effects_off=off,
+        machine=s.machine,
+        twin=s.twin,
     )
 
 

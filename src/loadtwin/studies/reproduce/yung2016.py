@@ -179,6 +179,7 @@ def yung_run(s: Settings, payload: float, off: tuple[str, ...] = ()) -> Run:
         overrides=ov,
         effects_off=off,
         machine=s.machine,
+        twin=s.twin,
     )
 
 

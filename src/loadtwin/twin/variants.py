@@ -1,0 +1,126 @@
+"""Named twins: the machine file's dissipative settings, scaled (``--twin NAME``).
+
+The twin simulates three losses the estimators' rigid model lacks: the viscous cylinder damping
+C_HC (``twin.damping.arm_cylinder`` / ``implement_cylinder``, eq. 15), the seal friction
+(``twin.hydraulics.seal_friction`` and ``seal_friction_per_pa``) and the pressure loss between
+chamber and sensor port (``twin.hydraulics.line_loss``). A :class:`Losses` multiplies them; the
+machine file is not changed and its identity (hash) neither.
+
+* ``fitted`` (the default): the machine file as written. The built-in machines' values are the
+  fit of :mod:`loadtwin.studies.reproduce.fit` (the papers' measured uncompensated errors).
+* ``stress``: the losses of the machine file's ``[twin.stress]`` table in their place. The
+  built-in machines carry the first twin's there (the reference machine with Table 1's C_HC
+  taken as physical damping at the twin's speeds, 5 bar line loss at full flow, the drawing's
+  seal friction): about ten times the papers' uncompensated errors. A harsh test of the
+  estimators.
+
+A :class:`Losses` (factors) is what the fit searches over, applied on top of a named twin.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from loadtwin.errors import MachineFileError
+from loadtwin.machine import Machine
+
+
+@dataclass(frozen=True)
+class Losses:
+    """Factors on the machine file's losses (1: as written).
+
+    Attributes:
+        damping: On both cylinders' viscous C_HC.
+        friction: On the seal friction (both terms).
+        line_loss: On the chamber-to-sensor line loss.
+    """
+
+    damping: float = 1.0
+    friction: float = 1.0
+    line_loss: float = 1.0
+
+    def __post_init__(self) -> None:
+        for k in ("damping", "friction", "line_loss"):
+            v = getattr(self, k)
+            if not (v >= 0.0 and v < float("inf")):
+                raise ValueError(f"Losses.{k}: must be a finite factor >= 0, got {v!r}")
+
+    @property
+    def is_identity(self) -> bool:
+        """True when every factor is 1."""
+        return self.damping == 1.0 and self.friction == 1.0 and self.line_loss == 1.0
+
+    def apply(self, machine: Machine) -> Machine:
+        """The machine with its twin losses scaled (the same identity)."""
+        if self.is_identity:
+            return machine
+        tw = machine.twin
+        hyd, td = tw.hydraulics, tw.damping
+        return machine.with_twin(
+            {
+                "damping": {
+                    "arm_cylinder": td.arm_cylinder * self.damping,
+                    "implement_cylinder": td.implement_cylinder * self.damping,
+                },
+                "hydraulics": {
+                    "line_loss": hyd.line_loss * self.line_loss,
+                    "seal_friction": hyd.seal_friction * self.friction,
+                    "seal_friction_per_pa": hyd.seal_friction_per_pa * self.friction,
+                },
+            }
+        )
+
+    def as_tuple(self) -> tuple[float, float, float]:
+        """(damping, friction, line_loss)."""
+        return (self.damping, self.friction, self.line_loss)
+
+
+FITTED_FACTORS = Losses(damping=0.0, friction=3.65, line_loss=0.1)
+"""The frozen fit's factors on the first twin's losses (:mod:`loadtwin.studies.reproduce.fit`):
+the built-in machine files' ``[twin]`` losses are their ``[twin.stress]`` values times these."""
+
+TWINS: tuple[str, ...] = ("fitted", "stress")
+"""The named twins (module docstring)."""
+
+
+def stress_machine(machine: Machine) -> Machine:
+    """The machine with its ``[twin.stress]`` losses in place of the fitted ones.
+
+    Raises:
+        MachineFileError: the machine file has no ``[twin.stress]`` table (naming it).
+    """
+    st = machine.twin.stress
+    if st is None:
+        raise MachineFileError(
+            "the stress twin needs a [twin.stress] table (arm_cylinder, implement_cylinder, "
+            "line_loss, seal_friction, seal_friction_per_pa): see docs/machine-file.md",
+            path=machine.source,
+            field="twin.stress",
+        )
+    return machine.with_twin(
+        {
+            "damping": {
+                "arm_cylinder": st.arm_cylinder,
+                "implement_cylinder": st.implement_cylinder,
+            },
+            "hydraulics": {
+                "line_loss": st.line_loss,
+                "seal_friction": st.seal_friction,
+                "seal_friction_per_pa": st.seal_friction_per_pa,
+            },
+        }
+    )
+
+
+def twin_machine(machine: Machine, twin: str = "fitted") -> Machine:
+    """The machine as the named twin simulates it (module docstring).
+
+    Raises:
+        ValueError: an unknown name (the message lists the names).
+        MachineFileError: ``stress`` on a machine without ``[twin.stress]``.
+    """
+    if twin == "fitted":
+        return machine
+    if twin == "stress":
+        return stress_machine(machine)
+    raise ValueError(f"unknown twin {twin!r}; choose from {list(TWINS)}")
