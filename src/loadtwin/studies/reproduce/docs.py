@@ -399,6 +399,12 @@ def _yung(r: Result, figs: Mapping[str, str]) -> str:
         else "does NOT beat linear interpolation in every twin variant"
     )
     margin = real["interpolation"]["max"] - real["static"]["max"]
+    margin_text = (
+        f"a margin of only {margin:.1f} points, both being dominated by the same speed effect, "
+        "item 1 below"
+        if margin < 2.0
+        else f"a margin of {margin:.1f} points"
+    )
     return f"""## 2. Yung et al. 2016: the proposed static method against linear interpolation
 
 **Experiment on the twin** (`loadtwin reproduce yung2016`): the `yung2016` scenario lifts the
@@ -433,8 +439,7 @@ twin, hollow the paper (the same in every panel).
 ### What matches
 
 * The ordering: the proposed method {verdict} (realistic {f(real["static"]["max"], ".1f")} %
-  against {f(real["interpolation"]["max"], ".1f")} % — a margin of only {f(margin, ".1f")}
-  points, both being dominated by the same speed effect, item 1 below; without dissipation
+  against {f(real["interpolation"]["max"], ".1f")} % — {margin_text}; without dissipation
   {f(nodis["static"]["max"], ".1f")} % against {f(nodis["interpolation"]["max"], ".1f")} %, the
   paper 4.5 % against 10.1 %).
 * Without the dissipative effects the twin reproduces the paper's pattern closely: the proposed
@@ -457,14 +462,14 @@ twin, hollow the paper (the same in every panel).
    high speed, both absorb the high-speed dissipation into their reference (the static method
    moves the boom COG by {f(shift, ".1f")} m, Table B3) and then read every slower lift as a
    lighter one.
-   Without C_HC the maxima fall to {f(nod["static"]["max"], ".1f")} /
-   {f(nod["interpolation"]["max"], ".1f")} %, without all three to
+   Without C_HC the maxima are {f(nod["static"]["max"], ".1f")} /
+   {f(nod["interpolation"]["max"], ".1f")} %, without all three
    {f(nodis["static"]["max"], ".1f")} / {f(nodis["interpolation"]["max"], ".1f")} %.
    Yung's own numbers (the proposed method's estimates at low and high speed differ by at most
    {paper_speed:.1f} kg, conditions 1 against 3 and 2 against 4) say their Ålö loader had
-   far less speed-dependent pressure than the 2025 paper's loader as the twin models it: this is
-   a difference in machine data, not an estimator bug (the estimators reproduce the paper on the
-   twin without dissipation).
+   little speed-dependent pressure: this is why the fit (section 0) leaves the twin no viscous
+   C_HC. On the `stress` twin (Table 1's C_HC as a physical damper) both methods are off by
+   tens of per cent at low speed: a difference in machine data, not an estimator bug.
 2. **The calibrated boom COG** moves by {f(100 * cog["no_dissipation"]["dx"], ".0f")} cm along and
    {f(100 * cog["no_dissipation"]["dz"], ".0f")} cm across the arm chord even without dissipation
    (Yung: −35…+20 cm): one lift over a limited arm range hardly separates r3 from α3, and the fit
@@ -484,8 +489,19 @@ def _crossover(rc: Result, rt: Result, ry: Result) -> str:
         k: per[f"{k}/475"]["E_percent"]
         for k in ("static", "interpolation", "dynamic_comp", "dynamic_none")
     }
+    lift_vs = (
+        "on this twin that still costs them more than the dynamic method's residual"
+        if e475["dynamic_comp"] < min(e475["static"], e475["interpolation"])
+        else "on this twin, with small speed-dependent losses, the held values are still closer "
+        "than the dynamic method's residual (the sensor timing, section 1 item 3)"
+    )
     robust = sm["dynamic_comp"]["max"] is not None and sm["dynamic_comp"]["max"] < min(
         sm["static"]["max"], sm["interpolation"]["max"]
+    )
+    worst = (
+        "the worst of the four"
+        if sm["dynamic_none"]["max"] > max(sm["static"]["max"], sm["interpolation"]["max"])
+        else "not the worst: the twin's speed-dependent losses are small"
     )
     lead = (
         "the dynamic method with the damping model is the only one that is robust to the lift speed"
@@ -507,14 +523,14 @@ Yung et al., the dynamic method as Tuerlinckx et al.
   against {f(sm["static"]["max"], ".1f")} % static and {f(sm["interpolation"]["max"], ".1f")} %
   interpolation): its C_HC, identified on another log, removes most of the speed-dependent force
   that the lift methods absorb into their calibration at one speed. Without the damping model it
-  is the worst ({f(sm["dynamic_none"]["max"], ".0f")} %): the regressor of eq. (9) has no term
+  reads {f(sm["dynamic_none"]["max"], ".0f")} % ({worst}): the regressor of eq. (9) has no term
   linear in the joint speed, so the no-payload calibration cannot absorb the damping and every
   lift's damping force is read as payload (the faster, the heavier).
 * On the 2025 experiment at 475 kg: Ē {f(e475["dynamic_comp"], ".1f")} % dynamic with the damping
   model, {f(e475["static"], ".1f")} % static, {f(e475["interpolation"], ".1f")} % interpolation,
   {f(e475["dynamic_none"], ".0f")} % dynamic without. The lift methods only weigh the few lifts
   the motion contains, at speeds other than their calibration's, with the implement moving at
-  the same time (which their models ignore), and hold the value in between.
+  the same time (which their models ignore), and hold the value in between; {lift_vs}.
 """
 
 

@@ -383,14 +383,14 @@ def run(cache: LogCache, s: Settings, out: Path | None = None) -> Result:
 
 
 def _speeds(est: PayloadEstimator, log: Any) -> dict[str, float]:
-    """RMS and 95th percentile of the cylinder rod speeds and the damping force's payload
-    equivalent ``C_HC·J3·|v| / (g·a3·cos θ23)`` on a log (for the docs' discussion)."""
+    """RMS and 95th percentile of the cylinder rod speeds and the payload equivalent of Table
+    1's damping force ``C_HC·J3·|v| / (g·a3·cos θ23)`` on a log (for the docs' discussion)."""
     o = est.estimate(log)
     v = o["v_arm"].to_numpy(float)
     den = o["denominator"].to_numpy(float)
     ok = o["valid"].to_numpy(bool) & np.isfinite(v)
     vi = o["v_imp"].to_numpy(float)
-    c = float(est.machine.twin.damping.arm_cylinder)
+    c = float(PAPER_CHC["arm"])
 
     mt = measured_torques(est.machine, log)
     damp_kg = np.abs(c * mt.v_arm * mt.j3) / np.maximum(np.abs(den), 1e-9)
