@@ -662,6 +662,21 @@ def test_cli_simulate(tmp_path: Path) -> None:
     )
     assert args.run(args) == 0
     assert read_log(tmp_path / "i.parquet").metadata["ideal"] is True
+    # --twin: the named twin's losses reach the simulation (and its log); the machine is the same
+    logs = {}
+    for twin in ("fitted", "stress"):
+        p = tmp_path / f"{twin}.parquet"
+        args = parser.parse_args(
+            ["simulate", "hold", "--twin", twin, "--duration", "0.05", "--quiet", "--out", str(p)]
+        )
+        assert args.run(args) == 0
+        logs[twin] = read_log(p).metadata
+    assert logs["fitted"]["machine_twin"]["damping"]["arm_cylinder"] == 0.0
+    assert logs["stress"]["machine_twin"]["damping"]["arm_cylinder"] == 3.9e5
+    assert logs["stress"]["machine_twin"]["hydraulics"]["line_loss"] == 1.25e11
+    assert logs["fitted"]["machine_hash"] == logs["stress"]["machine_hash"]
+    with pytest.raises(SystemExit):
+        parser.parse_args(["simulate", "hold", "--twin", "harsh", "--out", str(p)])
 
 
 def test_measure_rtf_is_positive() -> None:
