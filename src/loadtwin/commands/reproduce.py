@@ -68,7 +68,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
     add_machine_option(p)
     p.add_argument(
         "--twin",
-        choices=sorted(TWINS),
+        choices=TWINS,
         default="fitted",
         help="which twin: fitted (the machine file's losses, the default) or stress (the "
         "first twin's losses, about ten times the papers')",
@@ -94,7 +94,7 @@ def _fit(cache: LogCache, out: Path, quiet: bool) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "fit_tables.md").write_text(t.markdown() + "\n", encoding="utf-8")
     print(t.markdown())
-    fr = fitmod.FROZEN
+    fr = fitmod.FITTED_FACTORS
     print(
         f"\nfound: damping ×{r.losses.damping:g}, friction ×{r.losses.friction:g}, line loss "
         f"×{r.losses.line_loss:g} ({len(r.evaluations)} evaluations, {r.seconds:.0f} s); "

@@ -195,10 +195,13 @@ def synthetic_log(
     wp = 2 * math.pi * 0.13
     ac, ar = chamber_areas(m.arm_cylinder)
     ic, ir = chamber_areas(m.implement_cylinder)
-    st = m.twin.stress
-    c_arm = st.arm_cylinder if st is not None else m.twin.damping.arm_cylinder
-    c_imp = st.implement_cylinder if st is not None else m.twin.damping.implement_cylinder
-    k_ll = (st.line_loss if st is not None else m.twin.hydraulics.line_loss) * spec.line_loss
+    st, td = m.twin.stress, m.twin.damping
+    c_arm, c_imp, k_ll = (
+        (st.arm_cylinder, st.implement_cylinder, st.line_loss)
+        if st is not None
+        else (td.arm_cylinder, td.implement_cylinder, m.twin.hydraulics.line_loss)
+    )
+    k_ll *= spec.line_loss
     p0 = 5.0e5
 
     def physics(t: F64) -> dict[str, F64]:

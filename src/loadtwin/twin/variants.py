@@ -1,9 +1,9 @@
-"""Named twins: the machine file's dissipative settings, scaled (``--twin NAME``).
+"""Named twins: one machine file, other dissipative losses (``--twin NAME``).
 
 The twin simulates three losses the estimators' rigid model lacks: the viscous cylinder damping
 C_HC (``twin.damping.arm_cylinder`` / ``implement_cylinder``, eq. 15), the seal friction
 (``twin.hydraulics.seal_friction`` and ``seal_friction_per_pa``) and the pressure loss between
-chamber and sensor port (``twin.hydraulics.line_loss``). A :class:`Losses` multiplies them; the
+chamber and sensor port (``twin.hydraulics.line_loss``). A named twin replaces them; the
 machine file is not changed and its identity (hash) neither.
 
 * ``fitted`` (the default): the machine file as written. The built-in machines' values are the
@@ -54,25 +54,41 @@ class Losses:
         """The machine with its twin losses scaled (the same identity)."""
         if self.is_identity:
             return machine
-        tw = machine.twin
-        hyd, td = tw.hydraulics, tw.damping
-        return machine.with_twin(
-            {
-                "damping": {
-                    "arm_cylinder": td.arm_cylinder * self.damping,
-                    "implement_cylinder": td.implement_cylinder * self.damping,
-                },
-                "hydraulics": {
-                    "line_loss": hyd.line_loss * self.line_loss,
-                    "seal_friction": hyd.seal_friction * self.friction,
-                    "seal_friction_per_pa": hyd.seal_friction_per_pa * self.friction,
-                },
-            }
+        hyd, td = machine.twin.hydraulics, machine.twin.damping
+        return _with_losses(
+            machine,
+            arm_cylinder=td.arm_cylinder * self.damping,
+            implement_cylinder=td.implement_cylinder * self.damping,
+            line_loss=hyd.line_loss * self.line_loss,
+            seal_friction=hyd.seal_friction * self.friction,
+            seal_friction_per_pa=hyd.seal_friction_per_pa * self.friction,
         )
 
-    def as_tuple(self) -> tuple[float, float, float]:
-        """(damping, friction, line_loss)."""
-        return (self.damping, self.friction, self.line_loss)
+
+AS_WRITTEN = Losses()
+"""Every factor 1: the named twin's losses as they are."""
+
+
+def _with_losses(
+    machine: Machine,
+    *,
+    arm_cylinder: float,
+    implement_cylinder: float,
+    line_loss: float,
+    seal_friction: float,
+    seal_friction_per_pa: float,
+) -> Machine:
+    """The machine with these five loss settings in ``twin.damping`` / ``twin.hydraulics``."""
+    return machine.with_twin(
+        {
+            "damping": {"arm_cylinder": arm_cylinder, "implement_cylinder": implement_cylinder},
+            "hydraulics": {
+                "line_loss": line_loss,
+                "seal_friction": seal_friction,
+                "seal_friction_per_pa": seal_friction_per_pa,
+            },
+        }
+    )
 
 
 FITTED_FACTORS = Losses(damping=0.0, friction=3.65, line_loss=0.1)
@@ -97,19 +113,7 @@ def stress_machine(machine: Machine) -> Machine:
             path=machine.source,
             field="twin.stress",
         )
-    return machine.with_twin(
-        {
-            "damping": {
-                "arm_cylinder": st.arm_cylinder,
-                "implement_cylinder": st.implement_cylinder,
-            },
-            "hydraulics": {
-                "line_loss": st.line_loss,
-                "seal_friction": st.seal_friction,
-                "seal_friction_per_pa": st.seal_friction_per_pa,
-            },
-        }
-    )
+    return _with_losses(machine, **st.model_dump())
 
 
 def twin_machine(machine: Machine, twin: str = "fitted") -> Machine:

@@ -21,6 +21,7 @@ from loadtwin.kinematics import cylinder_geometry
 from loadtwin.machine import Machine
 from loadtwin.signals import StateFilter
 from loadtwin.studies.reproduce.tables import Table, render
+from loadtwin.twin.variants import AS_WRITTEN, Losses
 
 F64 = NDArray[np.float64]
 
@@ -41,12 +42,15 @@ class Settings:
         machine: Machine name or file.
         twin: Named twin (:data:`loadtwin.twin.variants.TWINS`): ``fitted`` (the machine file
             as written) or ``stress`` (the first twin's losses).
+        losses: Factors on that twin's losses (:class:`loadtwin.twin.variants.Losses`: what
+            the fit of :mod:`~loadtwin.studies.reproduce.fit` searches over).
     """
 
     quick: bool = False
     seed: int = 0
     machine: str = "reference"
     twin: str = "fitted"
+    losses: Losses = AS_WRITTEN
 
 
 @dataclass

@@ -38,13 +38,7 @@ from loadtwin.io.logs import Log, read_log, write_log
 from loadtwin.io.schema import REQUIRED_COLUMNS
 from loadtwin.machine import Machine, load_machine
 from loadtwin.twin import Effects, load_scenario, simulate
-from loadtwin.twin.variants import Losses, twin_machine
-
-
-def _triple(x: Sequence[float]) -> tuple[float, float, float]:
-    a, b, c = (float(v) for v in x)
-    return (a, b, c)
-
+from loadtwin.twin.variants import AS_WRITTEN, Losses, twin_machine
 
 KEEP_TRUTH = (
     "true_payload_mass",
@@ -96,8 +90,8 @@ class Run:
         machine: Machine name or file.
         twin: Named twin (:func:`loadtwin.twin.variants.twin_machine`): ``fitted`` or
             ``stress``.
-        losses: Factors on that twin's losses (damping, friction, line loss):
-            :class:`loadtwin.twin.variants.Losses`; (1, 1, 1) = as the twin has them.
+        losses: Factors on that twin's losses (:class:`loadtwin.twin.variants.Losses`; the
+            default: as the twin has them).
     """
 
     scenario: str
@@ -108,7 +102,7 @@ class Run:
     effects_off: tuple[str, ...] = ()
     machine: str = "reference"
     twin: str = "fitted"
-    losses: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    losses: Losses = AS_WRITTEN
 
     @classmethod
     def make(
@@ -122,7 +116,7 @@ class Run:
         effects_off: Iterable[str] = (),
         machine: str = "reference",
         twin: str = "fitted",
-        losses: Losses | tuple[float, float, float] = (1.0, 1.0, 1.0),
+        losses: Losses = AS_WRITTEN,
     ) -> Run:
         ov = tuple(sorted((k, json.dumps(v, sort_keys=True)) for k, v in (overrides or {}).items()))
         return cls(
@@ -134,7 +128,7 @@ class Run:
             tuple(sorted(set(effects_off))),
             machine,
             twin,
-            losses.as_tuple() if isinstance(losses, Losses) else _triple(losses),
+            losses,
         )
 
     def override_dict(self) -> dict[str, Any]:
@@ -157,9 +151,7 @@ class Run:
 
     def twin_machine(self) -> Machine:
         """The machine as this run's twin simulates it (named twin, then the loss factors)."""
-        d, f, ll = self.losses
-        m = twin_machine(load_machine(self.machine), self.twin)
-        return Losses(damping=d, friction=f, line_loss=ll).apply(m)
+        return self.losses.apply(twin_machine(load_machine(self.machine), self.twin))
 
     def key(self) -> str:
         """The cache key (hex, 16 characters): see the module docstring."""
@@ -191,8 +183,9 @@ class Run:
             parts.append("without " + ",".join(self.effects_off))
         if self.twin != "fitted":
             parts.append(f"twin {self.twin}")
-        if self.losses != (1.0, 1.0, 1.0):
-            parts.append("losses ×{:g}/{:g}/{:g}".format(*self.losses))
+        if not self.losses.is_identity:
+            lo = self.losses
+            parts.append(f"losses ×{lo.damping:g}/{lo.friction:g}/{lo.line_loss:g}")
         return ", ".join(parts)
 
 

@@ -32,8 +32,8 @@ The search (:func:`fit`): for C_HC factors 0, 0.01, … the friction factor that
 target (secant), keeping the pair whose two squared log-ratios sum least; each evaluation
 simulates the six full-length logs it needs
 (the 0 kg and 475 kg ``calibration`` logs, the ``yung2016`` lifts at 0 and 1016 kg for the
-calibration, 292 and 392 kg). :data:`FROZEN` holds the result that the built-in machine files
-carry; the test (``tests/test_reproduce.py``) re-evaluates it.
+calibration, 292 and 392 kg). :data:`~loadtwin.twin.variants.FITTED_FACTORS` holds the result
+that the built-in machine files carry; the test (``tests/test_reproduce.py``) re-evaluates it.
 """
 
 from __future__ import annotations
@@ -46,10 +46,10 @@ from typing import Any
 
 import numpy as np
 
-from loadtwin.estimation import make_estimator
 from loadtwin.machine import load_machine
+from loadtwin.studies.reproduce import tuerlinckx2025 as tu
 from loadtwin.studies.reproduce import yung2016
-from loadtwin.studies.reproduce.common import metrics
+from loadtwin.studies.reproduce.common import Settings, metrics
 from loadtwin.studies.reproduce.data import LogCache, Run
 from loadtwin.studies.reproduce.tables import Table
 from loadtwin.twin.variants import FITTED_FACTORS, Losses, twin_machine
@@ -72,10 +72,28 @@ class Target:
     fitted: bool = True
 
 
+def _paper_max(col: int) -> float:
+    m = yung2016.summary({k: v[col] for k, v in yung2016.PAPER_T1.items()})["max"]
+    assert m is not None
+    return float(m)
+
+
+PAPER_STATIC_MAX, PAPER_INTERP_MAX = _paper_max(0), _paper_max(1)
+"""Yung et al.'s maximum full-scale errors [%] from their Table 1 (``yung2016.PAPER_T1``)."""
+
 TARGETS: tuple[Target, ...] = (
-    Target("E_none", "2025 §4.2: Ē without the damping model, 475 kg", 16.1),
-    Target("interp_max", "2016 Table 1: linear interpolation, maximum full-scale error", 10.09),
-    Target("Emv_none", "2025 §4.2: Ē_MvRMS without the damping model, 475 kg", 12.8, False),
+    Target("E_none", "2025 §4.2: Ē without the damping model, 475 kg", tu.PAPER_FIG11["E_none"]),
+    Target(
+        "interp_max",
+        "2016 Table 1: linear interpolation, maximum full-scale error",
+        PAPER_INTERP_MAX,
+    ),
+    Target(
+        "Emv_none",
+        "2025 §4.2: Ē_MvRMS without the damping model, 475 kg",
+        tu.PAPER_FIG11["Emv_none"],
+        False,
+    ),
 )
 """The fit's targets (module docstring)."""
 
@@ -85,8 +103,8 @@ LINE_LOSS = 0.1
 BOUNDS = {"damping": (0.0, 1.0), "friction": (0.5, 6.5)}
 """The fitted factors' ranges (module docstring)."""
 
-START = (0.0, 4.5)
-"""(damping, friction) the search starts from."""
+START_FRICTION = 4.5
+"""The friction factor each secant starts from (and from 1 below it)."""
 
 DAMPING_LADDER = (0.0, 0.01, 0.02, 0.04)
 """The C_HC factors tried (the objective grows with it from 0 on the twin: the Yung target
@@ -96,18 +114,21 @@ TOLERANCE = 0.10
 """A fitted target is met when within 10 % of the paper (the must-show)."""
 
 
+def _settings(losses: Losses, seed: int, machine: str, twin: str) -> Settings:
+    """The full-length reproductions' settings on ``twin`` with its losses times ``losses``."""
+    return Settings(seed=seed, machine=machine, twin=twin, losses=losses)
+
+
 def fit_runs(
     losses: Losses, seed: int = 0, machine: str = "reference", twin: str = "stress"
 ) -> dict[str, Run]:
-    """The six full-length logs one evaluation needs (``losses``: factors on ``twin``'s)."""
-    kw: dict[str, Any] = {"seed": seed, "machine": machine, "losses": losses, "twin": twin}
-    ydur = 63.0 + yung2016.HOLD_S
-    runs = {
-        "cal0": Run.make("calibration", 0.0, **kw),
-        "cal475": Run.make("calibration", 475.0, **kw),
-    }
+    """The six full-length logs one evaluation needs (``losses``: factors on ``twin``'s): the
+    reproductions' own runs (``tuerlinckx2025`` calibration logs, ``yung2016`` lifts)."""
+    s = _settings(losses, seed, machine, twin)
+    cal0, cal475 = tu.calibration_runs(s)
+    runs = {"cal0": cal0, "cal475": cal475}
     for m in yung2016.PAYLOADS:
-        runs[f"yung{m:g}"] = Run.make("yung2016", m, duration=ydur, **kw)
+        runs[f"yung{m:g}"] = yung2016.yung_run(s, m)
     return runs
 
 
@@ -118,30 +139,14 @@ def evaluate(
     reference machine; ``evaluate(cache, Losses(), twin="fitted")`` is the frozen fit):
     ``E_none``, ``Emv_none`` (uncompensated, in-sample on the 475 kg damping-fit
     log, as the paper's §4.2), ``E_comp``, ``Emv_comp`` (with the damping model, same log),
-    ``interp_max``, ``static_max`` (Yung's maximum full-scale errors) [%]."""
-    runs = fit_runs(losses, seed, twin=twin)
-    cache.prefetch(list(runs.values()))
-    l0, lf = cache.get(runs["cal0"]), cache.get(runs["cal475"])
-    none = make_estimator("dynamic", "reference", preset="tuerlinckx2025-none")
-    none.calibrate([l0], known_payloads=[0.0])
-    comp = make_estimator("dynamic", "reference", preset="tuerlinckx2025")
-    comp.calibrate([l0, lf], known_payloads=[0.0, 475.0])
-    mn, mc = metrics(none.estimate(lf), lf), metrics(comp.estimate(lf), lf)
-    y0, yf = cache.get(runs["yung0"]), cache.get(runs[f"yung{yung2016.FULL_SCALE:g}"])
-    c0 = yung2016.condition_slice(y0, yung2016.CAL_CONDITION)
-    cf = yung2016.condition_slice(yf, yung2016.CAL_CONDITION)
-    ests = {
-        "interpolation": make_estimator("interpolation", "reference", preset="kyrtsos1990"),
-        "static": make_estimator("static", "reference", preset="yung2016"),
-    }
-    ests["interpolation"].calibrate([c0, cf], [0.0, yung2016.FULL_SCALE])
-    ests["static"].calibrate([cf], [yung2016.FULL_SCALE])
-    vals: dict[str, dict[tuple[float, int], float | None]] = {k: {} for k in ests}
-    for m in yung2016.PAYLOADS:
-        lg = cache.get(runs[f"yung{m:g}"])
-        for k, e in ests.items():
-            for c, v in yung2016.lift_values(e, lg).items():
-                vals[k][(m, c)] = v
+    ``interp_max``, ``static_max`` (Yung's maximum full-scale errors) [%]. The estimators are
+    calibrated as the reproductions calibrate them."""
+    s = _settings(losses, seed, "reference", twin)
+    cache.prefetch(list(fit_runs(losses, seed, twin=twin).values()))
+    est = tu.calibrate_dynamic(cache, s)
+    lf = cache.get(tu.calibration_runs(s)[1])
+    mn, mc = (metrics(est[k].estimate(lf), lf) for k in ("none", "compensated"))
+    vals = yung2016.lift_table(cache, s, yung2016.calibrate_yung(cache, s))
     return {
         "E_none": float(mn["E_percent"]),
         "Emv_none": float(mn["E_mvrms_percent"]),
@@ -189,7 +194,7 @@ def fit(cache: LogCache, log: Callable[[str], Any] | None = None) -> FitResult:
 
     def solve_friction(d: float) -> tuple[Losses, dict[str, float]]:
         lo, hi = BOUNDS["friction"]
-        x0, x1 = START[1] - 1.0, START[1]
+        x0, x1 = START_FRICTION - 1.0, START_FRICTION
         y0, y1 = ev(d, x0)[target.key] - target.paper, ev(d, x1)[target.key] - target.paper
         for _ in range(6):
             if abs(y1) <= 0.005 * target.paper or y1 == y0:
@@ -209,23 +214,46 @@ def fit(cache: LogCache, log: Callable[[str], Any] | None = None) -> FitResult:
     return FitResult(best[0], best[1], seen, time.perf_counter() - t0)
 
 
-FROZEN = FITTED_FACTORS
-"""The fit as frozen: the factors the built-in machine files carry."""
-
-
+_F11, _T2 = tu.PAPER_FIG11, tu.PAPER_T2
 PREDICTIONS: tuple[tuple[str, str, float], ...] = (
-    ("Emv_none", "2025 §4.2: Ē_MvRMS without the damping model, 475 kg (damping-fit log)", 12.8),
-    ("E_comp", "2025 §4.2: Ē with the damping model, 475 kg (damping-fit log)", 5.9),
-    ("Emv_comp", "2025 §4.2: Ē_MvRMS with the damping model, 475 kg (damping-fit log)", 2.9),
-    ("t2_E_100", "2025 Table 2: Ē with the damping model, 100 kg (test log)", 19.56),
-    ("t2_Emv_100", "2025 Table 2: Ē_MvRMS with the damping model, 100 kg (test log)", 15.49),
-    ("t2_E_200", "2025 Table 2: Ē with the damping model, 200 kg (test log)", 6.96),
-    ("t2_Emv_200", "2025 Table 2: Ē_MvRMS with the damping model, 200 kg (test log)", 4.40),
-    ("t2_E_475", "2025 Table 2: Ē with the damping model, 475 kg (test log)", 3.88),
-    ("t2_Emv_475", "2025 Table 2: Ē_MvRMS with the damping model, 475 kg (test log)", 1.70),
-    ("static_max", "2016 Table 1: proposed (static) method, maximum full-scale error", 4.52),
-    ("chc_arm", "2025 Table 1: C_HC of the arm, identified [N·s/m]", 3.9e5),
-    ("chc_imp", "2025 Table 1: C_HC of the implement, identified [N·s/m]", 1.15e5),
+    (
+        "Emv_none",
+        "2025 §4.2: Ē_MvRMS without the damping model, 475 kg (damping-fit log)",
+        _F11["Emv_none"],
+    ),
+    ("E_comp", "2025 §4.2: Ē with the damping model, 475 kg (damping-fit log)", _F11["E_comp"]),
+    (
+        "Emv_comp",
+        "2025 §4.2: Ē_MvRMS with the damping model, 475 kg (damping-fit log)",
+        _F11["Emv_comp"],
+    ),
+    *(
+        row
+        for m in (100.0, 200.0, 475.0)
+        for row in (
+            (
+                f"t2_E_{m:g}",
+                f"2025 Table 2: Ē with the damping model, {m:g} kg (test log)",
+                _T2[m][1],
+            ),
+            (
+                f"t2_Emv_{m:g}",
+                f"2025 Table 2: Ē_MvRMS with the damping model, {m:g} kg (test log)",
+                _T2[m][3],
+            ),
+        )
+    ),
+    (
+        "static_max",
+        "2016 Table 1: proposed (static) method, maximum full-scale error",
+        PAPER_STATIC_MAX,
+    ),
+    ("chc_arm", "2025 Table 1: C_HC of the arm, identified [N·s/m]", tu.PAPER_CHC["arm"]),
+    (
+        "chc_imp",
+        "2025 Table 1: C_HC of the implement, identified [N·s/m]",
+        tu.PAPER_CHC["implement"],
+    ),
 )
 """What the papers report beyond the fit targets: predicted by the frozen twin."""
 
@@ -316,7 +344,7 @@ def fit_record_table(machine: str = "reference") -> Table:
             label,
             a,
             b,
-            getattr(FROZEN, k),
+            getattr(FITTED_FACTORS, k),
             f"{rng[0]:g} … {rng[1]:g}" if rng else "—",
             "fitted" if rng else "fixed (assumed)",
         )

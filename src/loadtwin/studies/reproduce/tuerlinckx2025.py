@@ -94,6 +94,7 @@ def calibration_runs(s: Settings, off: tuple[str, ...] = ()) -> tuple[Run, Run]:
         "effects_off": off,
         "machine": s.machine,
         "twin": s.twin,
+        "losses": s.losses,
     }
     return Run.make("calibration", 0.0, **kw), Run.make("calibration", FIT_PAYLOAD, **kw)
 
@@ -108,6 +109,7 @@ def test_run(s: Settings, payload: float, off: tuple[str, ...] = ()) -> Run:
         effects_off=off,
         machine=s.machine,
         twin=s.twin,
+        losses=s.losses,
     )
 
 

@@ -180,6 +180,7 @@ def yung_run(s: Settings, payload: float, off: tuple[str, ...] = ()) -> Run:
         effects_off=off,
         machine=s.machine,
         twin=s.twin,
+        losses=s.losses,
     )
 
 
@@ -233,6 +234,20 @@ def lift_values(est: PayloadEstimator, log: Log) -> dict[int, float | None]:
     return out
 
 
+def lift_table(
+    cache: LogCache, s: Settings, ests: dict[str, Any], off: tuple[str, ...] = ()
+) -> dict[str, dict[tuple[float, int], float | None]]:
+    """Per method, the value each lift emits: (payload, condition) → kg (None: the lift did
+    not count), over every payload's ``yung2016`` run."""
+    vals: dict[str, dict[tuple[float, int], float | None]] = {meth: {} for meth in METHODS}
+    for m in PAYLOADS:
+        lg = cache.get(yung_run(s, m, off))
+        for meth in METHODS:
+            for c, v in lift_values(ests[meth], lg).items():
+                vals[meth][(m, c)] = v
+    return vals
+
+
 def fs_error(value: float | None, payload: float) -> float | None:
     """Signed full-scale error 100·(M̂ − M)/M_fs [%]."""
     return None if value is None else 100.0 * (value - payload) / FULL_SCALE
@@ -272,12 +287,7 @@ def run(cache: LogCache, s: Settings, out: Path | None = None) -> Result:
     cog: dict[str, dict[str, float]] = {}
     for key, _, off in VARIANTS:
         ests = calibrate_yung(cache, s, off)
-        vals[key] = {meth: {} for meth in METHODS}
-        for m in PAYLOADS:
-            lg = cache.get(yung_run(s, m, off))
-            for meth in METHODS:
-                for c, v in lift_values(ests[meth], lg).items():
-                    vals[key][meth][(m, c)] = v
+        vals[key] = lift_table(cache, s, ests, off)
         st = ests["static"]
         cog[key] = {
             "r3": st.r3_,
