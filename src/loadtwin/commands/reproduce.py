@@ -71,7 +71,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         choices=TWINS,
         default="fitted",
         help="which twin: fitted (the machine file's losses, the default) or stress (the "
-        "first twin's losses, about ten times the papers')",
+        "first twin's losses, far harsher than the papers' machines)",
     )
     p.add_argument(
         "--docs",

@@ -81,7 +81,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         choices=TWINS,
         default="fitted",
         help="fitted (the machine file's losses, the default) or stress (its [twin.stress] "
-        "losses: the first twin's, about ten times the papers')",
+        "losses: the first twin's, far harsher than the papers' machines)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--out", required=True, metavar="LOG", help="output log path")

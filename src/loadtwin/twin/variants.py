@@ -11,7 +11,7 @@ machine file is not changed and its identity (hash) neither.
 * ``stress``: the losses of the machine file's ``[twin.stress]`` table in their place. The
   built-in machines carry the first twin's there (the reference machine with Table 1's C_HC
   taken as physical damping at the twin's speeds, 5 bar line loss at full flow, the drawing's
-  seal friction): about ten times the papers' uncompensated errors. A harsh test of the
+  seal friction): uncompensated errors far above the papers' (docs/results.md). A harsh test of the
   estimators.
 
 A :class:`Losses` (factors) is what the fit searches over, applied on top of a named twin.

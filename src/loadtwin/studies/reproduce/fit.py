@@ -4,7 +4,7 @@ fit``), then frozen; everything else the papers report is a prediction (Table F1
 
 **Why a fit.** The first twin took Table 1's C_HC as physical damping at its own scenarios'
 speeds, a 5 bar line loss at full flow and the drawing's seal friction; its uncompensated errors
-came out about ten times the papers' (the ``stress`` twin, :mod:`loadtwin.twin.variants`). The
+came out far above the papers' (the ``stress`` twin, docs/results.md, :mod:`loadtwin.twin.variants`). The
 papers give neither their loaders' speeds nor their losses, so the magnitudes are fitted, with no
 more parameters than targets, inside physically plausible ranges.
 
@@ -22,11 +22,10 @@ more parameters than targets, inside physically plausible ranges.
 **Targets**: the 2025 paper's uncompensated Ē at 475 kg (16.1 %, §4.2, the damping-fit
 experiment) and the 2016 paper's linear-interpolation maximum full-scale error (10.09 %, its
 Table 1). The 2025 paper's uncompensated Ē_MvRMS (12.8 %) is the third target the issue names;
-no loss magnitude reaches it (the ratio Ē_MvRMS/Ē stays near 0.25 on the twin's scenarios for
-any losses that keep Ē below 50 %: the twin's loader moves all through the log, so its
-uncompensated errors swing about zero; the paper's 0.8 needs swings of about twice the payload
-during roughly one eighth of the experiment, a duty cycle the paper does not give). It is shown
-beside the fit with its residual, not fitted.
+no loss magnitude reaches it (the twin's Ē_MvRMS/Ē stays far below the paper's ratio: its
+loader moves all through the log, so its uncompensated errors swing about zero and average out
+in the window; the paper's ratio needs large swings during a short part of the experiment, a
+duty cycle the paper does not give). It is shown beside the fit (Table F1), not fitted.
 
 The search (:func:`fit`): for C_HC factors 0, 0.01, … the friction factor that meets the 2025
 target (secant), keeping the pair whose two squared log-ratios sum least; each evaluation
