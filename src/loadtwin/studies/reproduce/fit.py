@@ -3,10 +3,11 @@ fit``), then frozen; everything else the papers report is a prediction (Table F1
 ``loadtwin reproduce all``).
 
 **Why a fit.** The first twin took Table 1's C_HC as physical damping at its own scenarios'
-speeds, a 5 bar line loss at full flow and the drawing's seal friction; its uncompensated errors
-came out far above the papers' (the ``stress`` twin, docs/results.md, :mod:`loadtwin.twin.variants`). The
-papers give neither their loaders' speeds nor their losses, so the magnitudes are fitted, with no
-more parameters than targets, inside physically plausible ranges.
+speeds, a 5 bar line loss at full flow and the drawing's seal friction; its uncompensated
+errors came out far above the papers' (the ``stress`` twin, :mod:`loadtwin.twin.variants`;
+docs/results.md). The papers give neither their loaders' speeds nor their losses, so the
+magnitudes are fitted, with no more parameters than targets, inside physically plausible
+ranges.
 
 **Parameters** (factors on the first twin's values, :class:`~loadtwin.twin.variants.Losses`):
 
