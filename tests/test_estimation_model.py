@@ -24,6 +24,7 @@ from loadtwin.estimation.model import (
     jacobian,
     payload_cog_kernel,
     payload_kernel,
+    stiction_variance,
 )
 from loadtwin.kinematics import cylinder_geometry
 from loadtwin.machine import load_machine
@@ -152,6 +153,41 @@ def test_friction_features_are_the_friction_model():
         assert friction(SCALAR, k, float(v[i]), float(pm[i])) == pytest.approx(
             float(friction(VECTOR, k, v, pm)[i]), rel=1e-13
         )
+
+
+def test_sigma_holds_the_seal_band_at_rest(setup):
+    """A cylinder at rest may hold any friction force in its Coulomb band ±F_c: the kernel's
+    τ34 variance grows by J²·F_c²/3 per resting cylinder (a uniform band), the term fades
+    within a few v_ε of speed, and it is zero for a friction model without Coulomb terms."""
+    _m, q, qd, qdd, P, ga, gi = setup
+    k = (0.0, 300.0, 500.0, 0.0, 0.0, 0.0, 1e-5, 2e-5)
+    pm = 8e6
+    fc = 300.0 + 500.0 + (1e-5 + 2e-5) * pm
+    assert stiction_variance(SCALAR, k, 0.0, pm) == pytest.approx(fc * fc / 3.0, rel=1e-12)
+    assert stiction_variance(SCALAR, k, 0.05, pm) < 1e-6 * fc * fc
+    v = np.linspace(-0.05, 0.05, 11)
+    np.testing.assert_allclose(
+        stiction_variance(VECTOR, k, v, pm),
+        [stiction_variance(SCALAR, k, float(x), pm) for x in v],
+        rtol=1e-12,
+    )
+    assert stiction_variance(SCALAR, (7.0, 0, 0, 3.0, 4.0, 5.0, 0, 0), 0.0, pm) == 0.0
+    # in the kernel: both cylinders at rest (θ̇ = 0), with and without the Coulomb terms
+    P_band = KernelParams(
+        *(getattr(P, f) for f in ("pi", "a2", "a3", "g", "px", "pz", "arm", "imp")), k, k, P.s_res
+    )
+    P_none = KernelParams(
+        *(getattr(P, f) for f in ("pi", "a2", "a3", "g", "px", "pz", "arm", "imp")),
+        (0.0,) * 8,
+        (0.0,) * 8,
+        P.s_res,
+    )
+    still = np.zeros_like(qd)
+    a = _args(q, still, qdd, np.full(N, 1e5), np.full(N, 5e4))
+    var_band = payload_kernel(VECTOR, P_band, *a, pm, pm)[3]
+    var_none = payload_kernel(VECTOR, P_none, *a, pm, pm)[3]
+    J3, J4 = ga.jacobian(q[:, 1]), gi.jacobian(q[:, 2])
+    np.testing.assert_allclose(var_band - var_none, (J3**2 + J4**2) * fc * fc / 3.0, rtol=1e-9)
 
 
 def test_nominal_parameters_are_table1(setup):

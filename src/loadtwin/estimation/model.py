@@ -54,6 +54,7 @@ SCALAR = SimpleNamespace(
     sin=math.sin,
     sqrt=math.sqrt,
     tanh=math.tanh,
+    exp=math.exp,
     abs=abs,
     sign=_sign_s,
     pos=lambda v: v if v > 0.0 else 0.0,
@@ -68,6 +69,7 @@ VECTOR = SimpleNamespace(
     sin=np.sin,
     sqrt=np.sqrt,
     tanh=np.tanh,
+    exp=np.exp,
     abs=np.abs,
     sign=_sign_v,
     pos=lambda v: np.maximum(v, 0.0),
@@ -230,8 +232,30 @@ def payload_kernel(
         + g * a3 * c23
     )
     d34 = tau34 - nl34
-    var34 = P.s_res[0] + P.s_res[1] * e23 * e23 + P.s_res[2] * (w2 + w3) * (w2 + w3)
+    var34 = (
+        P.s_res[0]
+        + P.s_res[1] * e23 * e23
+        + P.s_res[2] * (w2 + w3) * (w2 + w3)
+        + J3 * J3 * stiction_variance(o, P.fr_arm, v3, pa)
+        + J4 * J4 * stiction_variance(o, P.fr_imp, v4, pi_)
+    )
     return d34 / den, den, d34, var34, v3, v4, tau4
+
+
+def stiction_variance(o: Any, k: tuple[float, ...], v: Any, pm: Any = 0.0) -> Any:
+    """Variance [N²] of a cylinder's friction force that the model cannot know at rest.
+
+    A seal at rest holds any force within its Coulomb band ±F_c (F_c = c_coul + c_tanh +
+    (c_coul_p + c_tanh_p)·p̄, the identified coefficients of :func:`friction`), where the model
+    puts ``F_c·tanh(v/v_ε) ≈ 0``: uniform over the band, variance F_c²/3. It fades with
+    speed as the model's own sign term takes over, weight ``1 − tanh²(v/v_ε)``. No new
+    parameter: the band is the calibration's friction, the only place it matters is a
+    cylinder that stands still (a held load). Without Coulomb terms it is zero."""
+    fc = k[1] + k[2] + (k[6] + k[7]) * pm
+    e = o.exp(
+        -2.0 * o.abs(v) / V_EPS
+    )  # 1 − tanh²(x) = 4e^{−2|x|}/(1 + e^{−2|x|})², no cancellation
+    return fc * fc * (4.0 * e / ((1.0 + e) * (1.0 + e))) / 3.0
 
 
 def payload_cog_kernel(

@@ -346,17 +346,67 @@ class TwinSensors(_Model):
     imu_axle: ImuNoise = ImuNoise()
 
 
+class TwinTyre(_Model):
+    """The twin's tyre on one axle (``twin.tyres.front`` / ``rear``), from its size class, not
+    from the stability model's linear ``wheels.*.stiffness``.
+
+    free_radius: unloaded radius [m] (half the overall diameter the size designation gives);
+    load_rated [N] and deflection_rated [m]: one point of the radial load-deflection curve;
+    exponent: its progression, F = load_rated·(δ/deflection_rated)^exponent for a deflection
+    δ ≥ 0 (1: linear; no pull below 0); longitudinal_stiffness and lateral_stiffness [N/m]:
+    the contact patch's compliance along the wheel's x and y (linear); tangential_damping
+    [N·s/m] on both. The rest state is not solved: the twin settles on these tyres
+    (``settle_time``)."""
+
+    free_radius: Pos
+    load_rated: Pos
+    deflection_rated: Pos
+    exponent: Annotated[float, Field(ge=1.0, le=3.0, strict=True)] = 1.3
+    longitudinal_stiffness: Pos
+    lateral_stiffness: Pos
+    tangential_damping: NonNeg = 3.0e3
+
+
+class TwinTyres(_Model):
+    """The twin's tyres (``[twin.tyres]``). model: ``"linear"`` (default, the first twin's: the
+    radial springs ``wheels.*.stiffness`` of the stability model, their rest positions set so
+    that the drawing pose is the equilibrium, no tangential compliance) or ``"progressive"``
+    (:class:`TwinTyre` per axle, the rest found by settling for ``settle_time`` [s]; opt-in,
+    not yet validated: see docs/twin.md). The other defaults: the reference machine's (rear
+    650/65R38, front 540/65R28 classes)."""
+
+    model: Literal["progressive", "linear"] = "linear"
+    front: TwinTyre = TwinTyre(
+        free_radius=0.715,
+        load_rated=2.65e4,
+        deflection_rated=0.070,
+        longitudinal_stiffness=3.0e5,
+        lateral_stiffness=1.5e5,
+        tangential_damping=2.5e3,
+    )
+    rear: TwinTyre = TwinTyre(
+        free_radius=0.925,
+        load_rated=4.05e4,
+        deflection_rated=0.085,
+        longitudinal_stiffness=4.0e5,
+        lateral_stiffness=2.0e5,
+    )
+    settle_time: Annotated[float, Field(gt=0.0, le=30.0, strict=True)] = 2.0
+
+
 class TwinStress(_Model):
     """The harsh twin's losses (``twin.stress``, used by ``--twin stress``): the five loss
     settings of ``twin.damping`` and ``twin.hydraulics`` that replace the fitted ones. The
     built-in machines carry the first twin's (Table 1's C_HC as physical damping, 5 bar line
-    loss at full flow, the drawing's seal friction)."""
+    loss at full flow, the drawing's seal friction), and its tyres (``tyres``, default
+    ``"linear"``: the first twin's, :class:`TwinTyres`)."""
 
     arm_cylinder: NonNeg
     implement_cylinder: NonNeg
     line_loss: NonNeg
     seal_friction: NonNeg
     seal_friction_per_pa: NonNeg
+    tyres: Literal["progressive", "linear"] = "linear"
 
 
 class TwinSettings(_Model):
@@ -369,6 +419,7 @@ class TwinSettings(_Model):
     damping: TwinDamping = TwinDamping()
     sensors: TwinSensors = TwinSensors()
     tolerances: Tolerances = Tolerances()
+    tyres: TwinTyres = TwinTyres()
     stress: TwinStress | None = None
 
 

@@ -85,6 +85,7 @@ from loadtwin.twin.spec import (
     visual,
 )
 from loadtwin.twin.statics import balance, full_inertia, remove_points, static_support
+from loadtwin.twin.tyres import TyreLaw, progressive, tyre_of
 
 __all__ = [
     "SENSORS",
@@ -141,6 +142,7 @@ def build_model(
     # fixed to its carrier; without a suspension the carrier is part of the chassis
     roll = free and not fa.rigid
     suspension = free and fa.suspended
+    prog = free and progressive(machine)
     wheel_parts: dict[str, tuple[float, F64, F64]] = {}
     for n in WHEELS:
         wh = getattr(s.wheels, n)
@@ -172,7 +174,17 @@ def build_model(
         b = body(parent, f"wheel_{n}", c_w - origin, mass=m_w, inertia=np.diag(J))
         if free:
             c_tyre = getattr(machine.twin.damping, n)
-            joint(b, f"tyre_{n}", SLIDE, (0, 0, 1), stiffness=wh.stiffness, damping=c_tyre)
+            if prog:
+                # progressive tyre (loadtwin.twin.tyres): tangential springs, the radial
+                # curve applied by the stepper
+                ty = tyre_of(machine, n)
+                c_t = ty.tangential_damping
+                kx, ky = ty.longitudinal_stiffness, ty.lateral_stiffness
+                joint(b, f"tyre_{n}_x", SLIDE, (1, 0, 0), stiffness=kx, damping=c_t)
+                joint(b, f"tyre_{n}_y", SLIDE, (0, 1, 0), stiffness=ky, damping=c_t)
+                joint(b, f"tyre_{n}", SLIDE, (0, 0, 1), stiffness=0.0, damping=c_tyre)
+            else:
+                joint(b, f"tyre_{n}", SLIDE, (0, 0, 1), stiffness=wh.stiffness, damping=c_tyre)
         if spin_front and n[0] == "f":
             joint(b, f"spin_{n}", HINGE, (0, 1, 0))  # free rolling
         # the tyre-ground contacts are explicit pairs
@@ -328,6 +340,7 @@ def build_model(
             *(["suspension"] if suspension else []),
             *(["axle_roll"] if roll else []),
             *(f"tyre_{n}" for n in WHEELS),
+            *(f"tyre_{n}_{a}" for n in WHEELS for a in "xy" if prog),
         ]
         if free
         else ["pitch"]
@@ -341,6 +354,8 @@ def build_model(
     for i in range(m.nsensor):
         sn = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_SENSOR, i)
         tm.sensors[sn] = (int(m.sensor_adr[i]), int(m.sensor_dim[i]))
+    if prog:
+        tm.tyres = TyreLaw.of(machine, tm.qadr, tm.dadr)
     balance(tm)
     return tm
 

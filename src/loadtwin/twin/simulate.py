@@ -210,6 +210,7 @@ class Twin:
             self.dt,
             per,
             payload_mass,
+            tyres=self.tm.tyres,
         )
         self.companion = Companion(self.tm.companion, self.layout, per)
         self.truth = TruthChannels(
@@ -277,6 +278,9 @@ class Twin:
         ji = jacobian_phi(self.machine, "implement")(float(qpos[self.layout.qpos_implement]))
         self.hyd_arm.set_holding(t3 / ja)
         self.hyd_imp.set_holding(t4 / ji)
+        if self.tm.tyres is not None:
+            # progressive tyres: the rest state is found by settling (loadtwin.twin.tyres)
+            self.stepper.settle_tyres(round(self.machine.twin.tyres.settle_time / self.dt))
         self.stepper.settle(round(SETTLE_TIME / self.dt))
         self.checks.reset()
         self.truth.batch()

@@ -118,6 +118,9 @@ class TwinModel:
     sensors: dict[str, tuple[int, int]] = field(default_factory=dict)
     """Sensor name → (address in ``sensordata``, dimension)."""
     static: dict[str, Any] = field(default_factory=dict)
+    tyres: Any = None
+    """The progressive tyres' radial law (:class:`loadtwin.twin.tyres.TyreLaw`), or None for
+    the linear tyres (MuJoCo joint springs) and the ideal mode."""
 
     @property
     def xml(self) -> str:

@@ -94,7 +94,9 @@ def static_support(
 
 
 def balance(tm: TwinModel) -> None:
-    """Set spring rest positions so that the initial (drawing) pose is the static equilibrium."""
+    """Set spring rest positions so that the initial (drawing) pose is the static equilibrium
+    (the linear tyres and the suspension; the progressive tyres are not balanced: the twin
+    settles on them, :mod:`loadtwin.twin.tyres`)."""
     m = tm.model
     g = tm.gravity
     d = mujoco.MjData(m)
@@ -113,14 +115,24 @@ def balance(tm: TwinModel) -> None:
         axle_mass = float(m.body_subtreemass[ax])
         N = static_support(tm.machine, com, mass, axle_com, axle_mass, g_c)
         tm.static["wheel_loads"] = N
+        f_s = -(N["fl"] + N["fr"] + axle_mass * g_c[2])
+        k_s = tm.machine.spec.front_axle.suspension_stiffness
+        if tm.tyres is not None:
+            # progressive tyres (loadtwin.twin.tyres): no rest positions solved for them, the
+            # twin settles. A suspension keeps its levelled pre-load (a hydro-pneumatic
+            # suspension levels itself to mid travel under the static load).
+            if k_s is not None:
+                m.qpos_spring[tm.qadr["suspension"]] = f_s / k_s
+            tm.static["suspension_force"] = -f_s
+            tm.static["contact_penetration"] = dict.fromkeys(WHEELS, 0.0)
+            mujoco.mj_setConst(m, d)
+            return
         for n in WHEELS:
             wid = tm.ids[f"wheel_{n}"]
             m_w = float(m.body_mass[wid])
             k = getattr(tm.machine.spec.wheels, n).stiffness
             f_j = -(N[n] + m_w * g_c[2])
             m.qpos_spring[tm.qadr[f"tyre_{n}"]] = f_j / k
-        f_s = -(N["fl"] + N["fr"] + axle_mass * g_c[2])
-        k_s = tm.machine.spec.front_axle.suspension_stiffness
         if k_s is not None:
             m.qpos_spring[tm.qadr["suspension"]] = f_s / k_s
         tm.static["suspension_force"] = -f_s

@@ -28,6 +28,7 @@ from loadtwin.twin.controller import ScenarioController
 from loadtwin.twin.divergence import PRESSURE_DIVERGED, DivergenceChecks
 from loadtwin.twin.hydraulics import CylinderHydraulics
 from loadtwin.twin.layout import STATE_SPEC, Layout
+from loadtwin.twin.tyres import TyreLaw
 
 LIFTOFF_FORCE = 1.0  # [N] a rear tyre below this has lost contact
 LIFTOFF_STEPS = 20
@@ -77,6 +78,8 @@ class Stepper:
         dt: Time step [s].
         payload_inertia: The payload's principal moments per kg [m²] (0 for a point mass).
         payload_mass: The payload at the start [kg].
+        tyres: The progressive tyres' radial law (:class:`loadtwin.twin.tyres.TyreLaw`), applied
+            every step after ``mj_step1``; None for MuJoCo's linear joint springs.
     """
 
     def __init__(
@@ -90,6 +93,7 @@ class Stepper:
         dt: float,
         payload_inertia: Sequence[float],
         payload_mass: float,
+        tyres: TyreLaw | None = None,
     ) -> None:
         self.model, self.data, self.layout = model, data, layout
         self.hyd_arm, self.hyd_imp = hyd_arm, hyd_imp
@@ -109,6 +113,7 @@ class Stepper:
         self.levers = (0.0, 0.0)
         self.liftoff_time: float | None = None
         self._scratch = mujoco.MjData(model)
+        self.tyres = tyres
 
     # --- payload and arm lock ------------------------------------------------------------------
     def set_payload(self, mass: float, *, exact: bool = True) -> None:
@@ -147,12 +152,32 @@ class Stepper:
         self.k_next = 0
         self.levers = (0.0, 0.0)
 
+    def settle_tyres(self, n: int) -> None:
+        """n settle steps that find the progressive tyres' rest state (nothing recorded):
+        kinetic damping (all velocities zeroed whenever ``|q̇|²`` passes a peak) for the first
+        three quarters, then free settling (:mod:`loadtwin.twin.tyres`)."""
+        if self.tyres is None:
+            return
+        qv = self.data.qvel
+        relax = (3 * n) // 4
+        prev, rising = 0.0, False
+        for k in range(n):
+            self._settle_step()
+            if k < relax:
+                e = float(qv @ qv)
+                if rising and e < prev:
+                    qv[:] = 0.0
+                    e = 0.0
+                rising, prev = e > prev, e
+
     def _settle_step(self) -> None:
         m, d, lay = self.model, self.data, self.layout
         ha, hi = self.hyd_arm, self.hyd_imp
         mujoco.mj_step1(m, d)
         qv = d.qvel
         qfrc = d.qfrc_applied
+        if self.tyres is not None:
+            self.tyres.apply(d.qpos, qfrc)
         qfrc[lay.dof_arm_rod] = ha.force(qv.item(lay.dof_arm_rod))
         qfrc[lay.dof_imp_rod] = hi.force(qv.item(lay.dof_imp_rod))
         mujoco.mj_step2(m, d)
@@ -188,6 +213,7 @@ class Stepper:
         k0 = self.k_next
         la, li = self.levers
         watch = controller.watch
+        tyre = self.tyres.apply if self.tyres is not None else None
         self.payload_events = [(0, self.payload_mass)]
         get_state(m, d, r_st[0], spec)  # the state before the first step
         # rod forces and port pressures at the first step (from the current state)
@@ -217,6 +243,8 @@ class Stepper:
             step1(m, d)
             qfrc[v_la] = fa
             qfrc[v_li] = fi
+            if tyre is not None:
+                tyre(qp, qfrc)
             step2(m, d)
             get_state(m, d, r_st[i + 1], spec)
             sdb[i] = sd

@@ -20,7 +20,9 @@ fast path: every step works on small NumPy arrays, one sample at a time.
    (:func:`loadtwin.estimation.model.friction` on 1-element arrays), τ34 of the unloaded model
    from :func:`~loadtwin.dynamics.loader_regressor` ``· π``, the denominator from
    :func:`~loadtwin.dynamics.payload_denominator`; validity: calibrated angle range,
-   ``|denominator| ≥ min_denominator``, optional acceleration gate, finite payload.
+   ``|denominator| ≥ min_denominator``, optional acceleration gate, finite payload; σ from the
+   residual model, the seals' band at rest (:func:`~loadtwin.estimation.model.stiction_variance`)
+   and the load term.
 3. **Moving window** (eq. 17): a NumPy ring buffer of the last W payloads and validity flags;
    mean and RMS by ``numpy.sum`` over the whole buffer each sample.
 4. **Stability**: :meth:`loadtwin.stability.VehicleStability.evaluate` (the general NumPy path)
@@ -51,7 +53,7 @@ from scipy.signal import lfilter
 from loadtwin.dynamics import loader_regressor, payload_denominator
 from loadtwin.estimation.base import GAP_FACTOR, PayloadEstimator
 from loadtwin.estimation.frontend import INPUTS
-from loadtwin.estimation.model import VECTOR, friction
+from loadtwin.estimation.model import VECTOR, friction, stiction_variance
 from loadtwin.hydraulics import piston_force
 from loadtwin.io.schema import CHANNELS_BY_NAME
 from loadtwin.kinematics import arm_phi_from_reading, cylinder_geometry, theta4_from_reading
@@ -265,7 +267,13 @@ class BaselinePipeline:
             mass = (tau34 - nl34) / den
             e23 = qdd[0] + qdd[1]
             w23 = qd[0] + qd[1]
-            var34 = self.s_res[0] + self.s_res[1] * e23 * e23 + self.s_res[2] * w23 * w23
+            var34 = (
+                self.s_res[0]
+                + self.s_res[1] * e23 * e23
+                + self.s_res[2] * w23 * w23
+                + j3 * j3 * stiction_variance(VECTOR, self.fr_arm, v3, pa)
+                + j4 * j4 * stiction_variance(VECTOR, self.fr_imp, v4, pim)
+            )
             sigma = np.sqrt(var34 / (den * den) + self.s_load * mass * mass)
         r = self.range
         inr = bool(np.all((q >= r[:, 0]) & (q <= r[:, 1])))

@@ -1,0 +1,110 @@
+"""The twin's progressive tyres (``[twin.tyres] model = "progressive"``, the default).
+
+Each wheel body hangs on three slide joints in its parent's frame (chassis for the rear wheels,
+front axle for the front ones): ``tyre_<w>_x`` (longitudinal) and ``tyre_<w>_y`` (lateral),
+linear springs and dampers from :class:`~loadtwin.machine.model.TwinTyre`, and ``tyre_<w>``
+(radial, along the parent's z) whose force is the tyre's load-deflection curve
+
+    F(δ) = F_r · (δ / δ_r)^n   for δ > 0, else 0 (a tyre does not pull),
+
+with δ = (r_free − r_static) + q_z the radial deflection [m]: ``r_free`` the tyre's unloaded
+radius, ``r_static`` the machine file's static loaded radius (the sphere that touches the
+ground, at q_z = 0 in the drawing pose), q_z the slide's position (positive: the wheel moves
+toward its parent, the tyre compresses). MuJoCo's joint springs are linear, so the radial force
+goes into ``qfrc_applied`` of the slide every step (:meth:`TyreLaw.apply`, before
+``mj_step2``), like a joint spring evaluated at the step's positions; the radial damping stays
+MuJoCo's (``twin.damping.<w>``, integrated implicitly).
+
+Nothing here is the stability model's: the drawing pose is not made the equilibrium. The twin
+starts in the drawing pose and **settles** (:meth:`loadtwin.twin.stepper.Stepper.settle_tyres`,
+``settle_time``): MuJoCo steps the whole machine, hydraulics holding, with *kinetic damping*
+(every velocity set to zero whenever the kinetic-energy proxy ``|q̇|²`` passes a peak, the
+dynamic-relaxation method) for the first three quarters, then freely. The rest state is where
+MuJoCo's contacts, tyres, suspension and loader come to rest. (Raising the tyre joints'
+damping instead made the explicit hydraulic coupling diverge within 20 steps.)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from loadtwin.machine import Machine
+from loadtwin.machine.model import TwinTyre
+from loadtwin.twin.spec import WHEELS
+
+AXES = ("x", "y", "")
+"""Suffixes of a wheel's three tyre joints (``tyre_fl_x``, ``tyre_fl_y``, ``tyre_fl``)."""
+
+
+def tyre_of(machine: Machine, wheel: str) -> TwinTyre:
+    """The :class:`~loadtwin.machine.model.TwinTyre` of ``wheel`` (fl, fr: front; rl, rr)."""
+    t = machine.twin.tyres
+    return t.front if wheel[0] == "f" else t.rear
+
+
+def progressive(machine: Machine) -> bool:
+    """True when the twin simulates the progressive tyres (this module)."""
+    return machine.twin.tyres.model == "progressive"
+
+
+@dataclass(frozen=True)
+class TyreLaw:
+    """The four radial tyre curves of a compiled twin.
+
+    Attributes:
+        qadr, dadr: qpos / dof addresses of the radial slides (fl, fr, rl, rr).
+        dadr_x, dadr_y: dof addresses of the longitudinal and lateral slides.
+        d0: Deflection at q_z = 0 [m] (``r_free − r_static``).
+        gain: ``F_r / δ_r^n`` [N/m^n]. exponent: n [-].
+    """
+
+    qadr: tuple[int, ...]
+    dadr: tuple[int, ...]
+    d0: tuple[float, ...]
+    gain: tuple[float, ...]
+    exponent: tuple[float, ...]
+    dadr_x: tuple[int, ...] = ()
+    dadr_y: tuple[int, ...] = ()
+
+    @classmethod
+    def of(cls, machine: Machine, qadr: dict[str, int], dadr: dict[str, int]) -> TyreLaw:
+        """The law of ``machine``'s tyres at the compiled twin's joint addresses."""
+        d0, gain, ex = [], [], []
+        for n in WHEELS:
+            t = tyre_of(machine, n)
+            r_static = getattr(machine.spec.wheels, n).radius
+            d0.append(t.free_radius - r_static)
+            ex.append(t.exponent)
+            gain.append(t.load_rated / t.deflection_rated**t.exponent)
+        return cls(
+            tuple(qadr[f"tyre_{n}"] for n in WHEELS),
+            tuple(dadr[f"tyre_{n}"] for n in WHEELS),
+            tuple(d0),
+            tuple(gain),
+            tuple(ex),
+            tuple(dadr[f"tyre_{n}_x"] for n in WHEELS),
+            tuple(dadr[f"tyre_{n}_y"] for n in WHEELS),
+        )
+
+    def force(self, deflection: float, i: int) -> float:
+        """Radial force [N] of tyre ``i`` at ``deflection`` [m] (≥ 0; 0 off the ground)."""
+        return self.gain[i] * deflection ** self.exponent[i] if deflection > 0.0 else 0.0
+
+    def stiffness(self, deflection: float, i: int) -> float:
+        """Tangent radial stiffness dF/dδ [N/m] of tyre ``i`` at ``deflection`` [m]."""
+        if deflection <= 0.0:
+            return 0.0
+        n = self.exponent[i]
+        return n * self.gain[i] * deflection ** (n - 1.0)
+
+    def apply(self, qpos: np.ndarray, qfrc: np.ndarray) -> None:
+        """Write the four radial forces into ``qfrc`` (``qfrc_applied``) from ``qpos``."""
+        for i in range(4):
+            d = self.d0[i] + qpos.item(self.qadr[i])
+            qfrc[self.dadr[i]] = -(self.gain[i] * d ** self.exponent[i]) if d > 0.0 else 0.0
+
+    def deflections(self, qpos: np.ndarray) -> list[float]:
+        """The four radial deflections [m] at ``qpos``."""
+        return [self.d0[i] + float(qpos[self.qadr[i]]) for i in range(4)]
