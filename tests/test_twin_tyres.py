@@ -34,7 +34,8 @@ def test_the_curve_passes_its_rated_point_and_its_stiffness_is_its_derivative() 
         t = m.twin.tyres.front if n[0] == "f" else m.twin.tyres.rear
         assert law.force(t.deflection_rated, i) == pytest.approx(t.load_rated, rel=1e-12)
         assert law.d0[i] == pytest.approx(t.free_radius - getattr(m.spec.wheels, n).radius)
-        assert law.force(-0.01, i) == 0.0  # a tyre does not pull
+        # off the ground the tyre holds its hanging wheel at the free radius (rated secant)
+        assert law.force(-0.01, i) == pytest.approx(-0.01 * t.load_rated / t.deflection_rated)
         for d in (0.01, 0.04, 0.08):
             h = 1e-7
             fd = (law.force(d + h, i) - law.force(d - h, i)) / (2 * h)

@@ -102,6 +102,14 @@ __all__ = [
 WHEEL_MASS_FRACTION = {"rear": 0.03, "front": 0.04}
 """Mass of each wheel body as a fraction of its parent (chassis or front axle): it is taken out
 of the parent, so the machine's total mass and COG are the machine file's."""
+WHEEL_MASS_FRACTION_PROGRESSIVE = {"rear": 0.05, "front": 0.2}
+"""The same for the progressive tyres (:mod:`loadtwin.twin.tyres`): a wheel and tyre's real
+share (*assumed*: a 650/65R38 rear wheel about 265 kg of the 5300 kg body, a 540/65R28 front
+wheel about 140 kg of the 700 kg axle). Needed, not only realistic: with the first twin's
+lighter wheel bodies (28 kg in front) on their tyre joints the arm loop diverged within 0.5 s
+of the tip test on the 10° nose-down slope (measured); with these the level and nose-down tip
+tests run to the lift-off. The roll-slope tip test (free-rolling front wheels) still diverges
+after about 0.5 s (open: docs/twin.md)."""
 CARRIER_FRACTION = 0.01
 CONTACT_IMPRATIO = 60.0
 """Tyre-ground contact (explicit contact pairs): time constant 30 ms, critically damped;
@@ -144,10 +152,11 @@ def build_model(
     suspension = free and fa.suspended
     prog = free and progressive(machine)
     wheel_parts: dict[str, tuple[float, F64, F64]] = {}
+    share = WHEEL_MASS_FRACTION_PROGRESSIVE if prog else WHEEL_MASS_FRACTION
     for n in WHEELS:
         wh = getattr(s.wheels, n)
         parent_m = ch.mass if n[0] == "r" else fa.mass
-        m_w = parent_m * WHEEL_MASS_FRACTION["rear" if n[0] == "r" else "front"]
+        m_w = parent_m * share["rear" if n[0] == "r" else "front"]
         J = m_w * 0.1 * np.eye(3)
         wheel_parts[n] = (m_w, np.array(wh.center, dtype=float), J)
     ch_m, ch_c, ch_I2 = remove_points(
@@ -180,7 +189,9 @@ def build_model(
                 ty = tyre_of(machine, n)
                 c_t = ty.tangential_damping
                 kx, ky = ty.longitudinal_stiffness, ty.lateral_stiffness
-                joint(b, f"tyre_{n}_x", SLIDE, (1, 0, 0), stiffness=kx, damping=c_t)
+                if not (spin_front and n[0] == "f"):
+                    # a free-rolling wheel carries no longitudinal force: no x compliance
+                    joint(b, f"tyre_{n}_x", SLIDE, (1, 0, 0), stiffness=kx, damping=c_t)
                 joint(b, f"tyre_{n}_y", SLIDE, (0, 1, 0), stiffness=ky, damping=c_t)
                 joint(b, f"tyre_{n}", SLIDE, (0, 0, 1), stiffness=0.0, damping=c_tyre)
             else:
@@ -340,7 +351,12 @@ def build_model(
             *(["suspension"] if suspension else []),
             *(["axle_roll"] if roll else []),
             *(f"tyre_{n}" for n in WHEELS),
-            *(f"tyre_{n}_{a}" for n in WHEELS for a in "xy" if prog),
+            *(
+                f"tyre_{n}_{a}"
+                for n in WHEELS
+                for a in "xy"
+                if prog and not (a == "x" and spin_front and n[0] == "f")
+            ),
         ]
         if free
         else ["pitch"]

@@ -5,7 +5,8 @@ front axle for the front ones): ``tyre_<w>_x`` (longitudinal) and ``tyre_<w>_y``
 linear springs and dampers from :class:`~loadtwin.machine.model.TwinTyre`, and ``tyre_<w>``
 (radial, along the parent's z) whose force is the tyre's load-deflection curve
 
-    F(δ) = F_r · (δ / δ_r)^n   for δ > 0, else 0 (a tyre does not pull),
+    F(δ) = F_r · (δ / δ_r)^n   for δ > 0, else F_r·δ/δ_r (a lifted wheel hangs at its free
+                               radius: the tyre pushes on the ground only, holds its wheel),
 
 with δ = (r_free − r_static) + q_z the radial deflection [m]: ``r_free`` the tyre's unloaded
 radius, ``r_static`` the machine file's static loaded radius (the sphere that touches the
@@ -55,9 +56,11 @@ class TyreLaw:
 
     Attributes:
         qadr, dadr: qpos / dof addresses of the radial slides (fl, fr, rl, rr).
-        dadr_x, dadr_y: dof addresses of the longitudinal and lateral slides.
+        dadr_x, dadr_y: dof addresses of the longitudinal and lateral slides (a free-rolling
+            front wheel has no longitudinal slide).
         d0: Deflection at q_z = 0 [m] (``r_free − r_static``).
         gain: ``F_r / δ_r^n`` [N/m^n]. exponent: n [-].
+        hang: ``F_r / δ_r`` [N/m]: the stiffness holding a lifted wheel at its free radius.
     """
 
     qadr: tuple[int, ...]
@@ -67,6 +70,7 @@ class TyreLaw:
     exponent: tuple[float, ...]
     dadr_x: tuple[int, ...] = ()
     dadr_y: tuple[int, ...] = ()
+    hang: tuple[float, ...] = ()
 
     @classmethod
     def of(cls, machine: Machine, qadr: dict[str, int], dadr: dict[str, int]) -> TyreLaw:
@@ -84,18 +88,25 @@ class TyreLaw:
             tuple(d0),
             tuple(gain),
             tuple(ex),
-            tuple(dadr[f"tyre_{n}_x"] for n in WHEELS),
-            tuple(dadr[f"tyre_{n}_y"] for n in WHEELS),
+            tuple(dadr[f"tyre_{n}_x"] for n in WHEELS if f"tyre_{n}_x" in dadr),
+            tuple(dadr[f"tyre_{n}_y"] for n in WHEELS if f"tyre_{n}_y" in dadr),
+            tuple(
+                tyre_of(machine, n).load_rated / tyre_of(machine, n).deflection_rated
+                for n in WHEELS
+            ),
         )
 
     def force(self, deflection: float, i: int) -> float:
-        """Radial force [N] of tyre ``i`` at ``deflection`` [m] (≥ 0; 0 off the ground)."""
-        return self.gain[i] * deflection ** self.exponent[i] if deflection > 0.0 else 0.0
+        """Radial force [N] of tyre ``i`` at ``deflection`` [m]: the curve for δ > 0; below,
+        the tyre at its free radius holds the hanging wheel (a lifted wheel), a tension
+        ``k_r·δ`` with the rated secant stiffness ``k_r = F_r/δ_r`` (:attr:`hang`)."""
+        d = deflection
+        return self.gain[i] * d ** self.exponent[i] if d > 0.0 else self.hang[i] * d
 
     def stiffness(self, deflection: float, i: int) -> float:
         """Tangent radial stiffness dF/dδ [N/m] of tyre ``i`` at ``deflection`` [m]."""
         if deflection <= 0.0:
-            return 0.0
+            return self.hang[i]
         n = self.exponent[i]
         return n * self.gain[i] * deflection ** (n - 1.0)
 
@@ -103,7 +114,9 @@ class TyreLaw:
         """Write the four radial forces into ``qfrc`` (``qfrc_applied``) from ``qpos``."""
         for i in range(4):
             d = self.d0[i] + qpos.item(self.qadr[i])
-            qfrc[self.dadr[i]] = -(self.gain[i] * d ** self.exponent[i]) if d > 0.0 else 0.0
+            qfrc[self.dadr[i]] = (
+                -(self.gain[i] * d ** self.exponent[i]) if d > 0.0 else -self.hang[i] * d
+            )
 
     def deflections(self, qpos: np.ndarray) -> list[float]:
         """The four radial deflections [m] at ``qpos``."""
