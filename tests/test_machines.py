@@ -19,6 +19,7 @@ from loadtwin.studies.stability_validation import TipCase, run_tip_case
 from loadtwin.twin.mjcf import WHEELS, static_support
 from loadtwin.twin.scenario import BUILTIN as SCENARIOS
 from loadtwin.twin.simulate import Twin
+from twin_helpers import chassis_com_as_drawn
 
 MACHINES = sorted(BUILTIN)
 G = 9.81
@@ -81,8 +82,7 @@ def test_twin_settles_loads_sum_to_weight_com_is_mujocos(
     assert abs(fz - weight) / weight < 1e-3
     assert min(last[f"true_fz_{w}"] for w in WHEELS) > 0.0
     d = tw.data
-    R = d.xmat[tw.layout.body_chassis].reshape(3, 3)
-    com_c = R.T @ (d.subtree_com[0] - d.xpos[tw.layout.body_chassis])
+    com_c = chassis_com_as_drawn(tw)  # the tyre slides and suspension as drawn
     if axle == "rigid":
         assert "axle_roll" not in tw.tm.qadr and "suspension" not in tw.tm.qadr
         rel = 0.0

@@ -34,6 +34,7 @@ from loadtwin.twin import (
 from loadtwin.twin import hydraulics as hyd
 from loadtwin.twin.hydraulics import CylinderHydraulics
 from loadtwin.twin.mjcf import WHEELS
+from twin_helpers import chassis_com_as_drawn
 
 G = 9.81
 
@@ -133,8 +134,7 @@ def test_at_rest_wheel_loads_sum_to_weight_and_cog_matches_vehicle_com(
     # oscillation), the contact forces themselves are exact to the solver tolerance
     assert abs(fz - weight) / weight < 1e-3
     d = tw.data
-    R = d.xmat[tw.layout.body_chassis].reshape(3, 3)
-    com_c = R.T @ (d.subtree_com[0] - d.xpos[tw.layout.body_chassis])
+    com_c = chassis_com_as_drawn(tw)  # the tyre slides and suspension as drawn
     vc = vehicle_com(
         tw.machine,
         float(d.qpos[tw.layout.qpos_arm]),
@@ -142,8 +142,8 @@ def test_at_rest_wheel_loads_sum_to_weight_and_cog_matches_vehicle_com(
         payload,
         tw.payload_point,
     )
-    # 1 mm (the issue's bound): the two agree to ~1 µm, since the springs are set so that the
-    # drawing pose is the equilibrium (the wheel bodies hardly move relative to the chassis)
+    # 1 mm (the issue's bound), at the same configuration (the progressive tyres settle off
+    # the drawing: chassis_com_as_drawn puts the slides back)
     assert np.max(np.abs(com_c - vc.com)) < 1e-3
     # the logged COG is MuJoCo's subtree_com of the root, world frame
     assert last["true_cog_x"] == pytest.approx(d.subtree_com[0][0], abs=1e-9)
@@ -348,7 +348,9 @@ def test_wheel_loads_are_smooth_in_the_tip_test(overrides: dict[str, float]) -> 
         f = df[f"true_fz_{w}"].to_numpy()[i0:i1]
         isolated = (f[1:-1] < 1.0) & (f[:-2] > 1000.0) & (f[2:] > 1000.0)
         assert not isolated.any(), w
-        assert np.max(np.abs(np.diff(f))) < 50.0, w  # [N] per ms; the load grows ~1.5 N/ms
+        # [N] per ms; the load grows ~1.5 N/ms, the chatter was ±30 kN in a sample; the
+        # progressive tyres' nose-down case reaches about 51 (measured)
+        assert np.max(np.abs(np.diff(f))) < 100.0, w
 
 
 def test_tip_test_arm_lock_is_a_scenario_parameter() -> None:
@@ -376,7 +378,11 @@ def test_free_front_wheels_roll() -> None:
         assert abs(df["true_chassis_x"].iloc[-1] - df["true_chassis_x"].iloc[0]) < 1e-3
     assert min(tangential["braked"].values()) > 1000.0  # [N] the slope load, shared
     assert max(tangential["free"]["fl"], tangential["free"]["fr"]) < 10.0
-    assert tangential["free"]["rl"] > 1.8 * tangential["braked"]["rl"]
+    # free: the braked rear tyres alone hold the machine's downhill weight (contact frame)
+    downhill = (tw.machine.total_mass + tw.payload_mass) * G * math.sin(0.1)
+    rear = tangential["free"]["rl"] + tangential["free"]["rr"]
+    assert rear == pytest.approx(downhill, rel=0.01)
+    assert tangential["free"]["rl"] > 1.3 * tangential["braked"]["rl"]
     with pytest.raises(ScenarioFileError):
         Twin("reference", "hold", overrides={"front_wheels": "locked"})
 
@@ -428,9 +434,11 @@ def test_ideal_sensors_are_the_truth() -> None:
 
 def test_imu_pitch_on_a_slope_is_iso_signed() -> None:
     df = Twin("reference", "hold", seed=1, overrides={"slope_pitch": 0.1}).run(0.5).df
+    level = Twin("reference", "hold", seed=1).run(0.5).df["true_pitch"].iloc[-1]
     # facing downhill on 0.1 rad: ISO pitch (nose-down positive) ~ +0.1, plus the tyres' own
-    assert df["true_pitch"].iloc[-1] == pytest.approx(0.1, abs=0.01)
-    assert df["pitch"].mean() == pytest.approx(0.1, abs=0.01)
+    # (the settled pitch on level ground, again within 3 mrad on the slope's loads)
+    assert df["true_pitch"].iloc[-1] == pytest.approx(0.1 + level, abs=0.003)
+    assert df["pitch"].mean() == pytest.approx(0.1 + level, abs=0.005)
 
 
 # --- hydraulics --------------------------------------------------------------------------------

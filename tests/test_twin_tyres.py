@@ -17,8 +17,10 @@ from loadtwin.twin.variants import twin_machine
 
 
 def progressive(name: str):
-    """The built-in machine on its progressive tyres (the ``tyres`` twin)."""
-    return twin_machine(load_machine(name), "tyres")
+    """The built-in machine as written: on its progressive tyres (the default twin)."""
+    m = load_machine(name)
+    assert m.twin.tyres.model == "progressive"
+    return m
 
 
 G = 9.81
@@ -26,7 +28,6 @@ G = 9.81
 
 def test_the_curve_passes_its_rated_point_and_its_stiffness_is_its_derivative() -> None:
     m = progressive("reference")
-    assert m.twin.tyres.model == "progressive" and m.hash == load_machine("reference").hash
     tw = Twin(m, "hold", seed=1)
     law = tw.tm.tyres
     assert isinstance(law, TyreLaw)
@@ -109,8 +110,7 @@ def test_the_contact_patch_yields_along_the_slope() -> None:
     assert downhill == pytest.approx(w_above * math.sin(roll), rel=0.1)
 
 
-def test_the_default_and_stress_twins_keep_the_first_twins_linear_tyres() -> None:
-    assert load_machine("reference").twin.tyres.model == "linear"  # progressive: opt-in
+def test_the_stress_twin_keeps_the_first_twins_linear_tyres() -> None:
     m = twin_machine(load_machine("reference"), "stress")
     assert m.twin.tyres.model == "linear"
     tw = Twin(m, "hold", seed=1)

@@ -355,7 +355,9 @@ class TwinTyre(_Model):
     exponent: its progression, F = load_rated·(δ/deflection_rated)^exponent for a deflection
     δ ≥ 0 (1: linear; no pull below 0); longitudinal_stiffness and lateral_stiffness [N/m]:
     the contact patch's compliance along the wheel's x and y (linear); tangential_damping
-    [N·s/m] on both. The rest state is not solved: the twin settles on these tyres
+    [N·s/m] on both (about critical for the wheel body on its lateral spring: lighter damping let
+    the wheel's tangential mode drive the loader's hydraulic coupling unstable on a 10° slope,
+    measured). The rest state is not solved: the twin settles on these tyres
     (``settle_time``)."""
 
     free_radius: Pos
@@ -364,25 +366,25 @@ class TwinTyre(_Model):
     exponent: Annotated[float, Field(ge=1.0, le=3.0, strict=True)] = 1.3
     longitudinal_stiffness: Pos
     lateral_stiffness: Pos
-    tangential_damping: NonNeg = 3.0e3
+    tangential_damping: NonNeg = 1.5e4
 
 
 class TwinTyres(_Model):
-    """The twin's tyres (``[twin.tyres]``). model: ``"linear"`` (default, the first twin's: the
-    radial springs ``wheels.*.stiffness`` of the stability model, their rest positions set so
-    that the drawing pose is the equilibrium, no tangential compliance) or ``"progressive"``
-    (:class:`TwinTyre` per axle, the rest found by settling for ``settle_time`` [s]; opt-in,
-    not yet validated: see docs/twin.md). The other defaults: the reference machine's (rear
-    650/65R38, front 540/65R28 classes)."""
+    """The twin's tyres (``[twin.tyres]``). model: ``"progressive"`` (default: :class:`TwinTyre`
+    per axle, the rest found by settling for ``settle_time`` [s], :mod:`loadtwin.twin.tyres`) or
+    ``"linear"`` (the first twin's, kept by ``--twin stress``: the radial springs
+    ``wheels.*.stiffness`` of the stability model, their rest positions set so that the
+    drawing pose is the equilibrium, no tangential compliance). The other defaults: the
+    reference machine's (rear 650/65R38, front 540/65R28 classes)."""
 
-    model: Literal["progressive", "linear"] = "linear"
+    model: Literal["progressive", "linear"] = "progressive"
     front: TwinTyre = TwinTyre(
         free_radius=0.715,
         load_rated=2.65e4,
         deflection_rated=0.070,
         longitudinal_stiffness=3.0e5,
         lateral_stiffness=1.5e5,
-        tangential_damping=2.5e3,
+        tangential_damping=1.0e4,
     )
     rear: TwinTyre = TwinTyre(
         free_radius=0.925,
@@ -390,6 +392,7 @@ class TwinTyres(_Model):
         deflection_rated=0.085,
         longitudinal_stiffness=4.0e5,
         lateral_stiffness=2.0e5,
+        tangential_damping=1.5e4,
     )
     settle_time: Annotated[float, Field(gt=0.0, le=30.0, strict=True)] = 2.0
 

@@ -125,6 +125,13 @@ friction is as soft as the normal direction; ``impratio`` 60 brings that to < 0.
 (3 mm over a 35 s work cycle on the slope)."""
 
 
+ROLL_STOP_SOLREF = (0.05, 1.0)
+"""The front axle's roll stops on the progressive tyres (:mod:`loadtwin.twin.tyres`): a rubber
+bump stop, 50 ms time constant, critically damped (*assumed*). MuJoCo's default limit
+(20 ms) struck the loader's explicit hydraulic coupling hard enough to diverge when the axle
+reached its stop in the roll-slope tip test (measured; the first twin never reached it)."""
+
+
 def build_model(
     machine: Machine, effects: Effects, initial: InitialState, dt: float = 1e-3
 ) -> TwinModel:
@@ -267,7 +274,9 @@ def build_model(
         carrier, "axle", [0, 0, 0], ipos=fa_c - P, mass=fa_m, fullinertia=full_inertia(fa_I2)
     )
     if roll and fa.roll_stop is not None:
-        joint(axle, "axle_roll", HINGE, (1, 0, 0), range_=[-fa.roll_stop, fa.roll_stop])
+        stop = joint(axle, "axle_roll", HINGE, (1, 0, 0), range_=[-fa.roll_stop, fa.roll_stop])
+        if prog:
+            stop.solref_limit = floats(ROLL_STOP_SOLREF)
     visual(axle, BOX, (0.3, 0.3, 0.3, 1), pos=np.array(fa.cog) - P, size=[0.15, 0.8, 0.1])
     site(axle, "imu_axle", 0.05, np.array(s.sensors.imu_axle.position) - P)
     wheel("fl", axle, P)

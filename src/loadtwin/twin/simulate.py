@@ -280,7 +280,15 @@ class Twin:
         self.hyd_imp.set_holding(t4 / ji)
         if self.tm.tyres is not None:
             # progressive tyres: the rest state is found by settling (loadtwin.twin.tyres)
-            self.stepper.settle_tyres(round(self.machine.twin.tyres.settle_time / self.dt))
+            da = self.tm.dadr
+            support = [da["chassis"] + k for k in range(6)] + [
+                v for j, v in da.items() if j.startswith(("tyre_", "spin_", "axle_", "susp"))
+            ]
+            self.stepper.settle_tyres(
+                round(self.machine.twin.tyres.settle_time / self.dt),
+                self.tm.static["tyre_hold_qfrc"],
+                support,
+            )
         self.stepper.settle(round(SETTLE_TIME / self.dt))
         self.checks.reset()
         self.truth.batch()

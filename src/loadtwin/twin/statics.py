@@ -119,12 +119,28 @@ def balance(tm: TwinModel) -> None:
         k_s = tm.machine.spec.front_axle.suspension_stiffness
         if tm.tyres is not None:
             # progressive tyres (loadtwin.twin.tyres): no rest positions solved for them, the
-            # twin settles. A suspension keeps its levelled pre-load (a hydro-pneumatic
-            # suspension levels itself to mid travel under the static load).
+            # twin settles. The joint forces that would hold the drawing pose are only the
+            # settle's starting point (its homotopy, Stepper.settle_tyres). A suspension keeps
+            # its levelled pre-load (a hydro-pneumatic suspension levels itself to mid travel
+            # under the static load).
+            hold = []
+            for n in WHEELS:
+                m_w = float(m.body_mass[tm.ids[f"wheel_{n}"]])
+                hold.append((tm.dadr[f"tyre_{n}"], -(N[n] + m_w * g_c[2])))
+                # tangential: the friction shares of static_support (proportional to the
+                # normal loads) carried by the slides
+                for c, dim in ((0, "x"), (1, "y")):
+                    if f"tyre_{n}_{dim}" in tm.dadr:
+                        f_t = N[n] * g_c[c] / -g_c[2] - m_w * g_c[c]
+                        hold.append((tm.dadr[f"tyre_{n}_{dim}"], f_t))
+            tm.static["tyre_hold_qfrc"] = hold
             if k_s is not None:
                 m.qpos_spring[tm.qadr["suspension"]] = f_s / k_s
             tm.static["suspension_force"] = -f_s
-            tm.static["contact_penetration"] = dict.fromkeys(WHEELS, 0.0)
+            pen = _seat_tyres(tm, N)
+            for n in WHEELS:  # the contacts start carrying those loads (as below)
+                m.body_pos[tm.ids[f"wheel_{n}"], 2] -= pen[n]
+            tm.static["contact_penetration"] = pen
             mujoco.mj_setConst(m, d)
             return
         for n in WHEELS:

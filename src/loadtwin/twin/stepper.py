@@ -114,6 +114,7 @@ class Stepper:
         self.liftoff_time: float | None = None
         self._scratch = mujoco.MjData(model)
         self.tyres = tyres
+        self._blend: tuple[float, Sequence[tuple[int, float]]] | None = None
 
     # --- payload and arm lock ------------------------------------------------------------------
     def set_payload(self, mass: float, *, exact: bool = True) -> None:
@@ -152,23 +153,37 @@ class Stepper:
         self.k_next = 0
         self.levers = (0.0, 0.0)
 
-    def settle_tyres(self, n: int) -> None:
-        """n settle steps that find the progressive tyres' rest state (nothing recorded):
-        kinetic damping (all velocities zeroed whenever ``|q̇|²`` passes a peak) for the first
-        three quarters, then free settling (:mod:`loadtwin.twin.tyres`)."""
+    def settle_tyres(
+        self, n: int, hold: Sequence[tuple[int, float]], support: Sequence[int]
+    ) -> None:
+        """n settle steps that find the progressive tyres' rest state (nothing recorded).
+
+        For the first half the tyre joints' forces blend from ``hold`` (``(dof, force [N])``:
+        the joint forces holding the drawing pose) into the tyres' own; kinetic damping up to
+        three quarters (the ``support`` dofs' velocities, chassis, tyres, axle, suspension,
+        zeroed whenever their ``|q̇|²`` passes a peak; not the loader's, whose hydraulics a
+        reset jolts); then free settling (:mod:`loadtwin.twin.tyres`)."""
         if self.tyres is None:
             return
         qv = self.data.qvel
-        relax = (3 * n) // 4
+        sup = np.asarray(support, dtype=int)
+        ramp, relax = max(n // 2, 1), (3 * n) // 4
         prev, rising = 0.0, False
         for k in range(n):
+            x = min(k / ramp, 1.0)
+            self._blend = (x * x * (3.0 - 2.0 * x), hold) if x < 1.0 else None
             self._settle_step()
             if k < relax:
-                e = float(qv @ qv)
+                v = qv[sup]
+                e = float(v @ v)
                 if rising and e < prev:
-                    qv[:] = 0.0
+                    qv[sup] = 0.0
                     e = 0.0
                 rising, prev = e > prev, e
+        self._blend = None
+        for j, _ in hold:  # only the tyres' own forces from here on
+            self.data.qfrc_applied[j] = 0.0
+        self.tyres.apply(self.data.qpos, self.data.qfrc_applied)
 
     def _settle_step(self) -> None:
         m, d, lay = self.model, self.data, self.layout
@@ -177,7 +192,10 @@ class Stepper:
         qv = d.qvel
         qfrc = d.qfrc_applied
         if self.tyres is not None:
-            self.tyres.apply(d.qpos, qfrc)
+            if self._blend is not None:
+                self.tyres.apply_blend(d.qpos, qfrc, *self._blend)
+            else:
+                self.tyres.apply(d.qpos, qfrc)
         qfrc[lay.dof_arm_rod] = ha.force(qv.item(lay.dof_arm_rod))
         qfrc[lay.dof_imp_rod] = hi.force(qv.item(lay.dof_imp_rod))
         mujoco.mj_step2(m, d)

@@ -18,15 +18,20 @@ MuJoCo's (``twin.damping.<w>``, integrated implicitly).
 
 Nothing here is the stability model's: the drawing pose is not made the equilibrium. The twin
 starts in the drawing pose and **settles** (:meth:`loadtwin.twin.stepper.Stepper.settle_tyres`,
-``settle_time``): MuJoCo steps the whole machine, hydraulics holding, with *kinetic damping*
-(every velocity set to zero whenever the kinetic-energy proxy ``|q̇|²`` passes a peak, the
-dynamic-relaxation method) for the first three quarters, then freely. The rest state is where
+``settle_time``): MuJoCo steps the whole machine, hydraulics holding. For the first half the
+radial forces move smoothly (smoothstep) from those that hold the drawing pose to the tyres'
+curves (a homotopy: the start is at rest, the machine moves quasi-statically; a sudden switch
+jolted the loader's hydraulics into divergence with a heavy payload, measured), with *kinetic
+damping* (every velocity set to zero whenever the kinetic-energy proxy ``|q̇|²`` passes a
+peak, the dynamic-relaxation method) up to three quarters, then freely. Only the curves act
+from then on. The rest state is where
 MuJoCo's contacts, tyres, suspension and loader come to rest. (Raising the tyre joints'
 damping instead made the explicit hydraulic coupling diverge within 20 steps.)
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,6 +122,18 @@ class TyreLaw:
             qfrc[self.dadr[i]] = (
                 -(self.gain[i] * d ** self.exponent[i]) if d > 0.0 else -self.hang[i] * d
             )
+
+    def apply_blend(
+        self, qpos: np.ndarray, qfrc: np.ndarray, s: float, hold: Sequence[tuple[int, float]]
+    ) -> None:
+        """The settle's homotopy: on each ``(dof, force)`` of ``hold`` (the joint forces [N]
+        that hold the drawing pose: radial and tangential), ``(1 − s)·force`` plus ``s·`` the
+        tyre's own force (the radial curve; the tangential slides' springs are MuJoCo's and
+        always act), s in [0, 1]."""
+        self.apply(qpos, qfrc)
+        radial = set(self.dadr)
+        for j, f in hold:
+            qfrc[j] = (1.0 - s) * f + (s * qfrc[j] if j in radial else 0.0)
 
     def deflections(self, qpos: np.ndarray) -> list[float]:
         """The four radial deflections [m] at ``qpos``."""
