@@ -24,7 +24,7 @@ from loadtwin.studies.reproduce import tuerlinckx2025 as tu
 from loadtwin.studies.reproduce import yung2016 as yu
 from loadtwin.studies.reproduce.data import Run
 from loadtwin.studies.reproduce.tables import Table, fmt, parse_tables
-from loadtwin.twin.variants import FITTED_FACTORS, Losses, twin_machine
+from loadtwin.twin.variants import FITTED_FACTORS, STRESS_LOSSES, Losses, twin_machine
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS_MD = ROOT / "docs" / "results.md"
@@ -76,8 +76,12 @@ def test_fitted_twin_meets_the_fit_targets_within_10_percent(quick: dict) -> Non
 @pytest.mark.parametrize("name", ["reference", "compact"])
 def test_builtin_losses_are_the_stress_twin_times_the_frozen_factors(name: str) -> None:
     m = load_machine(name)
-    s = twin_machine(m, "stress")
+    s = twin_machine(m, STRESS_LOSSES)  # the harsh losses, the file's tyres
     assert FITTED_FACTORS.apply(s).twin == m.twin
+    # the harsh twin itself: those losses on the first twin's linear tyres
+    assert twin_machine(m, "stress").twin == s.twin.model_copy(
+        update={"tyres": m.twin.tyres.model_copy(update={"model": "linear"})}
+    )
     assert s.twin.damping.arm_cylinder > 0 and m.twin.damping.arm_cylinder == 0.0
     assert s.hash == m.hash  # the twin's settings are not the machine's identity
 

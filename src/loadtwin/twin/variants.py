@@ -100,9 +100,14 @@ the built-in machine files' ``[twin]`` losses are their ``[twin.stress]`` values
 TWINS: tuple[str, ...] = ("fitted", "stress")
 """The named twins (module docstring)."""
 
+STRESS_LOSSES = "stress-losses"
+"""An internal name (not offered on the command line): the harsh twin's losses on the machine
+file's own tyres, the starting point the fit's factors multiply (:func:`stress_losses`)."""
 
-def stress_machine(machine: Machine) -> Machine:
-    """The machine with its ``[twin.stress]`` losses in place of the fitted ones.
+
+def stress_losses(machine: Machine) -> Machine:
+    """The machine with its ``[twin.stress]`` losses in place of the fitted ones, its tyres as
+    written (what the fit's factors apply to: :mod:`loadtwin.studies.reproduce.fit`).
 
     Raises:
         MachineFileError: the machine file has no ``[twin.stress]`` table (naming it).
@@ -115,8 +120,20 @@ def stress_machine(machine: Machine) -> Machine:
             path=machine.source,
             field="twin.stress",
         )
-    losses = st.model_dump(exclude={"tyres"})
-    return _with_losses(machine, **losses).with_twin({"tyres": {"model": st.tyres}})
+    return _with_losses(machine, **st.model_dump(exclude={"tyres"}))
+
+
+def stress_machine(machine: Machine) -> Machine:
+    """The harsh twin: :func:`stress_losses` on the ``[twin.stress] tyres`` (the first twin's
+    linear ones by default).
+
+    Raises:
+        MachineFileError: the machine file has no ``[twin.stress]`` table (naming it).
+    """
+    m = stress_losses(machine)
+    st = machine.twin.stress
+    assert st is not None  # stress_losses raised otherwise
+    return m.with_twin({"tyres": {"model": st.tyres}})
 
 
 def twin_machine(machine: Machine, twin: str = "fitted") -> Machine:
@@ -130,4 +147,6 @@ def twin_machine(machine: Machine, twin: str = "fitted") -> Machine:
         return machine
     if twin == "stress":
         return stress_machine(machine)
+    if twin == STRESS_LOSSES:
+        return stress_losses(machine)
     raise ValueError(f"unknown twin {twin!r}; choose from {list(TWINS)}")

@@ -9,7 +9,9 @@ docs/results.md). The papers give neither their loaders' speeds nor their losses
 magnitudes are fitted, with no more parameters than targets, inside physically plausible
 ranges.
 
-**Parameters** (factors on the first twin's values, :class:`~loadtwin.twin.variants.Losses`):
+**Parameters** (factors on the first twin's values, :class:`~loadtwin.twin.variants.Losses`,
+on the machine file's own tyres: the harsh losses, ``STRESS_LOSSES``; the frozen fit was
+searched on the first twin's linear tyres and re-evaluated on the progressive ones, Table F1):
 
 * ``friction``: the seal friction (both terms). Range 0.5 … 6.5: the arm function's friction at
   100 bar from 0.4 % to 4.9 % of its cap force (*assumed* plausible range: seal friction of a
@@ -52,7 +54,7 @@ from loadtwin.studies.reproduce import yung2016
 from loadtwin.studies.reproduce.common import Settings, metrics
 from loadtwin.studies.reproduce.data import LogCache, Run
 from loadtwin.studies.reproduce.tables import Table
-from loadtwin.twin.variants import FITTED_FACTORS, Losses, twin_machine
+from loadtwin.twin.variants import FITTED_FACTORS, STRESS_LOSSES, Losses, twin_machine
 
 
 @dataclass(frozen=True)
@@ -120,7 +122,7 @@ def _settings(losses: Losses, seed: int, machine: str, twin: str) -> Settings:
 
 
 def fit_runs(
-    losses: Losses, seed: int = 0, machine: str = "reference", twin: str = "stress"
+    losses: Losses, seed: int = 0, machine: str = "reference", twin: str = STRESS_LOSSES
 ) -> dict[str, Run]:
     """The six full-length logs one evaluation needs (``losses``: factors on ``twin``'s): the
     reproductions' own runs (``tuerlinckx2025`` calibration logs, ``yung2016`` lifts)."""
@@ -133,7 +135,7 @@ def fit_runs(
 
 
 def evaluate(
-    cache: LogCache, losses: Losses, seed: int = 0, twin: str = "stress"
+    cache: LogCache, losses: Losses, seed: int = 0, twin: str = STRESS_LOSSES
 ) -> dict[str, float]:
     """The fit's quantities on ``twin`` with its losses times ``losses`` (full-length logs, the
     reference machine; ``evaluate(cache, Losses(), twin="fitted")`` is the frozen fit):
@@ -311,7 +313,7 @@ def fit_record_table(machine: str = "reference") -> Table:
     """Table F0: the frozen fit, parameter by parameter (the machine file's values against the
     first twin's, the factor and its range)."""
     fitted = load_machine(machine)
-    first = twin_machine(fitted, "stress")
+    first = twin_machine(fitted, STRESS_LOSSES)
     t = Table(
         "F0",
         f"The frozen fit (machine `{machine}`): the twin's losses against the first twin's",
