@@ -113,16 +113,13 @@ def tip_results():
     return [run_tip_case(c)[0] for c in (LEVEL, NOSE_DOWN, BALLAST_HIGH)]
 
 
-def test_tip_geometry_and_compliance_within_2_5_percent(tip_results):
+def test_tip_geometry_and_compliance_within_2_percent(tip_results):
     """Where the static model holds physically (forward tipping: level and nose-down ground),
     the stability geometry, the COG and the compliance model together predict the twin's tip
-    from the ramp-start readings within 2.5 % (the twin's as-built machine). The stability
-    model's tyres are linear springs balanced at the drawing pose, the twin's are progressive
-    and settled (issue 17 item 3): the gap per case is docs/stability.md's; the worst of these
-    three, nose-down, is just above 2 %."""
+    from the ramp-start readings within 2 % (the twin's as-built machine)."""
     for r in tip_results:
         assert r.twin_tip is not None and r.twin_wheel in r.lifted
-        assert abs(r.error(r.compliant_as_built)) < 0.025, r
+        assert abs(r.error(r.compliant_as_built)) < 0.02, r
 
 
 def test_roll_tip_with_free_front_wheels():
@@ -135,8 +132,7 @@ def test_roll_tip_with_free_front_wheels():
     r, df = run_tip_case(ROLL)
     assert r.twin_tip is not None and r.twin_wheel == "rl" and r.twin_wheel in r.lifted
     assert abs(r.error(r.compliant_as_built)) < 0.02, r
-    # the operator's (machine as weighed): below the twin's, never above by more than 1 %
-    assert -0.05 < r.error() < 0.01, r
+    assert abs(r.error()) < 0.02, r  # the operator's, machine as weighed
     i_tip = int(np.searchsorted(df["t"].to_numpy(float), r.twin_tip_t))
     for ax in ("x", "y"):  # [m] no creep or roll-away before the tip
         c = df[f"true_chassis_{ax}"].to_numpy(float)
@@ -146,29 +142,27 @@ def test_roll_tip_with_free_front_wheels():
 def test_tip_prediction_errors_explained(tip_results):
     """The rigid prediction from the ramp start (compliance off) overestimates the tipping
     payload: the chassis pitches nose-down on its tyres and suspension as the load grows. The
-    compliance model predicts that pitch (its linear tyres somewhat more than the twin's
-    progressive ones, which stiffen under the growing front load: within 25 %) and lowers the
-    prediction; what it leaves is within the as-built machine's own 2 %."""
+    compliance model predicts that pitch and lowers the prediction; what it leaves is within
+    the as-built machine's own 2 %."""
     for r in tip_results:
         assert r.pitch_change > 0.03  # [rad] nose-down while the load grows
-        assert r.pitch_change_predicted == pytest.approx(r.pitch_change, rel=0.25)
+        assert r.pitch_change_predicted == pytest.approx(r.pitch_change, rel=0.15)
         assert r.error() < r.error(r.rigid)
         assert abs(r.error() - r.error(r.compliant_as_built)) < 0.02
     level, _, high = tip_results
-    assert level.error(level.rigid) > 0.05 and high.error(high.rigid) > 0.15
+    assert level.error(level.rigid) > 0.05 and high.error(high.rigid) > 0.15  # +11 %, +25 %
 
 
 def test_operator_prediction_with_the_weighed_machine(tip_results):
     """What the operator is shown (``VehicleStability`` with the machine file as weighed on the
     twin's wheel scales, compliance on by default, from the ramp-start readings) is the
-    validated compliance model and predicts the twin's tip within 3.5 % (nose-down the worst:
-    the tyre gap of the test above plus the weighing's); the drawing alone (the nominal file)
-    is too high by more on this machine as built (seed 0, lighter and its chassis COG further
-    back than drawn: found by the weighing). Per case: docs/stability.md."""
+    validated compliance model and predicts the twin's tip within 2 %; the drawing alone (the
+    nominal file) is +2.5 … +2.8 % too high on this machine as built (seed 0, 4 % lighter and
+    7 cm further back in its chassis COG than drawn: found by the weighing)."""
     for r in tip_results:
         assert r.predicted == pytest.approx(r.compliant, rel=1e-9)
-        assert abs(r.error()) < 0.035, r
-        assert r.error(r.drawing) > 0.01
+        assert abs(r.error()) < 0.02, r
+        assert r.error(r.drawing) > 0.02
         assert abs(r.error()) < abs(r.error(r.drawing))
         assert r.weighing["chassis_mass_kg"]["fitted"] < r.weighing["chassis_mass_kg"]["file"]
 

@@ -142,8 +142,8 @@ def test_at_rest_wheel_loads_sum_to_weight_and_cog_matches_vehicle_com(
         payload,
         tw.payload_point,
     )
-    # 1 mm (the issue's bound), at the same configuration (the progressive tyres settle off
-    # the drawing: chassis_com_as_drawn puts the slides back)
+    # 1 mm (the issue's bound), at the same configuration (chassis_com_as_drawn puts the tyre
+    # slides back: they hardly move on these linear tyres, balanced at the drawing pose)
     assert np.max(np.abs(com_c - vc.com)) < 1e-3
     # the logged COG is MuJoCo's subtree_com of the root, world frame
     assert last["true_cog_x"] == pytest.approx(d.subtree_com[0][0], abs=1e-9)
@@ -348,9 +348,7 @@ def test_wheel_loads_are_smooth_in_the_tip_test(overrides: dict[str, float]) -> 
         f = df[f"true_fz_{w}"].to_numpy()[i0:i1]
         isolated = (f[1:-1] < 1.0) & (f[:-2] > 1000.0) & (f[2:] > 1000.0)
         assert not isolated.any(), w
-        # [N] per ms; the load grows ~1.5 N/ms, the chatter was ±30 kN in a sample; the
-        # progressive tyres' nose-down case reaches about 51 (measured)
-        assert np.max(np.abs(np.diff(f))) < 100.0, w
+        assert np.max(np.abs(np.diff(f))) < 50.0, w  # [N] per ms; the load grows ~1.5 N/ms
 
 
 def test_tip_test_arm_lock_is_a_scenario_parameter() -> None:
@@ -382,7 +380,7 @@ def test_free_front_wheels_roll() -> None:
     downhill = (tw.machine.total_mass + tw.payload_mass) * G * math.sin(0.1)
     rear = tangential["free"]["rl"] + tangential["free"]["rr"]
     assert rear == pytest.approx(downhill, rel=0.01)
-    assert tangential["free"]["rl"] > 1.3 * tangential["braked"]["rl"]
+    assert tangential["free"]["rl"] > 1.8 * tangential["braked"]["rl"]
     with pytest.raises(ScenarioFileError):
         Twin("reference", "hold", overrides={"front_wheels": "locked"})
 
@@ -436,7 +434,7 @@ def test_imu_pitch_on_a_slope_is_iso_signed() -> None:
     df = Twin("reference", "hold", seed=1, overrides={"slope_pitch": 0.1}).run(0.5).df
     level = Twin("reference", "hold", seed=1).run(0.5).df["true_pitch"].iloc[-1]
     # facing downhill on 0.1 rad: ISO pitch (nose-down positive) ~ +0.1, plus the tyres' own
-    # (the settled pitch on level ground, again within 3 mrad on the slope's loads)
+    # (the settled pitch on level ground: 0 on the linear tyres, balanced at the drawing pose)
     assert df["true_pitch"].iloc[-1] == pytest.approx(0.1 + level, abs=0.003)
     assert df["pitch"].mean() == pytest.approx(0.1 + level, abs=0.005)
 

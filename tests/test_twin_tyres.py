@@ -17,9 +17,9 @@ from loadtwin.twin.variants import twin_machine
 
 
 def progressive(name: str):
-    """The built-in machine as written: on its progressive tyres (the default twin)."""
-    m = load_machine(name)
-    assert m.twin.tyres.model == "progressive"
+    """The built-in machine on its progressive tyres (the ``tyres`` twin)."""
+    m = twin_machine(load_machine(name), "tyres")
+    assert m.twin.tyres.model == "progressive" and m.hash == load_machine(name).hash
     return m
 
 
@@ -110,7 +110,8 @@ def test_the_contact_patch_yields_along_the_slope() -> None:
     assert downhill == pytest.approx(w_above * math.sin(roll), rel=0.1)
 
 
-def test_the_stress_twin_keeps_the_first_twins_linear_tyres() -> None:
+def test_the_default_and_stress_twins_keep_the_first_twins_linear_tyres() -> None:
+    assert load_machine("reference").twin.tyres.model == "linear"  # progressive: opt-in
     m = twin_machine(load_machine("reference"), "stress")
     assert m.twin.tyres.model == "linear"
     tw = Twin(m, "hold", seed=1)

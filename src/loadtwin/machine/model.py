@@ -370,14 +370,15 @@ class TwinTyre(_Model):
 
 
 class TwinTyres(_Model):
-    """The twin's tyres (``[twin.tyres]``). model: ``"progressive"`` (default: :class:`TwinTyre`
-    per axle, the rest found by settling for ``settle_time`` [s], :mod:`loadtwin.twin.tyres`) or
-    ``"linear"`` (the first twin's, kept by ``--twin stress``: the radial springs
-    ``wheels.*.stiffness`` of the stability model, their rest positions set so that the
-    drawing pose is the equilibrium, no tangential compliance). The other defaults: the
-    reference machine's (rear 650/65R38, front 540/65R28 classes)."""
+    """The twin's tyres (``[twin.tyres]``). model: ``"linear"`` (default, the first twin's: the
+    radial springs ``wheels.*.stiffness`` of the stability model, their rest positions set so
+    that the drawing pose is the equilibrium, no tangential compliance) or ``"progressive"``
+    (:class:`TwinTyre` per axle, the rest found by settling for ``settle_time`` [s],
+    :mod:`loadtwin.twin.tyres`; opt-in, ``--twin tyres``: not yet the default, docs/twin.md
+    says why). The other defaults: the reference machine's (rear 650/65R38, front 540/65R28
+    classes)."""
 
-    model: Literal["progressive", "linear"] = "progressive"
+    model: Literal["progressive", "linear"] = "linear"
     front: TwinTyre = TwinTyre(
         free_radius=0.715,
         load_rated=2.65e4,

@@ -7,14 +7,18 @@ chamber and sensor port (``twin.hydraulics.line_loss``). A named twin replaces t
 machine file is not changed and its identity (hash) neither.
 
 * ``fitted`` (the default): the machine file as written. The built-in machines' values are the
-  fit of :mod:`loadtwin.studies.reproduce.fit` (the papers' measured uncompensated errors),
-  on the progressive tyres of ``[twin.tyres]`` (:mod:`loadtwin.twin.tyres`).
+  fit of :mod:`loadtwin.studies.reproduce.fit` (the papers' measured uncompensated errors).
 * ``stress``: the losses of the machine file's ``[twin.stress]`` table in their place. The
   built-in machines carry the first twin's there (the reference machine with Table 1's C_HC
   taken as physical damping at the twin's speeds, 5 bar line loss at full flow, the drawing's
   seal friction): uncompensated errors far above the papers' (docs/results.md). A harsh test of the
   estimators. Its tyres are ``[twin.stress] tyres`` (default ``"linear"``: the first twin's
   radial springs balanced at the drawing pose, :class:`~loadtwin.machine.model.TwinTyres`).
+
+* ``tyres``: the machine file as written on its progressive tyres (``[twin.tyres]``,
+  :mod:`loadtwin.twin.tyres`: a load-deflection curve of the tyre's class, contact-patch
+  compliance, the rest found by settling). Opt-in: docs/twin.md says what holds on it and
+  what does not yet.
 
 A :class:`Losses` (factors) is what the fit searches over, applied on top of a named twin.
 """
@@ -97,7 +101,7 @@ FITTED_FACTORS = Losses(damping=0.0, friction=3.65, line_loss=0.1)
 """The frozen fit's factors on the first twin's losses (:mod:`loadtwin.studies.reproduce.fit`):
 the built-in machine files' ``[twin]`` losses are their ``[twin.stress]`` values times these."""
 
-TWINS: tuple[str, ...] = ("fitted", "stress")
+TWINS: tuple[str, ...] = ("fitted", "stress", "tyres")
 """The named twins (module docstring)."""
 
 STRESS_LOSSES = "stress-losses"
@@ -147,6 +151,8 @@ def twin_machine(machine: Machine, twin: str = "fitted") -> Machine:
         return machine
     if twin == "stress":
         return stress_machine(machine)
+    if twin == "tyres":
+        return machine.with_twin({"tyres": {"model": "progressive"}})
     if twin == STRESS_LOSSES:
         return stress_losses(machine)
     raise ValueError(f"unknown twin {twin!r}; choose from {list(TWINS)}")

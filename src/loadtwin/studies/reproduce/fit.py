@@ -10,8 +10,7 @@ magnitudes are fitted, with no more parameters than targets, inside physically p
 ranges.
 
 **Parameters** (factors on the first twin's values, :class:`~loadtwin.twin.variants.Losses`,
-on the machine file's own tyres: the harsh losses, ``STRESS_LOSSES``; the frozen fit was
-searched on the first twin's linear tyres and re-evaluated on the progressive ones, Table F1):
+applied to the harsh losses on the machine file's own tyres, ``STRESS_LOSSES``):
 
 * ``friction``: the seal friction (both terms). Range 0.5 … 6.5: the arm function's friction at
   100 bar from 0.4 % to 4.9 % of its cap force (*assumed* plausible range: seal friction of a
