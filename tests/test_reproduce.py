@@ -351,3 +351,17 @@ def test_cli_docs_needs_all(tmp_path: Path) -> None:
         ]
     )
     assert code == 2
+
+
+@pytest.mark.parametrize(
+    "extra", [["--machine", "compact"], ["--seed", "3"], ["--twin", "stress"], ["--quick"]]
+)
+def test_cli_fit_refuses_what_it_would_ignore(
+    tmp_path: Path, extra: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``reproduce fit`` is defined on the reference machine, seed 0, full-length logs: an
+    option that would change that is refused, naming it, before any twin run."""
+    code = main(["reproduce", "fit", "--out", str(tmp_path), "--quiet", *extra])
+    assert code == 2
+    assert extra[0] in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())

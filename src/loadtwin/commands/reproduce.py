@@ -109,6 +109,26 @@ def run(args: argparse.Namespace) -> int:
     if args.docs and args.experiment != "all":
         print("loadtwin reproduce: --docs needs the experiment 'all'", file=sys.stderr)
         return 2
+    if args.experiment == "fit":
+        # the fit is defined on the reference machine, seed 0, from the harsh losses, on
+        # full-length logs: an option that would change that is refused, not ignored
+        given = [
+            f"--{k}"
+            for k, v, default in (
+                ("machine", args.machine, "reference"),
+                ("seed", args.seed, 0),
+                ("twin", args.twin, "fitted"),
+                ("quick", args.quick, False),
+            )
+            if v != default
+        ]
+        if given:
+            print(
+                f"loadtwin reproduce fit: {', '.join(given)} not supported (the fit runs on "
+                "the reference machine, seed 0, full-length logs, from the harsh losses)",
+                file=sys.stderr,
+            )
+            return 2
     cache = LogCache(
         Path(args.cache) if args.cache else default_cache_dir(),
         jobs=max(1, args.jobs),
