@@ -108,8 +108,7 @@ share (*assumed*: a 650/65R38 rear wheel about 265 kg of the 5300 kg body, a 540
 wheel about 140 kg of the 700 kg axle). Needed, not only realistic: with the first twin's
 lighter wheel bodies (28 kg in front) on their tyre joints the arm loop diverged within 0.5 s
 of the tip test on the 10° nose-down slope (measured); with these the level and nose-down tip
-tests run to the lift-off. The roll-slope tip test (free-rolling front wheels) still diverges
-after about 0.5 s (open: docs/twin.md)."""
+tests run to the lift-off. What still diverges on these tyres: docs/twin.md *Tyres*."""
 CARRIER_FRACTION = 0.01
 CONTACT_IMPRATIO = 60.0
 """Tyre-ground contact (explicit contact pairs): time constant 30 ms, critically damped;

@@ -1,4 +1,4 @@
-"""The twin's progressive tyres (``[twin.tyres] model = "progressive"``, the default).
+"""The twin's progressive tyres (``[twin.tyres] model = "progressive"``, opt-in: ``--twin tyres``).
 
 Each wheel body hangs on three slide joints in its parent's frame (chassis for the rear wheels,
 front axle for the front ones): ``tyre_<w>_x`` (longitudinal) and ``tyre_<w>_y`` (lateral),
