@@ -670,7 +670,7 @@ def test_cli_simulate(tmp_path: Path) -> None:
     assert read_log(tmp_path / "i.parquet").metadata["ideal"] is True
     # --twin: the named twin's losses reach the simulation (and its log); the machine is the same
     logs = {}
-    for twin in ("fitted", "stress"):
+    for twin in ("fitted", "stress", "tyres"):
         p = tmp_path / f"{twin}.parquet"
         args = parser.parse_args(
             ["simulate", "hold", "--twin", twin, "--duration", "0.05", "--quiet", "--out", str(p)]
@@ -681,6 +681,10 @@ def test_cli_simulate(tmp_path: Path) -> None:
     assert logs["stress"]["machine_twin"]["damping"]["arm_cylinder"] == 3.9e5
     assert logs["stress"]["machine_twin"]["hydraulics"]["line_loss"] == 1.25e11
     assert logs["fitted"]["machine_hash"] == logs["stress"]["machine_hash"]
+    # tyres: the same losses as written, on the progressive tyres
+    assert logs["tyres"]["machine_twin"]["tyres"]["model"] == "progressive"
+    assert logs["fitted"]["machine_twin"]["tyres"]["model"] == "linear"
+    assert logs["tyres"]["machine_twin"]["damping"] == logs["fitted"]["machine_twin"]["damping"]
     with pytest.raises(SystemExit):
         parser.parse_args(["simulate", "hold", "--twin", "harsh", "--out", str(p)])
 

@@ -70,8 +70,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         "--twin",
         choices=TWINS,
         default="fitted",
-        help="which twin: fitted (the machine file's losses, the default) or stress (the "
-        "first twin's losses, far harsher than the papers' machines)",
+        help="which twin: fitted (the machine file as written, the default), stress (the "
+        "first twin's losses, far harsher than the papers' machines) or tyres (the "
+        "progressive [twin.tyres], opt-in: docs/twin.md)",
     )
     p.add_argument(
         "--docs",

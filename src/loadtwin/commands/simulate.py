@@ -80,8 +80,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         "--twin",
         choices=TWINS,
         default="fitted",
-        help="fitted (the machine file's losses, the default) or stress (its [twin.stress] "
-        "losses: the first twin's, far harsher than the papers' machines)",
+        help="fitted (the machine file as written, the default), stress (its [twin.stress] "
+        "losses: the first twin's, far harsher than the papers' machines) or tyres (its "
+        "progressive [twin.tyres], opt-in: docs/twin.md)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--out", required=True, metavar="LOG", help="output log path")
