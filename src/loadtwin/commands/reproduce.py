@@ -112,16 +112,13 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.experiment == "fit":
         # the fit is defined on the reference machine, seed 0, from the harsh losses, on
-        # full-length logs: an option that would change that is refused, not ignored
+        # full-length logs (the Settings defaults): an option that would change that is
+        # refused, not ignored
+        d = Settings()
         given = [
             f"--{k}"
-            for k, v, default in (
-                ("machine", args.machine, "reference"),
-                ("seed", args.seed, 0),
-                ("twin", args.twin, "fitted"),
-                ("quick", args.quick, False),
-            )
-            if v != default
+            for k in ("machine", "seed", "twin", "quick")
+            if getattr(args, k) != getattr(d, k)
         ]
         if given:
             print(

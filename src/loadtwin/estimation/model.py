@@ -251,10 +251,11 @@ def stiction_variance(o: Any, k: tuple[float, ...], v: Any, pm: Any = 0.0) -> An
     speed as the model's own sign term takes over, weight ``1 − tanh²(v/v_ε)``. No new
     parameter: the band is the calibration's friction, the only place it matters is a
     cylinder that stands still (a held load). Without Coulomb terms it is zero."""
+    if not (k[1] or k[2] or k[6] or k[7]):
+        return 0.0 * v  # no Coulomb terms (as friction() skips zero terms)
     fc = k[1] + k[2] + (k[6] + k[7]) * pm
-    e = o.exp(
-        -2.0 * o.abs(v) / V_EPS
-    )  # 1 − tanh²(x) = 4e^{−2|x|}/(1 + e^{−2|x|})², no cancellation
+    # 1 − tanh²(x) = 4e^{−2|x|}/(1 + e^{−2|x|})²: no cancellation at speed
+    e = o.exp(-2.0 * o.abs(v) / V_EPS)
     return fc * fc * (4.0 * e / ((1.0 + e) * (1.0 + e))) / 3.0
 
 

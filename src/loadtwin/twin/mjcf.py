@@ -157,6 +157,14 @@ def build_model(
     roll = free and not fa.rigid
     suspension = free and fa.suspended
     prog = free and progressive(machine)
+
+    def tangential(n: str) -> tuple[str, ...]:
+        """The progressive tyre's tangential slides of wheel ``n``: none on the linear tyres;
+        a free-rolling wheel carries no longitudinal force, so it has no x slide."""
+        if not prog:
+            return ()
+        return ("y",) if spin_front and n[0] == "f" else ("x", "y")
+
     wheel_parts: dict[str, tuple[float, F64, F64]] = {}
     share = WHEEL_MASS_FRACTION_PROGRESSIVE if prog else WHEEL_MASS_FRACTION
     for n in WHEELS:
@@ -195,10 +203,9 @@ def build_model(
                 ty = tyre_of(machine, n)
                 c_t = ty.tangential_damping
                 kx, ky = ty.longitudinal_stiffness, ty.lateral_stiffness
-                if not (spin_front and n[0] == "f"):
-                    # a free-rolling wheel carries no longitudinal force: no x compliance
-                    joint(b, f"tyre_{n}_x", SLIDE, (1, 0, 0), stiffness=kx, damping=c_t)
-                joint(b, f"tyre_{n}_y", SLIDE, (0, 1, 0), stiffness=ky, damping=c_t)
+                for dim in tangential(n):
+                    axis, k = ((1, 0, 0), kx) if dim == "x" else ((0, 1, 0), ky)
+                    joint(b, f"tyre_{n}_{dim}", SLIDE, axis, stiffness=k, damping=c_t)
                 joint(b, f"tyre_{n}", SLIDE, (0, 0, 1), stiffness=0.0, damping=c_tyre)
             else:
                 joint(b, f"tyre_{n}", SLIDE, (0, 0, 1), stiffness=wh.stiffness, damping=c_tyre)
@@ -359,12 +366,7 @@ def build_model(
             *(["suspension"] if suspension else []),
             *(["axle_roll"] if roll else []),
             *(f"tyre_{n}" for n in WHEELS),
-            *(
-                f"tyre_{n}_{a}"
-                for n in WHEELS
-                for a in "xy"
-                if prog and not (a == "x" and spin_front and n[0] == "f")
-            ),
+            *(f"tyre_{n}_{dim}" for n in WHEELS for dim in tangential(n)),
         ]
         if free
         else ["pitch"]

@@ -115,40 +115,30 @@ def balance(tm: TwinModel) -> None:
         axle_mass = float(m.body_subtreemass[ax])
         N = static_support(tm.machine, com, mass, axle_com, axle_mass, g_c)
         tm.static["wheel_loads"] = N
+        hold: list[tuple[int, float]] = []
+        for n in WHEELS:
+            m_w = float(m.body_mass[tm.ids[f"wheel_{n}"]])
+            f_j = -(N[n] + m_w * g_c[2])  # the radial joint force holding the drawing pose
+            if tm.tyres is None:
+                k = getattr(tm.machine.spec.wheels, n).stiffness
+                m.qpos_spring[tm.qadr[f"tyre_{n}"]] = f_j / k
+                continue
+            # progressive tyres (loadtwin.twin.tyres): no rest positions solved for them, the
+            # twin settles; the joint forces that would hold the drawing pose are only the
+            # settle's starting point (its homotopy, Stepper.settle_tyres). Tangential: the
+            # friction shares of static_support (proportional to the normal loads).
+            hold.append((tm.dadr[f"tyre_{n}"], f_j))
+            for c, dim in ((0, "x"), (1, "y")):
+                if f"tyre_{n}_{dim}" in tm.dadr:
+                    hold.append(
+                        (tm.dadr[f"tyre_{n}_{dim}"], N[n] * g_c[c] / -g_c[2] - m_w * g_c[c])
+                    )
+        if tm.tyres is not None:
+            tm.static["tyre_hold_qfrc"] = hold
+        # the suspension's pre-load: balanced (on the progressive tyres too: a hydro-pneumatic
+        # suspension levels itself to mid travel under the static load)
         f_s = -(N["fl"] + N["fr"] + axle_mass * g_c[2])
         k_s = tm.machine.spec.front_axle.suspension_stiffness
-        if tm.tyres is not None:
-            # progressive tyres (loadtwin.twin.tyres): no rest positions solved for them, the
-            # twin settles. The joint forces that would hold the drawing pose are only the
-            # settle's starting point (its homotopy, Stepper.settle_tyres). A suspension keeps
-            # its levelled pre-load (a hydro-pneumatic suspension levels itself to mid travel
-            # under the static load).
-            hold = []
-            for n in WHEELS:
-                m_w = float(m.body_mass[tm.ids[f"wheel_{n}"]])
-                hold.append((tm.dadr[f"tyre_{n}"], -(N[n] + m_w * g_c[2])))
-                # tangential: the friction shares of static_support (proportional to the
-                # normal loads) carried by the slides
-                for c, dim in ((0, "x"), (1, "y")):
-                    if f"tyre_{n}_{dim}" in tm.dadr:
-                        f_t = N[n] * g_c[c] / -g_c[2] - m_w * g_c[c]
-                        hold.append((tm.dadr[f"tyre_{n}_{dim}"], f_t))
-            tm.static["tyre_hold_qfrc"] = hold
-            if k_s is not None:
-                m.qpos_spring[tm.qadr["suspension"]] = f_s / k_s
-            tm.static["suspension_force"] = -f_s
-            pen = _seat_tyres(tm, N)
-            for n in WHEELS:  # the contacts start carrying those loads (as below)
-                m.body_pos[tm.ids[f"wheel_{n}"], 2] -= pen[n]
-            tm.static["contact_penetration"] = pen
-            mujoco.mj_setConst(m, d)
-            return
-        for n in WHEELS:
-            wid = tm.ids[f"wheel_{n}"]
-            m_w = float(m.body_mass[wid])
-            k = getattr(tm.machine.spec.wheels, n).stiffness
-            f_j = -(N[n] + m_w * g_c[2])
-            m.qpos_spring[tm.qadr[f"tyre_{n}"]] = f_j / k
         if k_s is not None:
             m.qpos_spring[tm.qadr["suspension"]] = f_s / k_s
         tm.static["suspension_force"] = -f_s

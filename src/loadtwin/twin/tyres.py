@@ -26,7 +26,7 @@ damping* (every velocity set to zero whenever the kinetic-energy proxy ``|q̇|²
 peak, the dynamic-relaxation method) up to three quarters, then freely. Only the curves act
 from then on. The rest state is where
 MuJoCo's contacts, tyres, suspension and loader come to rest. (Raising the tyre joints'
-damping instead made the explicit hydraulic coupling diverge within 20 steps.)
+damping instead made the explicit hydraulic coupling diverge at once.)
 """
 
 from __future__ import annotations
@@ -39,9 +39,6 @@ import numpy as np
 from loadtwin.machine import Machine
 from loadtwin.machine.model import TwinTyre
 from loadtwin.twin.spec import WHEELS
-
-AXES = ("x", "y", "")
-"""Suffixes of a wheel's three tyre joints (``tyre_fl_x``, ``tyre_fl_y``, ``tyre_fl``)."""
 
 
 def tyre_of(machine: Machine, wheel: str) -> TwinTyre:
@@ -80,13 +77,14 @@ class TyreLaw:
     @classmethod
     def of(cls, machine: Machine, qadr: dict[str, int], dadr: dict[str, int]) -> TyreLaw:
         """The law of ``machine``'s tyres at the compiled twin's joint addresses."""
-        d0, gain, ex = [], [], []
+        d0, gain, ex, hang = [], [], [], []
         for n in WHEELS:
             t = tyre_of(machine, n)
             r_static = getattr(machine.spec.wheels, n).radius
             d0.append(t.free_radius - r_static)
             ex.append(t.exponent)
             gain.append(t.load_rated / t.deflection_rated**t.exponent)
+            hang.append(t.load_rated / t.deflection_rated)
         return cls(
             tuple(qadr[f"tyre_{n}"] for n in WHEELS),
             tuple(dadr[f"tyre_{n}"] for n in WHEELS),
@@ -95,10 +93,7 @@ class TyreLaw:
             tuple(ex),
             tuple(dadr[f"tyre_{n}_x"] for n in WHEELS if f"tyre_{n}_x" in dadr),
             tuple(dadr[f"tyre_{n}_y"] for n in WHEELS if f"tyre_{n}_y" in dadr),
-            tuple(
-                tyre_of(machine, n).load_rated / tyre_of(machine, n).deflection_rated
-                for n in WHEELS
-            ),
+            tuple(hang),
         )
 
     def force(self, deflection: float, i: int) -> float:
@@ -118,10 +113,7 @@ class TyreLaw:
     def apply(self, qpos: np.ndarray, qfrc: np.ndarray) -> None:
         """Write the four radial forces into ``qfrc`` (``qfrc_applied``) from ``qpos``."""
         for i in range(4):
-            d = self.d0[i] + qpos.item(self.qadr[i])
-            qfrc[self.dadr[i]] = (
-                -(self.gain[i] * d ** self.exponent[i]) if d > 0.0 else -self.hang[i] * d
-            )
+            qfrc[self.dadr[i]] = -self.force(self.d0[i] + qpos.item(self.qadr[i]), i)
 
     def apply_blend(
         self, qpos: np.ndarray, qfrc: np.ndarray, s: float, hold: Sequence[tuple[int, float]]
