@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from loadtwin.signals import (
     DelayLine,
+    RiseLead,
     StateFilter,
     WindowStats,
     biquad_step,
@@ -116,3 +117,28 @@ def test_window_stats_stream_equals_batch_and_direct(values, window, seed):
             assert med == pytest.approx(np.median(sel), rel=1e-12, abs=1e-12)
         else:
             assert math.isnan(mean) and math.isnan(rms)
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.001, 0.25])
+def test_rise_lead_batch_equals_stream_and_leads_a_ramp(delay):
+    """:class:`RiseLead`: batch = stream through noise, gaps and invalid runs; on a clean ramp
+    τ·ṁ once 2τ of it are in, 0 where the signal falls or holds."""
+    rng = np.random.default_rng(7)
+    t = np.arange(4000) * DT
+    ramp = np.where(t > 1.0, 200.0 * (t - 1.0), 0.0)
+    m = ramp + rng.normal(0.0, 5.0, t.size)
+    m[1500:1510] = np.nan
+    valid = np.ones(t.size, bool)
+    valid[2500:2600] = False
+    lead = RiseLead(delay, DT)
+    b = lead.batch(m, valid)
+    s = lead.stream()
+    assert np.allclose(b, [s.step(x, bool(v)) for x, v in zip(m, valid, strict=True)], atol=1e-9)
+    assert (b >= 0.0).all()
+    clean = lead.batch(ramp, np.ones(t.size, bool))
+    h2 = 2 * lead.h
+    assert clean[:1001] == pytest.approx(0.0, abs=1e-9)  # before the ramp ...
+    assert clean[999 + h2 :] == pytest.approx(delay * 200.0, rel=1e-9)  # ... exact 2h into it
+    assert lead.batch(-ramp, np.ones(t.size, bool)) == pytest.approx(0.0)  # falling: none
+    with pytest.raises(ValueError, match="delay"):
+        RiseLead(-0.1, DT)

@@ -275,6 +275,38 @@ def test_payload_used_is_the_larger_estimate() -> None:
         AssessmentPipeline(MACHINE, Filling(), payload="median")  # type: ignore[arg-type]
 
 
+def test_a_growing_load_is_led_by_the_estimates_lag() -> None:
+    """While the load grows the per-sample estimate, lagging by its ``estimate_lag`` τ, reads
+    low by τ·ṁ; the payload used puts that back (the rise lead), and only while it rises."""
+    tau, rate, dt = 0.5, 150.0, 1e-3
+
+    class Lagging(FakeEstimator):  # exactly τ behind a load that grows from t = 1 s to 4 s
+        estimate_lag, dt_ = tau, dt
+
+        def update(self, s: Mapping[str, float]) -> dict[str, Any]:
+            m = 500.0 + rate * min(max(s["t"] - tau - 1.0, 0.0), 3.0)
+            return {**super().update(s), "payload_mass": m, "payload_mass_mvrms": 500.0}
+
+    def true(t: float) -> float:
+        return 500.0 + rate * min(max(t - 1.0, 0.0), 3.0)
+
+    led = AssessmentPipeline(MACHINE, Lagging())
+    bare = AssessmentPipeline(MACHINE, Lagging(), lead=False)
+    for i in range(7000):
+        t = i * dt
+        s = sample(t, arm_angle=0.3)
+        a, b = led.process(s), bare.process(s)
+        used, lead = a.extra["payload_used"], a.extra["payload_lead"]
+        assert b.extra["payload_used"] == pytest.approx(true(t - tau), abs=1e-9)
+        if 1.0 + 3 * tau + dt < t < 4.0 + tau:  # the estimate rose for 2τ: the lead is exact
+            assert lead == pytest.approx(tau * rate, rel=1e-6)
+            # = the load while it grows; above it for τ once it stops (the safe side)
+            assert used == pytest.approx(max(true(t), true(t - tau) + tau * rate), rel=1e-9)
+        elif t < 1.0 + tau or t > 4.0 + 3 * tau:  # before the estimate rises, 2τ after it stops
+            assert lead == 0.0 and used == pytest.approx(true(t - tau), abs=1e-9)
+        assert used >= b.extra["payload_used"] and lead <= tau * rate * (1.0 + 1e-9)
+
+
 def test_hold_last_valid_payload() -> None:
     """An invalid estimate keeps the last valid payload for hold_s, then unknown."""
 

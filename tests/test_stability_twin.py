@@ -169,8 +169,9 @@ def test_operator_prediction_with_the_weighed_machine(tip_results):
 
 def test_tip_with_estimated_payload():
     """The estimated payload (dynamic estimator calibrated on the twin's calibration log)
-    shifts the predicted tip by the conservative payload's error (m̂ + 2σ, what the allowable
-    weight is computed from); its error at the tip is within 3σ, and the allowable weight
+    shifts the predicted tip by the conservative payload's error (m̂ + lead + 2σ, what the
+    allowable weight is computed from; the lead: the estimate's lag times its rise, while the
+    load grows at the ramp's rate); its error at the tip is within 3σ, and the allowable weight
     reaches 0 no later than 1 % above the twin's tip (issue 17, item 4)."""
     (r,) = validate_tip([LEVEL], estimate=True)
     e = r.estimated
@@ -178,22 +179,26 @@ def test_tip_with_estimated_payload():
     assert abs(e["error"]) < 3.0 * e["sigma"]
     err_est = (e["tip"] - e["twin_tip"]) / e["twin_tip"]
     err_known = (r.predicted - e["twin_tip"]) / e["twin_tip"]
-    cons = e["error"] + K_SIGMA * e["sigma"]
+    cons = e["error"] + e["lead"] + K_SIGMA * e["sigma"]
+    ramp = 150.0  # [kg/s] the tip-test scenario's growth
+    assert 0.5 * ramp * e["lag"] < e["lead"] < 1.5 * ramp * e["lag"]  # ≈ τ·ṁ (noisy slope)
     assert abs(err_est - err_known) <= abs(cons) / e["twin_tip"] + 0.005
     assert e["tip"] <= 1.01 * e["twin_tip"], e
     md = tip_table([r])
     assert md.count("\n") == 3 and "level" in md
 
 
-def test_generated_tip_table_never_allows_more_than_the_twin_carries():
-    """docs/stability.md (``python -m loadtwin.studies.stability_validation --write``): in every
-    tip case, the tip with the estimated payload (where m̂ + 2σ reaches the operator's tipping
-    payload) is at most 1 % above the twin's; a stale or unsafe table fails here."""
+@pytest.mark.parametrize("block", ["tip-table", "tip-table-tyres"])
+def test_generated_tip_table_never_allows_more_than_the_twin_carries(block: str):
+    """docs/stability.md (``python -m loadtwin.studies.stability_validation --write``, and with
+    ``--twin tyres`` on the progressive tyres): in every tip case, the tip with the estimated
+    payload (where m̂ + lead + 2σ reaches the operator's tipping payload) is at most 1 % above
+    the twin's; a stale or unsafe table fails here."""
     doc = (Path(__file__).resolve().parents[1] / "docs/stability.md").read_text("utf-8")
-    table = doc.split("<!-- tip-table -->", 1)[1].split("<!-- /tip-table -->", 1)[0]
+    table = doc.split(f"<!-- {block} -->", 1)[1].split(f"<!-- /{block} -->", 1)[0]
     lines = [ln for ln in table.strip().splitlines() if ln.startswith("|")]
     head = [c.strip() for c in lines[0].strip("|").split("|")]
-    col = next(i for i, c in enumerate(head) if c.startswith("tip with estimate m̂ + 2σ"))
+    col = next(i for i, c in enumerate(head) if c.startswith("tip with estimate m̂ + lead + 2σ"))
     errors = []
     for ln in lines[2:]:
         cell = [c.strip() for c in ln.strip("|").split("|")][col]

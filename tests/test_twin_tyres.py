@@ -119,3 +119,18 @@ def test_the_default_and_stress_twins_keep_the_first_twins_linear_tyres() -> Non
     res = tw.run(0.2)
     # balanced at the drawing pose, as before: no pitch at rest
     assert abs(float(res.df["true_pitch"].iloc[0])) < 1e-4
+
+
+def test_a_rear_wheel_landing_on_the_progressive_tyres_keeps_the_loops_closed() -> None:
+    """The case that diverged with 20 line-search iterations: the reference as built 1 with
+    1500 kg in the work cycle lifts its rear wheels while the implement curls; they land at
+    2.63 s, and the Newton solver's line search ran out there (the next step gave the arm's
+    rod 41 m/s and opened the loop by 121 mm). With :data:`~loadtwin.twin.mjcf.LS_ITERATIONS`
+    the loops stay closed to micrometres, as in every other run."""
+    tw = Twin(progressive("reference"), "work-cycle", payload=1500.0, seed=1)
+    df = tw.run(3.5).df
+    assert df["t"].iloc[-1] == pytest.approx(3.499)
+    rear = df[["true_fz_rl", "true_fz_rr"]].to_numpy(float).sum(axis=1)
+    lifted = np.flatnonzero(rear < 1.0)
+    assert lifted.size and df["t"].iloc[lifted[-1]] < 2.7  # the rear wheels lifted and landed
+    assert max(tw.max_loop_error) < 2e-5  # [m]; 121 mm before (the divergence check: 5 mm)

@@ -279,3 +279,83 @@ class WindowStream:
                 srt = self.sorted
                 med = srt[k // 2] if k % 2 else (srt[k // 2 - 1] + srt[k // 2]) / 2.0
         return float(sn), mean, rms, med
+
+
+class RiseLead:
+    """How far a lagging estimate may already have risen: ``τ·max(0, ṁ)`` [unit of m].
+
+    A causal estimate that lags the quantity by ``τ`` reads low by ``τ·ṁ`` while the quantity
+    grows at the rate ``ṁ`` (a bucket filled in the air, a hopper pouring into it). The lead
+    puts that back on the conservative side only: 0 while the estimate falls or holds. The
+    rate is the difference of the means of the last ``h`` valid samples and of the ``h``
+    before them over ``h·dt`` (``h = max(1, round(τ/dt))``: the window spans ``2τ``); 0 until
+    ``2h`` samples are in, and where either half holds no valid sample.
+
+    Args:
+        delay: τ, how far the estimate lags [s] (≥ 0).
+        dt: Sample period [s].
+    """
+
+    def __init__(self, delay: float, dt: float) -> None:
+        if not (math.isfinite(delay) and delay >= 0.0 and dt > 0.0):
+            raise ValueError(f"delay must be >= 0 and dt > 0, got {delay}, {dt}")
+        self.delay = float(delay)
+        self.dt = float(dt)
+        self.h = max(1, round(self.delay / self.dt))
+
+    def batch(self, m: F64, valid: B) -> F64:
+        """The lead at every sample of ``m`` (``valid`` selects the samples used)."""
+        h = self.h
+        v = valid & np.isfinite(m)
+        c = np.concatenate(([0.0], np.cumsum(np.where(v, m, 0.0))))
+        n = np.concatenate(([0], np.cumsum(v.astype(np.int64))))
+        out = np.zeros(m.size)
+        if self.delay == 0.0 or m.size < 2 * h:
+            return out
+        k = np.arange(2 * h, m.size + 1)  # the window is samples k−2h … k−1
+        s2, n2 = c[k] - c[k - h], n[k] - n[k - h]
+        s1, n1 = c[k - h] - c[k - 2 * h], n[k - h] - n[k - 2 * h]
+        ok = (n1 > 0) & (n2 > 0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rate = np.where(ok, (s2 / n2 - s1 / n1) / (h * self.dt), 0.0)
+        out[2 * h - 1 :] = self.delay * np.maximum(rate, 0.0)
+        return out
+
+    def stream(self) -> RiseLeadStream:
+        """A fresh streaming state."""
+        return RiseLeadStream(self)
+
+
+class RiseLeadStream:
+    """Streaming form of :class:`RiseLead` (a ring of the running sums)."""
+
+    __slots__ = ("c", "delay", "h", "i", "n", "ring", "scale")
+
+    def __init__(self, lead: RiseLead) -> None:
+        self.h = lead.h
+        self.delay = lead.delay
+        self.scale = lead.delay / (lead.h * lead.dt)
+        self.c = 0.0
+        self.n = 0
+        self.i = 0
+        self.ring: list[tuple[float, int]] = [(0.0, 0)] * (2 * lead.h)
+        """The running sums (c, n) before each of the last 2h samples (slot ``i % 2h``)."""
+
+    def step(self, m: float, valid: bool) -> float:
+        """Add one sample; return the lead."""
+        h, ring, i = self.h, self.ring, self.i
+        w = 2 * h
+        ring[i % w] = (self.c, self.n)  # the sums of the samples before this one
+        if valid and math.isfinite(m):
+            self.c += m
+            self.n += 1
+        self.i = i + 1
+        c0, n0 = ring[(i + 1) % w]  # ... before the window's first sample
+        ch, nh = ring[(i + 1 + h) % w]  # ... before its second half
+        if self.delay == 0.0 or self.i < 2 * h:
+            return 0.0
+        n2, n1 = self.n - nh, nh - n0
+        if n1 <= 0 or n2 <= 0:
+            return 0.0
+        d = (self.c - ch) / n2 - (ch - c0) / n1
+        return self.scale * d if d > 0.0 else 0.0

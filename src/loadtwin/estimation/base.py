@@ -170,6 +170,12 @@ class PayloadEstimator(abc.ABC):
         ).delay
 
     @property
+    def estimate_lag(self) -> float:
+        """How far the per-sample estimate lags the load [s]: :attr:`filter_delay` plus the
+        channel latency the calibration aligned (``latency_s_``, 0 without one)."""
+        return self.filter_delay + float(getattr(self, "latency_s_", 0.0))
+
+    @property
     def is_calibrated(self) -> bool:
         """Whether every learned value is set."""
         return all(hasattr(self, n) for n in type(self).learned_names)

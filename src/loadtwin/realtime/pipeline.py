@@ -10,8 +10,11 @@ sample ``{'t': [s], channel: value [SI], ...}``:
    ``payload_mass_mvrms`` (the operator's number), with its sigma, when the estimate is valid
    and finite: the window lags a change of load by up to its length (after a fill it reads
    low for up to 10 s, while the per-sample estimate follows within the state filter's delay,
-   ≈ 0.4 s); after a dump the window keeps the heavier figure. ``"mvrms"`` or ``"instant"``
-   take one of the two. While the estimator is not valid, the last
+   ``estimator.estimate_lag``); after a dump the window keeps the heavier figure. While the
+   load grows, the per-sample estimate also reads low, by its lag times the rate of growth:
+   :class:`loadtwin.signals.RiseLead` adds that back (``τ·max(0, ṁ)``, τ the estimator's
+   ``estimate_lag``; ``lead=False`` leaves it out). ``"mvrms"`` or ``"instant"`` take one of
+   the two (the lead goes with the per-sample estimate). While the estimator is not valid, the last
    valid payload is held for ``hold_s`` seconds of sample time; without any, the COG, margins
    and allowable weight are NaN and the status is ``unknown``.
 3. COG, support polygon, margins and allowable weight come from
@@ -57,6 +60,7 @@ from loadtwin.kinematics import (
 )
 from loadtwin.machine import Machine
 from loadtwin.realtime.service import PipelineResult
+from loadtwin.signals import RiseLead
 from loadtwin.stability import (
     AxleStop,
     ComplianceRefresh,
@@ -256,6 +260,7 @@ class AssessmentPipeline:
             ``bucket_state``, ``bucket`` (the open bucket), ``bucket_closed`` and
             ``weigh_event``.
         target_kg: Target weight of the first load [kg] (None: none).
+        lead: Add the rise lead to the per-sample estimate (module docstring; default True).
 
     Attributes:
         samples: Samples processed.
@@ -280,6 +285,7 @@ class AssessmentPipeline:
         refresh: ComplianceRefresh | None = None,
         weighing: WeighingConfig | None = None,
         target_kg: float | None = None,
+        lead: bool = True,
     ) -> None:
         if payload not in PAYLOAD_MODES:
             raise ValueError(f"payload must be one of {', '.join(PAYLOAD_MODES)}, got {payload!r}")
@@ -298,6 +304,9 @@ class AssessmentPipeline:
         self.monitor = StatusMonitor(self.thresholds)
         self.payload_mode = payload
         self.hold_s = float(hold_s)
+        lag = float(getattr(estimator, "estimate_lag", 0.0)) if lead else 0.0
+        self._lead_of = RiseLead(lag, float(getattr(estimator, "dt_", 1e-3)))
+        self._lead = self._lead_of.stream()
         self.samples = 0
         self._t_last = -_INF
         self._held: tuple[float, float, float] | None = None  # (t, mass, sigma)
@@ -316,6 +325,7 @@ class AssessmentPipeline:
             self.stability.compliance_cache.reset()
         self._held = None
         self._t_last = -_INF
+        self._lead = self._lead_of.stream()
         reset = getattr(self.estimator, "reset", None)
         if callable(reset):
             reset()
@@ -374,7 +384,8 @@ class AssessmentPipeline:
             and isfinite(imp)
         )
 
-        m_use = payload_used(self.payload_mode, mass, mvrms)
+        lead = self._lead.step(mass, valid)
+        m_use = payload_used(self.payload_mode, mass + lead, mvrms)
         sigma_use = sigma
         held = False
         if valid and isfinite(m_use) and isfinite(sigma) and sigma >= 0.0:
@@ -406,6 +417,7 @@ class AssessmentPipeline:
                 support_polygon=None,
                 extra={
                     "payload_used": _NAN,
+                    "payload_lead": lead,
                     "payload_held": False,
                     "sensor_fault": not sensor_ok,
                     "rule": self.rule.name,
@@ -436,6 +448,7 @@ class AssessmentPipeline:
             support_polygon=self._polygon_2d,
             extra={
                 "payload_used": m_use,
+                "payload_lead": lead,
                 "payload_held": held,
                 "critical_edge": ev.critical_edge,
                 "load_ratio": ev.load_ratio,

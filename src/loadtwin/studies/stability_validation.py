@@ -30,16 +30,19 @@ from loadtwin.dynamics.com import attitude_matrix, vehicle_com
 from loadtwin.estimation import make_estimator
 from loadtwin.kinematics.angles import arm_phi_from_reading, theta4_from_reading
 from loadtwin.kinematics.forward import loader_points
+from loadtwin.machine import load_machine
+from loadtwin.signals import RiseLead
 from loadtwin.stability.compliance import compliant_tipping_mass
 from loadtwin.stability.report import WHEELS, cog_error, first_lift, lifted_wheels
 from loadtwin.stability.vehicle import VehicleStability
 from loadtwin.stability.weighing import WeighingFit, fit_weighing
 from loadtwin.twin.scenario import builtin_text, load_scenario, parse_scenario_dict
 from loadtwin.twin.simulate import Twin, simulate
+from loadtwin.twin.variants import TWINS, twin_machine
 from loadtwin.twin.weighbridge import weighbridge
 
 K_SIGMA = 2.0
-"""Coverage factor of the conservative payload m̂ + k·σ the allowable weight is computed from
+"""Coverage factor of the conservative payload m̂ + lead + k·σ the allowable weight is computed from
 (``AssessmentPipeline``'s default)."""
 
 # --- validation on the twin: the tip test ---------------------------------------------------
@@ -413,9 +416,11 @@ def run_tip_case(
         sig = e["payload_sigma"].to_numpy(float)
         true = df["true_payload_mass"].to_numpy(float)
         # what the allowable weight is computed from (AssessmentPipeline): the conservative
-        # end m̂ + k·σ; every finite estimate counts; `valid` (the estimator's own flag: e.g.
-        # outside its calibrated range of angles) is reported beside it
-        m_cons = m_hat + K_SIGMA * sig
+        # end m̂ + lead + k·σ (the lead: the estimate's lag times its rate of rise, RiseLead);
+        # every finite estimate counts; `valid` (the estimator's own flag: e.g. outside its
+        # calibrated range of angles) is reported beside it
+        lead = RiseLead(estimator.estimate_lag, estimator.dt_).batch(m_hat, np.isfinite(m_hat))
+        m_cons = m_hat + lead + K_SIGMA * sig
         fin = np.isfinite(m_cons)
         cross = np.flatnonzero(fin[i0 : i_tip + 1] & (m_cons[i0 : i_tip + 1] >= m_pred))
         err = float(m_hat[i_tip] - true[i_tip]) if np.isfinite(m_hat[i_tip]) else None
@@ -433,6 +438,8 @@ def run_tip_case(
             "valid": bool(e["valid"].iloc[i_tip]),
             "valid_fraction": float(e["valid"].iloc[i0 : i_tip + 1].mean()),
             "tip": tip,
+            "lead": float(lead[i_tip]),
+            "lag": estimator.estimate_lag,
             "extrapolated": extrapolated,
         }
     result = TipResult(
@@ -522,7 +529,7 @@ def tip_table(results: list[TipResult]) -> str:
         "| error | drawing, not weighed | rigid (compliance off) | as-built "
         "| rigid, attitude at tip | rigid as-built, attitude at tip "
         "| Δpitch meas./pred. [mrad] "
-        "| estimate − true at tip [kg] (σ) | tip with estimate m̂ + 2σ [kg] (error) "
+        "| estimate − true at tip [kg] (σ) | tip with estimate m̂ + lead + 2σ [kg] (error) "
         "| twin tip, arm not locked [kg] |\n"
         "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     )
@@ -673,7 +680,15 @@ def main(argv: list[str] | None = None) -> int:
         help="other machines as built for the known-payload table (default 1 2)",
     )
     p.add_argument("--no-estimate", action="store_true", help="known payload only")
+    p.add_argument(
+        "--twin",
+        choices=TWINS,
+        default="fitted",
+        help="the twin the machine is simulated on (loadtwin simulate --twin); --write then "
+        "fills the blocks named with the suffix -TWIN (tip-table-tyres, ...) unless fitted",
+    )
     a = p.parse_args(argv)
+    machine = twin_machine(load_machine("reference"), a.twin)
 
     def show(r: TipResult) -> None:
         print(
@@ -684,19 +699,20 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
 
-    res = validate_tip(seed=a.seed, estimate=not a.no_estimate, progress=show)
+    res = validate_tip(machine=machine, seed=a.seed, estimate=not a.no_estimate, progress=show)
     by_seed = {a.seed: res}
     for k in a.more_seeds:
         if k != a.seed:
-            by_seed[k] = validate_tip(seed=k, estimate=False, progress=show)
+            by_seed[k] = validate_tip(machine=machine, seed=k, estimate=False, progress=show)
     tips = tip_table(res)
     seeds = seed_table(by_seed)
-    cogs = cog_table(cog_check(seed=a.seed))
+    cogs = cog_table(cog_check(machine=machine, seed=a.seed))
     if a.write:
         path = Path(a.write)
-        text = replace_block(path.read_text("utf-8"), "tip-table", tips)
-        text = replace_block(text, "seed-table", seeds)
-        text = replace_block(text, "cog-table", cogs)
+        sfx = "" if a.twin == "fitted" else f"-{a.twin}"  # the tables of another twin
+        text = replace_block(path.read_text("utf-8"), f"tip-table{sfx}", tips)
+        text = replace_block(text, f"seed-table{sfx}", seeds)
+        text = replace_block(text, f"cog-table{sfx}", cogs)
         path.write_text(text, "utf-8")
     else:
         print(tips)

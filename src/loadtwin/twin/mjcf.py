@@ -125,6 +125,11 @@ friction is as soft as the normal direction; ``impratio`` 60 brings that to < 0.
 
 
 ROLL_STOP_SOLREF = (0.05, 1.0)
+LS_ITERATIONS = 50
+"""The Newton solver's line-search iterations (MuJoCo's default). 20 were enough for the linear
+tyres (their logs are bitwise the same with 50), but a rear wheel landing on the progressive
+tyres ran 20 out with the gradient still large: the step after it gave the arm's rod 41 m/s and
+the loop opened (reference, build 1, 1500 kg work cycle, 2.63 s; 30 were enough there)."""
 """The front axle's roll stops on the progressive tyres (:mod:`loadtwin.twin.tyres`): a rubber
 bump stop, 50 ms time constant, critically damped (*assumed*). MuJoCo's default limit
 (20 ms) struck the loader's explicit hydraulic coupling hard enough to diverge when the axle
@@ -225,7 +230,7 @@ def build_model(
     o.impratio = CONTACT_IMPRATIO
     o.solver = mujoco.mjtSolver.mjSOL_NEWTON
     o.iterations = 30
-    o.ls_iterations = 20
+    o.ls_iterations = LS_ITERATIONS
     o.tolerance = 1e-10
     o.disableflags = int(mujoco.mjtDisableBit.mjDSBL_ISLAND)
     spec.memory = 4 * 1024 * 1024
