@@ -19,11 +19,13 @@ from loadtwin.stability.report import cog_error, first_lift, lifted_wheels
 from loadtwin.studies.stability_validation import (
     K_SIGMA,
     TipCase,
+    fixed_contacts,
     run_tip_case,
     tip_table,
     validate_tip,
 )
 from loadtwin.twin.simulate import Twin
+from loadtwin.twin.variants import twin_machine
 
 G = 9.81
 
@@ -107,10 +109,37 @@ BALLAST_HIGH = TipCase(0.6, "level", 1000.0)
 ROLL = TipCase(0.1, "roll 10°", 0.0)  # front wheels free (the validation's choice on a roll slope)
 
 
+FIXED = fixed_contacts("reference")
+"""The reference without its contact-patch stiffnesses: the default twin's linear tyres hold
+their contacts fixed under the chassis, so the compliance model's structure is checked on it
+with fixed contacts (the same twin: the twin does not read those fields)."""
+
+
 @pytest.fixture(scope="module")
 def tip_results():
-    """Three representative cases, known payload (the built-in, arm-locked tip test)."""
-    return [run_tip_case(c)[0] for c in (LEVEL, NOSE_DOWN, BALLAST_HIGH)]
+    """Three representative cases, known payload (the built-in, arm-locked tip test), the
+    model with fixed contacts (:data:`FIXED`)."""
+    return [run_tip_case(c, machine=FIXED)[0] for c in (LEVEL, NOSE_DOWN, BALLAST_HIGH)]
+
+
+def test_the_contact_patches_keep_the_operator_safe_on_real_tyres(tip_results):
+    """The tyres carry a slope's downhill force in their contact patches, and the chassis moves
+    over its contacts toward the tip line as the load grows. On the twin with progressive tyres
+    (which have that compliance) nose-down, the operator's tipping payload with the contacts
+    fixed is too high (the unsafe side: the gap docs/stability.md reports); with the machine
+    file's contact-patch stiffnesses (the default) it is at most 1 % above the twin's and
+    within 3 % below. On the default twin (contacts fixed by its tyres) the stiffnesses only
+    lower the prediction, by less than 5 %: the safe side."""
+    tyres = twin_machine(load_machine("reference"), "tyres")
+    slid, _ = run_tip_case(NOSE_DOWN, machine=tyres)
+    fixed, _ = run_tip_case(NOSE_DOWN, machine=fixed_contacts(tyres))
+    assert slid.twin_tip == fixed.twin_tip  # the same twin
+    assert fixed.error() > 0.01, fixed
+    assert -0.03 < slid.error() <= 0.01, slid
+    linear, _ = run_tip_case(NOSE_DOWN)
+    base = tip_results[1]  # NOSE_DOWN, contacts fixed
+    assert linear.twin_tip == base.twin_tip
+    assert -0.05 < linear.error() < base.error()
 
 
 def test_tip_geometry_and_compliance_within_2_percent(tip_results):
@@ -129,7 +158,7 @@ def test_roll_tip_with_free_front_wheels():
     payload within 2 % (with braked front tyres it stood on three wheels for ~1000 kg more),
     and the braked rear wheels hold the machine on the slope up to the tip."""
     assert ROLL.wheels == "free" and ROLL.overrides["front_wheels"] == "free"
-    r, df = run_tip_case(ROLL)
+    r, df = run_tip_case(ROLL, machine=FIXED)
     assert r.twin_tip is not None and r.twin_wheel == "rl" and r.twin_wheel in r.lifted
     assert abs(r.error(r.compliant_as_built)) < 0.02, r
     assert abs(r.error()) < 0.02, r  # the operator's, machine as weighed

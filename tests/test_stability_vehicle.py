@@ -322,18 +322,34 @@ def _reference_compliant(machine, s0, m0):
     vs0 = VehicleStability(machine, compliance=False)
     N0 = static_wheel_loads(vs0, s0, m0)
     normal = attitude_matrix(s0["roll"], s0["pitch"])[:, 2]
+    w = [getattr(machine.spec.wheels, n) for n in ("fl", "fr", "rl", "rr")]
+    k = np.array(
+        [[x.longitudinal_stiffness or 0.0 for x in w], [x.lateral_stiffness or 0.0 for x in w]]
+    )
+    M0 = ComplianceModel(machine)._M0
+
+    def downhill(st, m):  # gravity on the machine along the chassis x, y [N]
+        g = attitude_matrix(st["roll"], st["pitch"]).T @ [0.0, 0.0, -machine.spec.model.gravity]
+        return (M0 + m) * g[:2]
+
     m_tip, s = min(edge_tipping_masses(vs0, s0).values()), dict(s0)
     for _ in range(8):
         if not np.isfinite(m_tip):
             break
-        d = deflection(machine, static_wheel_loads(vs0, s, m_tip) - N0)
+        N = static_wheel_loads(vs0, s, m_tip)
+        d = deflection(machine, N - N0)
         s = dict(
             s0,
             pitch=s0["pitch"] + d.pitch,
             roll=s0["roll"] + d.roll,
             axle_roll=s0["axle_roll"] + d.axle_roll,
         )
-        vs = RoundTyreStability(machine, normal, d.shifts, d.pivot_shift)
+        # the contact patches carry the downhill force, each wheel by its stiffness and by its
+        # load's share of the load now (an unloading tyre's friction holds less)
+        share = np.clip(N / N0, 0.0, 1.0)
+        keff = np.maximum((k * share).sum(axis=1), 0.05 * k.sum(axis=1))
+        u = downhill(s, m_tip) / keff - downhill(s0, m0) / k.sum(axis=1)
+        vs = RoundTyreStability(machine, normal, d.shifts, d.pivot_shift, slide=-u)
         m_new = min(edge_tipping_masses(vs, s).values())
         done, m_tip = abs(m_new - m_tip) < 0.1, m_new
         if done:
@@ -465,3 +481,37 @@ def test_cache_ignores_samples_it_cannot_use(machine):
     assert b.tipping_mass == pytest.approx(want, rel=1e-9)
     fs.evaluate_one(0.0, 0.0, 0.0, 0.4, 0.0, 900.0, 10.0, t=0.5)  # a replay restarted
     assert fs.compliance_cache.refreshes == n + 2
+
+
+def test_contact_slide_is_the_downhill_force_over_the_patch_stiffness(machine):
+    """``ComplianceModel.slide``: with the wheel loads unchanged, the contacts move by the
+    change of the downhill force over the summed contact-patch stiffness (x: nose-down pitch
+    puts gravity along +x, so the contacts move back under the chassis; y: a roll to the left
+    side up, gravity along −y); an unloading wheel's share falls with its load; a file without
+    the stiffnesses keeps the contacts fixed, and then the tipping payload is the fixed one's,
+    which the slide lowers nose-down."""
+    from loadtwin.studies.stability_validation import fixed_contacts
+
+    cm = ComplianceModel(machine)
+    w = [getattr(machine.spec.wheels, n) for n in ("fl", "fr", "rl", "rr")]
+    kx = sum(x.longitudinal_stiffness for x in w)
+    ky = sum(x.lateral_stiffness for x in w)
+    g, M0 = machine.spec.model.gravity, cm._M0
+    N = [2e4, 2e4, 3e4, 3e4]
+    att0, att = (0.0, 0.10, 0.0), (0.05, 0.14, 0.05)
+    sx, sy = cm.slide(att0, 500.0, N, att, 1500.0, N)
+    assert sx == pytest.approx(
+        -(g * ((M0 + 1500) * math.sin(0.14) - (M0 + 500) * math.sin(0.10))) / kx
+    )
+    assert sy == pytest.approx(g * (M0 + 1500) * math.cos(0.14) * math.sin(0.05) / ky)
+    assert sx < 0.0 < sy
+    rr_off = [2e4, 2e4, 3e4, 0.0]  # the rear-right tyre lifted: the others carry it all
+    sx2, _ = cm.slide(att0, 500.0, N, att, 1500.0, rr_off)
+    keff = kx - w[3].longitudinal_stiffness
+    assert sx2 == pytest.approx(
+        -(g * ((M0 + 1500) * math.sin(0.14) / keff - (M0 + 500) * math.sin(0.10) / kx))
+    )
+    fixed = ComplianceModel(fixed_contacts(machine))
+    assert fixed.slide(att0, 500.0, N, att, 1500.0, N) == (0.0, 0.0)
+    s0 = (0.17, 0.0, 0.0, -0.4, 0.3)  # 10° nose-down, arm low
+    assert cm.solve(*s0, 500.0).tipping_mass < fixed.solve(*s0, 500.0).tipping_mass

@@ -48,12 +48,20 @@ class Wheel(_Model):
     (centre height above ground under the drawing load); width [m]; stiffness: radial tyre
     stiffness [N/m] (the stability's compliance and the twin; the tyre's damping is a twin
     setting, ``twin.damping``). The wheel's mass is part of the chassis (rear) or front-axle
-    (front) mass; the twin splits it off for its wheel bodies."""
+    (front) mass; the twin splits it off for its wheel bodies.
+
+    Optional, for the stability's compliance (:mod:`loadtwin.stability.compliance`):
+    longitudinal_stiffness, lateral_stiffness [N/m]: the tyre's contact-patch stiffness along
+    the wheel's x and y, with which the standing machine's tyres carry the slope's downhill
+    force (a braked wheel along x; a free-rolling one carries no longitudinal force: leave it
+    out). Unset on every wheel: the contacts are taken as fixed under the chassis."""
 
     center: Vec3
     radius: Pos
     width: Pos
     stiffness: Pos
+    longitudinal_stiffness: Pos | None = None
+    lateral_stiffness: Pos | None = None
 
 
 class Wheels(_Model):

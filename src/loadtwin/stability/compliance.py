@@ -150,6 +150,8 @@ class ComplianceModel:
         self._rigid = fa.rigid
         self._stop = math.inf if fa.roll_stop is None else float(fa.roll_stop)
         self._k = [float(getattr(s.wheels, n).stiffness) for n in WHEELS]
+        self._kx = [float(getattr(s.wheels, n).longitudinal_stiffness or 0.0) for n in WHEELS]
+        self._ky = [float(getattr(s.wheels, n).lateral_stiffness or 0.0) for n in WHEELS]
         self._g = float(s.model.gravity)
         self._M0 = float(vehicle_com(machine, 0.0, 0.0).mass_no_payload)
         # The support: 4 loads from vertical force, pitch and roll moments about the chassis
@@ -198,6 +200,41 @@ class ComplianceModel:
         lam = (r4 - ca * Np[0] - cb * Np[1]) / (ca * v[0] + cb * v[1])
         return [Np[k] + lam * v[k] for k in range(4)]
 
+    def _downhill(self, att: tuple[float, float, float], m: float) -> tuple[float, float]:
+        """Gravity's components along the chassis x and y [N] on the machine with payload m
+        [kg] at attitude ``att`` (roll, pitch, axle roll): what the tyres carry tangentially."""
+        roll, pitch, _ = att
+        mt, g = self._M0 + m, self._g
+        return mt * g * math.sin(pitch), -mt * g * math.cos(pitch) * math.sin(roll)
+
+    def slide(
+        self,
+        att0: tuple[float, float, float],
+        m0: float,
+        N0: Sequence[float],
+        att: tuple[float, float, float],
+        m: float,
+        N: Sequence[float],
+    ) -> tuple[float, float]:
+        """How far the contacts move along the chassis x and y [m] relative to the chassis
+        from the state ``(att0, m0)`` with wheel loads ``N0`` [N] to ``(att, m)`` with ``N``:
+        the tyres' contact patches (``wheels.*.longitudinal_stiffness``,
+        ``lateral_stiffness``) carry the downhill force, ``u = G_t/Σ k_i·w_i`` per direction,
+        each wheel's share ``w_i = N_i/N0_i`` (clipped to [0, 1]: an unloading tyre holds less,
+        as its friction does; a lifted one none; the sum held above 5 % of ``Σ k_i``); the
+        contacts move by ``−(u − u0)``. (0, 0) for a direction without stiffnesses."""
+        g0, g = self._downhill(att0, m0), self._downhill(att, m)
+        out = [0.0, 0.0]
+        for j, k in enumerate((self._kx, self._ky)):
+            total = sum(k)
+            if total <= 0.0:
+                continue
+            keff = sum(
+                ki * min(max(N[i] / N0[i], 0.0), 1.0) for i, ki in enumerate(k) if N0[i] > 0.0
+            )
+            out[j] = -(g[j] / max(keff, 0.05 * total) - g0[j] / total)
+        return out[0], out[1]
+
     def _edges(
         self,
         S: Any,
@@ -206,11 +243,13 @@ class ComplianceModel:
         shifts: Any,
         pivot_shift: float,
         normal: tuple[float, ...] = (),
+        slide: tuple[float, float] = (0.0, 0.0),
     ) -> tuple[float, str]:
         """Smallest tipping payload over the edges of the support polygon (projected along
         gravity; the floating-axle triangle, or the quadrilateral on a stop): round tyres on the
         ground of ``normal`` (world), or without it the rigid contacts of
-        :class:`~loadtwin.stability.VehicleStability` (fixed below the centres)."""
+        :class:`~loadtwin.stability.VehicleStability` (fixed below the centres); ``slide``: the
+        contacts moved along the chassis x and y [m] (:meth:`slide`)."""
         roll, pitch, axle = att
         rel = 0.0 if self._rigid else axle - roll
         cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
@@ -222,6 +261,7 @@ class ComplianceModel:
             z += shifts[i] - (0.0 if normal else self._radius[i])
             if i < 2:  # front wheels roll with the axle about its (shifted) pivot
                 y, z = py + c * (y - py) - s * (z - pz), pz + s * (y - py) + c * (z - pz)
+            x, y = x + slide[0], y + slide[1]
             q = [R[k][0] * x + R[k][1] * y + R[k][2] * z for k in range(3)]
             if normal:  # round tyre: the contact under the centre along the ground normal
                 q = [q[k] - self._radius[i] * normal[k] for k in range(3)]
@@ -313,7 +353,8 @@ class ComplianceModel:
             N = self._loads(S, p, att, m_tip)
             d = deflection(self.machine, [N[k] - N0[k] for k in range(4)])
             att = (att0[0] + d.roll, att0[1] + d.pitch, att0[2] + d.axle_roll)
-            m_new, edge = self._edges(S, p, att, d.shifts, d.pivot_shift, normal)
+            sl = self.slide(att0, payload_mass, N0, att, m_tip, N)
+            m_new, edge = self._edges(S, p, att, d.shifts, d.pivot_shift, normal, sl)
             done = abs(m_new - m_tip) < CONVERGED_KG
             m_tip = m_new
             if done:

@@ -30,7 +30,7 @@ from loadtwin.dynamics.com import attitude_matrix, vehicle_com
 from loadtwin.estimation import make_estimator
 from loadtwin.kinematics.angles import arm_phi_from_reading, theta4_from_reading
 from loadtwin.kinematics.forward import loader_points
-from loadtwin.machine import load_machine
+from loadtwin.machine import Machine, load_machine
 from loadtwin.signals import RiseLead
 from loadtwin.stability.compliance import compliant_tipping_mass
 from loadtwin.stability.report import WHEELS, cog_error, first_lift, lifted_wheels
@@ -218,6 +218,8 @@ class RoundTyreStability(VehicleStability):
         machine: The machine. ground_normal: (3,) world frame.
         shifts: (4,) [m] wheel centres moved up along chassis z (fl, fr, rl, rr; the front ones
             include the suspension). pivot_shift: [m] the pivot likewise (the suspension).
+        slide: (2,) [m] the contacts moved along the chassis x and y (the contact patches'
+            compliance, :meth:`~loadtwin.stability.compliance.ComplianceModel.slide`).
         **kw: As :class:`VehicleStability`.
     """
 
@@ -227,6 +229,7 @@ class RoundTyreStability(VehicleStability):
         ground_normal: Any,
         shifts: Any = (0.0, 0.0, 0.0, 0.0),
         pivot_shift: float = 0.0,
+        slide: Any = (0.0, 0.0),
         **kw: Any,
     ) -> None:
         super().__init__(machine, compliance=False, **kw)
@@ -234,6 +237,7 @@ class RoundTyreStability(VehicleStability):
         self._radius = np.array([getattr(w, n).radius for n in WHEELS])
         self._centres_c = np.array([getattr(w, n).center for n in WHEELS], float)
         self._centres_c[:, 2] += np.asarray(shifts, float)
+        self._slide = np.array([*slide, 0.0], float)
         self._pivot_c = self._pivot_c + np.array([0.0, 0.0, pivot_shift])
         n = np.asarray(ground_normal, float)
         self._normal = n / np.linalg.norm(n)
@@ -245,8 +249,20 @@ class RoundTyreStability(VehicleStability):
         off = pts[:2] - self._pivot_c
         pts[:2, 1] = self._pivot_c[1] + c * off[:, 1] - s * off[:, 2]
         pts[:2, 2] = self._pivot_c[2] + s * off[:, 1] + c * off[:, 2]
+        pts += self._slide
         R = attitude_matrix(roll, pitch)
         return pts @ R.T - self._radius[:, None] * self._normal, R @ self._pivot_c
+
+
+def fixed_contacts(machine: Any) -> Machine:
+    """The machine file without its contact-patch stiffnesses (``wheels.*.longitudinal_stiffness``,
+    ``lateral_stiffness``): the stability's compliance then keeps the contacts fixed under the
+    chassis, as the default twin's linear tyres do (``docs/stability.md``)."""
+    m = load_machine(machine) if not isinstance(machine, Machine) else machine
+    w = m.spec.wheels
+    drop = {"longitudinal_stiffness": None, "lateral_stiffness": None}
+    wheels = w.model_copy(update={n: getattr(w, n).model_copy(update=drop) for n in WHEELS})
+    return Machine(spec=m.spec.model_copy(update={"wheels": wheels}), source=m.source)
 
 
 def _mean_sensors(df: pd.DataFrame, i: int, window_s: float) -> dict[str, float]:
