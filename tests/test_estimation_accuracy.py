@@ -30,8 +30,8 @@ def test_default_calibration_on_work_cycles_quick(machine: str, payloads: tuple[
         if line.startswith(f"| {machine} |"):
             assert line in table, f"docs/estimators.md is stale (regenerate it):\n{line}"
     # the goal: 1 % of the rated payload on average over the machine's cycles (here the two
-    # computed); a single row may exceed it: the docs' full table names the worst row (1.7 %
-    # of rated, compact build 3 at the rated payload, on the fitted twin), bounded here at 2 %
+    # computed); a single row may exceed it: the docs' full table names the worst row (its
+    # summary line, "Worst row of M̂_MvMean"), bounded here at 2 %
     assert sum(r["fs_mvmean_percent"] for r in rows) / len(rows) <= 1.0, rows
     for r in rows:
         assert r["verdict"] != "refused"

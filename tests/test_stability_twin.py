@@ -238,6 +238,22 @@ def test_generated_tip_table_never_allows_more_than_the_twin_carries(block: str)
     assert max(errors) <= 1.0, errors
 
 
+@pytest.mark.parametrize("block", ["seed-table", "seed-table-tyres"])
+def test_generated_seed_table_never_shows_more_than_the_twin_carries(block: str):
+    """docs/stability.md's seed tables (known payload, three machines as built × 18 cases, on
+    the default twin and on the progressive tyres): the operator's tipping payload (the first
+    figure of each cell) is never above the twin's by more than 1 %."""
+    doc = (Path(__file__).resolve().parents[1] / "docs/stability.md").read_text("utf-8")
+    table = doc.split(f"<!-- {block} -->", 1)[1].split(f"<!-- /{block} -->", 1)[0]
+    rows = [ln for ln in table.strip().splitlines() if re.match(r"\| [-+]\d", ln)]
+    ops = []
+    for ln in rows:
+        for cell in [c.strip() for c in ln.strip("|").split("|")][3:]:
+            ops.append(float(re.findall(r"([-+]\d+\.\d+) %", cell)[0]))
+    assert len(ops) == 54
+    assert max(ops) <= 1.0, ops
+
+
 # --- COG against the truth -------------------------------------------------------------------
 def test_cog_against_truth_over_a_work_cycle():
     """With the known payload the COG matches the twin's within the perturbation (nominal file)

@@ -78,6 +78,7 @@ def _small(n: int = 6, d: float = 1.5):
             "outside",
         ),
         ('name = "x"\nkind = "tip"\n[factors]\nground = ["ice"]\n', "factors.ground", "not one of"),
+        ('name = "x"\nkind = "twin"\n[factors]\ntwin = ["soft"]\n', "factors.twin", "not one of"),
         ('name = "x"\nkind = "twin"\ndesign = "random"\n', "samples", "number of cells"),
         ('name = "x"\nkind = "lunar"\n', "kind", ""),
         (
@@ -117,6 +118,12 @@ def test_builtin_specs_parse_with_the_sizes_the_docs_say() -> None:
         cells = pd.DataFrame(spec_cells(load_spec(name)[0]))
         assert set(cells.machine) == {"reference", "compact"}
         assert (cells.groupby("machine")["build"].nunique() >= 50).all()  # >= 50 builds each
+    # the tyres twin's tip study: both machines, >= 5 builds each (issue 17, item 5), the
+    # slope where the contact patches matter
+    cells = pd.DataFrame(spec_cells(load_spec("tip-builds-tyres")[0]))
+    assert set(cells.twin) == {"tyres"} and set(cells.machine) == {"reference", "compact"}
+    assert (cells.groupby("machine")["build"].nunique() >= 5).all()
+    assert set(cells.ground) == {"level", "nose-down 10°"}
 
 
 def test_random_design_is_reproducible_and_inside_its_ranges() -> None:
@@ -192,6 +199,24 @@ def test_machine_and_scenario_files_are_read_where_the_spec_is(tmp_path: Path) -
     (d / "mine.toml").write_text(m.replace("[loader]", "[loader]\nbogus = 1", 1))
     with pytest.raises(MachineFileError, match=r"mine\.toml.*bogus"):
         run_study(load_spec(d / "files.toml")[0], tmp_path / "out", workers=1, progress=False)
+
+
+def test_a_spec_chooses_the_twin(tmp_path: Path) -> None:
+    """The ``twin`` factor (default ``fitted``) runs the cells on a named twin: on the
+    progressive tyres (``tyres``) the compact machine settles pitched on its own tyres, so its
+    attitude and wheel loads differ from the fitted twin's; each twin's cells are cached apart."""
+    text = (
+        'name = "twins"\nkind = "twin"\n[settings]\nmachine = "compact"\nduration_s = 1.0\n'
+        '[factors]\ntwin = ["fitted", "tyres"]\n'
+    )
+    spec = parse_spec(text, "twins.toml")
+    res = run_study(spec, tmp_path / "out", workers=1, progress=False)
+    assert (res.computed, res.failed) == (2, 0), res.errors
+    t = res.table.set_index("twin")
+    assert t.loc["tyres", "max_abs_pitch_deg"] != t.loc["fitted", "max_abs_pitch_deg"]
+    assert t.loc["tyres", "min_wheel_load_kn"] != t.loc["fitted", "min_wheel_load_kn"]
+    again = run_study(spec, tmp_path / "out", workers=1, progress=False)
+    assert (again.computed, again.cached) == (0, 2)
 
 
 def _dask() -> str:

@@ -14,18 +14,19 @@ sample ``{'t': [s], channel: value [SI], ...}``:
    load grows, the per-sample estimate also reads low, by its lag times the rate of growth:
    :class:`loadtwin.signals.RiseLead` adds that back (``τ·max(0, ṁ)``, τ the estimator's
    ``estimate_lag``; ``lead=False`` leaves it out). ``"mvrms"`` or ``"instant"`` take one of
-   the two (the lead goes with the per-sample estimate). While the estimator is not valid, the last
-   valid payload is held for ``hold_s`` seconds of sample time; without any, the COG, margins
-   and allowable weight are NaN and the status is ``unknown``.
+   the two (the lead goes with the per-sample estimate). While the estimator is not valid,
+   the last valid payload is held for ``hold_s`` seconds of sample time; without any, the
+   COG, margins and allowable weight are NaN and the status is ``unknown``.
 3. COG, support polygon, margins and allowable weight come from
    :class:`loadtwin.stability.FastVehicleStability` (the stability package's machine-level
    helper; plain floats per sample, the support polygon cached per attitude): the payload at
    the implement's ``payload_point``, the attitude ``R = Ry(pitch)·Rx(roll)`` (yaw 0, chassis
    origin at the world origin), the front contacts rolled with the axle by
    ``axle_roll − roll`` about its pivot, the allowable weight under ``rule`` from the
-   conservative end of the payload ``m + k_sigma·sigma``. With ``compliance=True`` (default)
-   the tipping payload (and the allowable weight and load ratio from it) accounts for the
-   attitude change that adding the load causes (tyres and suspension of the machine file;
+   conservative end of the payload ``m + lead + k_sigma·sigma`` (the lead: step 2). With
+   ``compliance=True`` (default) the tipping payload (and the allowable weight and load ratio
+   from it) accounts for the attitude change that adding the load causes (tyres, their
+   contact patches and the suspension of the machine file;
    :mod:`loadtwin.stability.compliance`); its correction is cached and refreshed by the
    decimation rule (``refresh``), the same as ``VehicleStability.evaluate_log`` on the same
    samples. ``compliance=False``: the rigid numbers of the current attitude.

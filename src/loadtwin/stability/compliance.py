@@ -15,9 +15,12 @@ prediction is too high (by how much on the twin: ``docs/stability.md``). Here:
 * :class:`ComplianceModel`: the tipping payload with the compliance, by fixed-point iteration
   from one state (sensor readings and the payload carried now, whose deflection the measured
   attitude already contains). The contacts of the round tyres stay under their centres along
-  the ground normal. **The ground normal is taken as the chassis z axis at the current
-  state**: the machine does not measure the ground, so on level ground and on a slope alike
-  the chassis is taken parallel to it now (the attitude change that the current payload has
+  the ground normal; their contact patches (``wheels.*.longitudinal_stiffness``,
+  ``lateral_stiffness``, optional) carry gravity's component along the chassis x and y, so the
+  chassis moves over its contacts as that force and the wheels' loads change
+  (:meth:`ComplianceModel.slide`). **The ground normal is taken as the chassis z axis at the
+  current state**: the machine does not measure the ground, so on level ground and on a slope
+  alike the chassis is taken parallel to it now (the attitude change that the current payload has
   already caused relative to the drawing pose, a few mrad, is ignored). Plain floats;
   :func:`compliant_tipping_mass` is the same as a function;
 * :class:`ComplianceRefresh`, :class:`CompliantTipping`: the decimated cache of the operator

@@ -42,8 +42,8 @@ from loadtwin.twin.variants import TWINS, twin_machine
 from loadtwin.twin.weighbridge import weighbridge
 
 K_SIGMA = 2.0
-"""Coverage factor of the conservative payload m̂ + lead + k·σ the allowable weight is computed from
-(``AssessmentPipeline``'s default)."""
+"""Coverage factor of the conservative payload m̂ + lead + k·σ the allowable weight is computed
+from (``AssessmentPipeline``'s default)."""
 
 # --- validation on the twin: the tip test ---------------------------------------------------
 # The tip test (twin scenario ``tip-test``): a load raised to an arm height, then grown at a
@@ -169,9 +169,11 @@ class TipResult:
             by its valves (``lock=False``): ``twin_tip`` of that run, ``at_tip`` (estimate at
             it), ``sigma``, ``error`` (estimate − true there), ``valid`` (the estimator's
             flag there) and ``valid_fraction`` (over the ramp), ``tip`` (true payload when the
-            conservative payload m̂ + 2σ reaches ``predicted``: where the allowable weight
-            reaches 0; if it does not before the twin tips, ``predicted − (m̂ + 2σ − true)``
-            there, with ``extrapolated``), or
+            conservative payload m̂ + lead + 2σ reaches ``predicted``: where the allowable
+            weight reaches 0; if it does not before the twin tips,
+            ``predicted − (m̂ + lead + 2σ − true)`` there, with ``extrapolated``), ``lead``
+            (:class:`~loadtwin.signals.RiseLead` at the tip) and ``lag`` (the estimator's
+            ``estimate_lag``), or
             ``skipped`` with the reason.
     """
 

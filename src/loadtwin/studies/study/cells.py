@@ -17,7 +17,7 @@ computed once, cached like a cell and handed to the cells that need it.
   reproduces that table's row).
 * ``tip``: one tip test of :mod:`loadtwin.studies.stability_validation` on a machine as built:
   the operator's predicted tipping payload (machine file as weighed) against the twin's, and
-  where the allowable weight from the estimated payload (m̂ + 2σ) reaches zero.
+  where the allowable weight from the estimated payload (m̂ + lead + 2σ) reaches zero.
 """
 
 from __future__ import annotations
@@ -53,6 +53,7 @@ from loadtwin.studies.stability_validation import (
 )
 from loadtwin.twin.scenario import Scenario
 from loadtwin.twin.simulate import simulate
+from loadtwin.twin.variants import TWINS
 
 INF = math.inf
 
@@ -100,6 +101,12 @@ MACHINE = FactorDef(str, "reference", "machine: a built-in name or a machine fil
 BUILD = FactorDef(
     int, 1, "build seed: the machine as built (perturbation, its own sensors)", (0, 2**31 - 1)
 )
+TWIN_FACTOR = FactorDef(
+    str,
+    "fitted",
+    "the twin: fitted (the machine file as written), stress or tyres (loadtwin simulate --twin)",
+    choices=TWINS,
+)
 SLOPE_PITCH = FactorDef(float, 0.0, "ground slope, nose down positive", (-20.0, 20.0), "deg")
 SLOPE_ROLL = FactorDef(float, 0.0, "ground slope, left side up positive", (-20.0, 20.0), "deg")
 
@@ -143,6 +150,7 @@ TWIN = Kind(
     "twin",
     {
         "machine": MACHINE,
+        "twin": TWIN_FACTOR,
         "build": BUILD,
         "seed": FactorDef(int, 0, "run seed (sensor noise, per-run drift)", (0, 2**31 - 1)),
         "scenario": FactorDef(str, "hold", "built-in scenario or scenario file"),
@@ -175,7 +183,7 @@ def _log(scenario: str, payload: float, seed: int, build: int, machine: Any, ov:
 
 def payload_need(inputs: dict[str, Any]) -> dict[str, Any]:
     """The calibration a ``payload`` cell needs: one per machine as built and recipe."""
-    return {k: inputs[k] for k in ("machine", "build", "preset", "known_fraction")}
+    return {k: inputs[k] for k in ("machine", "twin", "build", "preset", "known_fraction")}
 
 
 def build_calibration(need: dict[str, Any], res: Resources) -> bytes:
@@ -217,6 +225,7 @@ PAYLOAD = Kind(
     "payload",
     {
         "machine": MACHINE,
+        "twin": TWIN_FACTOR,
         "build": BUILD,
         "payload_fraction": FactorDef(float, 1.0, "payload / rated payload", (0.0, 1.5)),
         "scenario": FactorDef(
@@ -293,6 +302,7 @@ TIP = Kind(
     "tip",
     {
         "machine": MACHINE,
+        "twin": TWIN_FACTOR,
         "build": BUILD,
         "arm_height": FactorDef(float, 0.1, "arm angle during the load ramp", (-0.7, 0.7), "rad"),
         "ground": FactorDef(str, "level", "ground", choices=tuple(GROUNDS)),

@@ -48,9 +48,8 @@ def _by_level(spec: StudySpec, df: pd.DataFrame, metric: str, factor: str) -> st
     for mach, g in df.groupby("machine", sort=True):
         s = summarize(spec, g)
         for r in s[(s.metric == metric) & (s.factor == factor)].itertuples(index=False):
-            lines.append(
-                f"| {mach} | {r.level:g} | {r.n} | {r.mean:.2f} | {r.p95:.2f} | {r.worst:.2f} |"
-            )
+            lvl = f"{r.level:g}" if isinstance(r.level, int | float) else str(r.level)
+            lines.append(f"| {mach} | {lvl} | {r.n} | {r.mean:.2f} | {r.p95:.2f} | {r.worst:.2f} |")
     return "\n".join(lines)
 
 
@@ -72,7 +71,9 @@ the kinds of cell and their metrics are in `loadtwin.studies.study.spec` and
 of its inputs, the machine and scenario files and the package's code (all of it except the
 engine's own orchestration: `ORCHESTRATION` in `loadtwin.studies.study.engine`): a study killed
 at any moment keeps its finished cells, and running it again computes only the missing ones (a
-changed estimator or twin computes everything again).
+changed estimator or twin computes everything again). The built-in specs run on the default
+twin (the factor `twin = "fitted"`); a spec's `twin` factor runs the same cells on another
+(`stress`, `tyres`: `loadtwin simulate --twin`).
 
 ```bash
 loadtwin study payload-builds --out study-payload   # LocalCluster, one worker per core
@@ -134,13 +135,29 @@ Per payload, the moving mean's error (% of rated):
 +0.1 rad, no ballast) on each machine as built: `error_pct` is the operator's predicted tipping
 payload (machine file as weighed on the twin's wheel scales, known payload) against the twin's,
 `est_error_pct` the true payload at which the allowable weight from the estimated payload
-(m̂ + 2σ) reaches zero against the twin's tip (negative: the warning comes before the tip, the
-safe side). {tip_cells} cells, {tip_errors} with an error; non-conservative (> 0) with the
-estimated payload: {tip_nonconservative}.
+(m̂ + lead + 2σ) reaches zero against the twin's tip (negative: the warning comes before the
+tip, the safe side). {tip_cells} cells, {tip_errors} with an error; non-conservative (> 0) with
+the estimated payload: {tip_nonconservative}.
 
 {tip_table}
 
 {tip_plots}
+
+## Tipping prediction on the progressive tyres, {tyres_builds} builds per machine
+
+`loadtwin study tip-builds-tyres`: the same tip test on the twin with progressive tyres
+(`twin = "tyres"`: tyres that are not the stability model's, the rest found by settling;
+[twin.md](twin.md) *Tyres*), on level ground and 10° nose-down, where the tyres' contact
+patches carry the slope's downhill force. The operator's machine file is the same nominal file
+as on the default twin. {tyres_cells} cells, {tyres_errors} with an error; above the twin's tip
+by more than 1 % with the known payload: {tyres_known_over}; non-conservative (> 0) with the
+estimated payload: {tyres_nonconservative}.
+
+{tyres_table}
+
+Per ground, the operator's error with the known payload (%):
+
+{tyres_levels}
 """
 
 
@@ -175,14 +192,20 @@ def write_page(
     n_scale = fig["cells"]
     pay, _ = load_spec("payload-builds")
     tip, _ = load_spec("tip-builds")
+    tyr, _ = load_spec("tip-builds-tyres")
     rp = run_study(pay, cache / pay.name, workers=workers)
     rt = run_study(tip, cache / tip.name, workers=workers)
-    for r in (rp, rt):
+    ry = run_study(tyr, cache / tyr.name, workers=workers)
+    for r in (rp, rt, ry):
         if r.lost:
             raise RuntimeError(f"{r.lost} cells lost: {r.errors[:3]}")
-    dp, dt = rp.table, rt.table
+    dp, dt, dy = rp.table, rt.table, ry.table
     est = dt["est_error_pct"].to_numpy(float)
     fin = est[np.isfinite(est)]
+    est_y = dy["est_error_pct"].to_numpy(float)
+    fin_y = est_y[np.isfinite(est_y)]
+    known_y = dy["error_pct"].to_numpy(float)
+    known_y = known_y[np.isfinite(known_y)]
     text = PAGE.format(
         command=command,
         version=__version__,
@@ -207,6 +230,13 @@ def write_page(
         tip_nonconservative=f"{int((fin > 0).sum())} of {fin.size}",
         tip_table=_by_machine(tip, dt, ["error_pct", "drawing_error_pct", "est_error_pct"]),
         tip_plots="\n".join(_plots(tip, dt, img)),
+        tyres_builds=dy.groupby("machine")["build"].nunique().min(),
+        tyres_cells=len(dy),
+        tyres_errors=int(dy["error"].notna().sum()),
+        tyres_known_over=f"{int((known_y > 1.0).sum())} of {known_y.size}",
+        tyres_nonconservative=f"{int((fin_y > 0).sum())} of {fin_y.size}",
+        tyres_table=_by_machine(tyr, dy, ["error_pct", "drawing_error_pct", "est_error_pct"]),
+        tyres_levels=_by_level(tyr, dy, "error_pct", "ground"),
     )
     path.write_text(text, "utf-8")
     return text

@@ -41,6 +41,7 @@ from loadtwin.studies.study.cells import KINDS, Resources, execute_cell, execute
 from loadtwin.studies.study.spec import StudySpec, spec_cells
 from loadtwin.twin.scenario import BUILTIN as BUILTIN_SCENARIOS
 from loadtwin.twin.scenario import load_scenario
+from loadtwin.twin.variants import twin_machine
 
 _CODE_HASH: str | None = None
 
@@ -104,14 +105,16 @@ def load_resources(
     Raises:
         MachineFileError, ScenarioFileError: naming the file.
     """
-    machines: dict[str, Any] = {}
-    mh: dict[str, str] = {}  # the whole file's content, the twin's section included
+    machines: dict[tuple[str, str], Any] = {}
+    mh: dict[tuple[str, str], str] = {}  # the whole file's content, the twin's section included
     scenarios: dict[str, Any] = {}
     out, hashes = [], []
     for c in cells:
-        m = c["machine"]
+        m = (c["machine"], c.get("twin", "fitted"))  # the machine file on the chosen twin
         if m not in machines:
-            machines[m] = load_machine(_file(m, BUILTIN_MACHINES, spec.base_dir))
+            machines[m] = twin_machine(
+                load_machine(_file(m[0], BUILTIN_MACHINES, spec.base_dir)), m[1]
+            )
             mh[m] = _digest(machines[m].to_dict())
         sc, sh = None, ""
         if spec.kind == "twin":
