@@ -102,6 +102,45 @@ def test_braking_tips_forward(machine):
     assert o["fa_min_theta"][-1] < o["fa_static_min_theta"][-1] - 0.05
 
 
+def test_dynamic_stream_equals_the_batch(machine):
+    """``DynamicStability.stream`` (one sample at a time, for the streaming pipeline) gives the
+    batch's Force-Angle on a twin work cycle: the loader moving with a payload, the chassis
+    rocking on its tyres."""
+    tw = Twin(machine, "work-cycle", payload=800.0, seed=0)
+    df = tw.run(4.0).df
+    pm = df["true_payload_mass"].to_numpy(float)
+    ds = DynamicStability(VehicleStability(machine))
+    batch = ds.evaluate_log(df, pm)
+    st = ds.stream(1e-3)
+    rows = df.to_dict("records")
+    got = [st.step(r, m) for r, m in zip(rows, pm, strict=True)]
+    for key in ("fa_min_theta", "fa_static_min_theta"):
+        np.testing.assert_allclose([g[key] for g in got], batch[key], rtol=1e-9, atol=1e-12)
+    assert [g["fa_edge"] for g in got] == list(batch["fa_edge"])
+    # the loader's motion moves the dynamic measure away from the static one
+    assert np.abs(batch["fa_min_theta"] - batch["fa_static_min_theta"]).max() > 1e-3
+
+
+def test_time_to_tip_extrapolates_the_falling_force_angle(machine):
+    """Braking harder and harder (the specific force along −x growing at 2 m/s³): the
+    Force-Angle of the front edges falls; the stream's time to tip, θ/(−θ̇), points at the
+    instant its θ reaches 0 (within 10 % of the time left, a second ahead), is infinite while θ
+    holds and 0 once it is reached."""
+    n = 6000
+    df = _static_log(machine, 0.0, 0.0, 0.3, 0.2, n=n)
+    t = df["t"].to_numpy(float)
+    df["acc_x"] = -2.0 * np.clip(t - 1.0, 0.0, None)  # braking from t = 1 s
+    st = DynamicStability(VehicleStability(machine)).stream(1e-3)
+    out = [st.step(r, 1000.0) for r in df.to_dict("records")]
+    theta = np.array([o["fa_min_theta"] for o in out])
+    ttt = np.array([o["time_to_tip_s"] for o in out])
+    assert np.isinf(ttt[900])  # holding
+    i0 = int(np.flatnonzero(theta <= 0.0)[0])  # the stream's θ reaches 0
+    assert ttt[i0] == 0.0
+    i = i0 - 1000  # a second before
+    assert np.isfinite(ttt[i]) and ttt[i] == pytest.approx((i0 - i) * 1e-3, rel=0.10)
+
+
 # --- the tip test ----------------------------------------------------------------------------
 LEVEL = TipCase(0.1, "level", 0.0)
 NOSE_DOWN = TipCase(-0.4, "nose-down 10°", 0.0)

@@ -44,7 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 from loadtwin.dynamics.com import attitude_matrix, vehicle_com
 from loadtwin.kinematics.angles import arm_phi_from_reading, theta4_from_reading
 from loadtwin.kinematics.forward import loader_points
-from loadtwin.signals import StateFilter, ffill
+from loadtwin.signals import StateFilter, biquad_step, ffill
 from loadtwin.stability._common import edge_name_of
 from loadtwin.stability.force_angle import force_angle
 from loadtwin.stability.vehicle import VehicleStability, attitude_groups
@@ -52,6 +52,8 @@ from loadtwin.stability.vehicle import VehicleStability, attitude_groups
 F64 = NDArray[np.float64]
 
 ACC_COLUMNS = ("acc_x", "acc_y", "acc_z")
+RATE_FLOOR = 1e-9
+"""[rad/s] a Force-Angle falling slower than this holds (the round-off of a machine at rest)."""
 
 
 @dataclass(frozen=True)
@@ -125,6 +127,20 @@ def loader_motion(
     psi_raw = phi_raw + theta4_from_reading(machine, np.asarray(implement_angle, float))
     phi, w3, e3 = _states(filt, phi_raw)
     psi, w4, e4 = _states(filt, psi_raw)
+    return _motion(machine, phi, w3, e3, psi, w4, e4, payload_point)
+
+
+def _motion(
+    machine: Any,
+    phi: F64,
+    w3: F64,
+    e3: F64,
+    psi: F64,
+    w4: F64,
+    e4: F64,
+    payload_point: ArrayLike | None,
+) -> LoaderMotion:
+    """:class:`LoaderMotion` from the filtered angles and their derivatives (N,)."""
     pts = loader_points(machine, phi, psi - phi, payload_point)
     A = np.asarray(machine.arm_pivot, float)
     B = pts["implement_pivot"]
@@ -188,7 +204,6 @@ class DynamicStability:
             ``(force, moment, specific_force)`` in the chassis frame, each (N, 3).
         """
         m = self.vs.machine
-        ld = m.spec.loader
         n = len(df)
         pm = np.broadcast_to(np.asarray(payload_mass, float), (n,))
         pm = np.where(np.isfinite(pm), pm, 0.0)
@@ -204,6 +219,14 @@ class DynamicStability:
         )
         filt = StateFilter(self.cutoff_hz, self.zeta, dt, self.order)
         spec = np.stack([_states(filt, df[c].to_numpy(float))[0] for c in ACC_COLUMNS], axis=-1)
+        force, moment = self._net(pm, mot, spec, cog_chassis)
+        return force, moment, spec
+
+    def _net(self, pm: F64, mot: LoaderMotion, spec: F64, cog_chassis: F64) -> tuple[F64, F64]:
+        """:meth:`loads` from the filtered motion and specific force (N samples)."""
+        m = self.vs.machine
+        ld = m.spec.loader
+        n = len(pm)
         M = self.mass_no_payload + pm  # [kg]
         pts = loader_points(m, mot.phi, mot.psi - mot.phi, self.vs.payload_point)
         bodies = (
@@ -220,7 +243,7 @@ class DynamicStability:
         # −I·α: the loader angles turn about −y, so α = −q̈·ŷ and −I·α = +I·q̈·ŷ.
         moment[:, 1] += ld.arm.inertia * mot.phi_ddot
         moment[:, 1] += (ld.implement.inertia + self.payload_inertia * pm) * mot.psi_ddot
-        return force, moment, spec
+        return force, moment
 
     def evaluate_log(
         self, df: Any, payload_mass: ArrayLike, static: dict[str, NDArray[Any]] | None = None
@@ -282,3 +305,117 @@ class DynamicStability:
                     out[col] = np.full(n, np.nan)
                 out[col][rows] = fa.theta[:, k]
         return out
+
+    def stream(self, dt: float, trend_s: float = 0.5) -> DynamicStream:
+        """A streaming form of :meth:`evaluate_log` for samples every ``dt`` [s]
+        (:class:`DynamicStream`); ``trend_s``: the window of its time-to-tip trend [s]."""
+        return DynamicStream(self, dt, trend_s)
+
+
+class DynamicStream:
+    """:meth:`DynamicStability.evaluate_log` one sample at a time (the same filters, the same
+    numbers from the first sample on whose channels are all finite; a NaN holds the channel's
+    last finite value, as the batch's forward fill), plus a time-to-tip.
+
+    **Time to tip** ``θ/(−θ̇)`` [s]: the smallest Force-Angle ``θ`` over its falling rate
+    ``θ̇`` (the difference of the means of the last and the previous half of ``trend_s``,
+    as :class:`loadtwin.signals.RiseLead`); ``inf`` while θ does not fall (faster than
+    :data:`RATE_FLOOR`), 0 once θ ≤ 0.
+    A linear extrapolation: it says how soon the machine tips if the trend goes on.
+
+    Args:
+        ds: The batch form (machine, payload point, filter settings).
+        dt: Sample period [s]. trend_s: The time-to-tip trend window [s].
+    """
+
+    def __init__(self, ds: DynamicStability, dt: float, trend_s: float = 0.5) -> None:
+        self.ds = ds
+        pre, secs = StateFilter(ds.cutoff_hz, ds.zeta, dt, ds.order).sections()
+        self._pre, self._secs = pre, secs
+        self._z: dict[str, list[list[float]]] = {}
+        self._last: dict[str, float] = {}
+        self._rigid = VehicleStability(
+            ds.vs.machine, payload_point=ds.vs.payload_point, compliance=False
+        )
+        self._h = max(1, round(0.5 * trend_s / dt))
+        self._theta: list[float] = []
+        self._dt = dt
+
+    def _filter(self, name: str, x: float) -> tuple[float, float, float]:
+        """(position, velocity, acceleration) of channel ``name`` after sample ``x``."""
+        if not np.isfinite(x):
+            x = self._last.get(name, np.nan)
+            if not np.isfinite(x):
+                return np.nan, np.nan, np.nan
+        self._last[name] = x
+        z = self._z.get(name)
+        if z is None:  # steady state at the first finite value, as the batch
+            z = [sec.state(x) for sec in self._pre] + [sec.state(x) for sec in self._secs]
+            self._z[name] = z
+        y = x
+        for k, sec in enumerate(self._pre):
+            y = biquad_step(sec, z[k], y)
+        n = len(self._pre)
+        p, v, a = (biquad_step(sec, z[n + j], y) for j, sec in enumerate(self._secs))
+        return p, v, a
+
+    def step(self, sample: dict[str, float], payload_mass: float) -> dict[str, Any]:
+        """One sample (``roll``, ``pitch``, ``axle_roll``, ``arm_angle``, ``implement_angle``,
+        ``acc_x/y/z``; SI) and its payload [kg] → ``fa_min_theta`` [rad], ``fa_edge``,
+        ``fa_static_min_theta`` [rad], ``time_to_tip_s`` [s] (NaN / "" while not assessed)."""
+        ds, m = self.ds, self.ds.vs.machine
+        phi_raw = float(arm_phi_from_reading(m, sample["arm_angle"]))
+        psi_raw = phi_raw + float(theta4_from_reading(m, sample["implement_angle"]))
+        phi, w3, e3 = self._filter("phi", phi_raw)
+        psi, w4, e4 = self._filter("psi", psi_raw)
+        spec = [self._filter(c, float(sample[c]))[0] for c in ACC_COLUMNS]
+        out: dict[str, Any] = {
+            "fa_min_theta": np.nan,
+            "fa_edge": "",
+            "fa_static_min_theta": np.nan,
+            "time_to_tip_s": np.nan,
+        }
+        roll, pitch, axle = (float(sample[k]) for k in ("roll", "pitch", "axle_roll"))
+        pm = float(payload_mass)
+        vals = (phi, w3, e3, psi, w4, e4, *spec, roll, pitch, axle, pm)
+        if not all(np.isfinite(v) for v in vals):
+            return out
+        a1 = np.array
+        mot = _motion(
+            m, a1([phi]), a1([w3]), a1([e3]), a1([psi]), a1([w4]), a1([e4]), ds.vs.payload_point
+        )
+        cog_w = np.asarray(
+            self._rigid.evaluate(
+                pitch, roll, axle, sample["arm_angle"], sample["implement_angle"], pm
+            ).cog,
+            float,
+        )
+        R = attitude_matrix(roll, pitch)
+        force_c, moment_c = ds._net(a1([pm]), mot, a1([spec]), (R.T @ cog_w)[None, :])
+        force_w, moment_w = force_c @ R.T, moment_c @ R.T
+        poly = ds.vs.polygon(roll, pitch, axle)
+        fa = force_angle(poly, cog_w[None, :], force_w, moment_w)
+        g = m.spec.model.gravity
+        weight = ((ds.mass_no_payload + pm) * g) * poly.gravity[None, :]
+        theta = float(np.asarray(fa.min_theta).ravel()[0])
+        out["fa_min_theta"] = theta
+        out["fa_edge"] = edge_name_of(
+            poly.edge_names, np.asarray(fa.critical_index_angle).ravel()[0]
+        )
+        out["fa_static_min_theta"] = float(
+            np.asarray(force_angle(poly, cog_w[None, :], weight).min_theta).ravel()[0]
+        )
+        out["time_to_tip_s"] = self._time_to_tip(theta)
+        return out
+
+    def _time_to_tip(self, theta: float) -> float:
+        h, hist = self._h, self._theta
+        hist.append(theta)
+        if len(hist) > 2 * h:
+            del hist[0]
+        if theta <= 0.0:
+            return 0.0
+        if len(hist) < 2 * h:
+            return np.inf
+        rate = (sum(hist[h:]) - sum(hist[:h])) / (h * h * self._dt)
+        return theta / -rate if rate < -RATE_FLOOR else np.inf
