@@ -307,6 +307,41 @@ def test_a_growing_load_is_led_by_the_estimates_lag() -> None:
         assert used >= b.extra["payload_used"] and lead <= tau * rate * (1.0 + 1e-9)
 
 
+def test_the_dynamic_measure_is_the_streams_every_n_samples() -> None:
+    """``dynamic=True``: the pipeline's ``fa_min_theta`` / ``time_to_tip_s`` are the dynamic
+    stream's (:meth:`DynamicStability.stream`) evaluated every ``dynamic_every`` samples with
+    the payload used, held in between; off by default (no such keys)."""
+    from loadtwin.stability import VehicleStability
+    from loadtwin.stability.dynamic import DynamicStability
+
+    rng = np.random.default_rng(5)
+    rows = []
+    for i in range(600):  # the arm swinging, the chassis braking a little
+        t = 1e-3 * i
+        rows.append(
+            sample(
+                t,
+                arm_angle=0.2 + 0.3 * math.sin(2.0 * t),
+                implement_angle=-0.3,
+                acc_x=-0.5 * t + rng.normal(0.0, 0.01),
+            )
+        )
+    pipe = AssessmentPipeline(MACHINE, FakeEstimator(600.0, 10.0), dynamic=True, dynamic_every=5)
+    st = DynamicStability(VehicleStability(MACHINE, compliance=False)).stream(1e-3, every=5)
+    last = None
+    for i, s in enumerate(rows, start=1):
+        r = pipe.process(s)
+        st.update(s)
+        if i % 5 == 0:
+            last = st.evaluate(s, r.extra["payload_used"])
+        if last is not None:
+            assert r.extra["fa_min_theta"] == last["fa_min_theta"]
+            assert r.extra["fa_edge"] == last["fa_edge"]
+            assert r.extra["time_to_tip_s"] == last["time_to_tip_s"]
+    assert math.isfinite(r.extra["fa_min_theta"]) and r.extra["fa_edge"]
+    assert "fa_min_theta" not in AssessmentPipeline(MACHINE, FakeEstimator()).process(rows[0]).extra
+
+
 def test_hold_last_valid_payload() -> None:
     """An invalid estimate keeps the last valid payload for hold_s, then unknown."""
 

@@ -76,6 +76,8 @@ from loadtwin.stability import (
     assess,
     support_polygon,
 )
+from loadtwin.stability.dynamic import DynamicStability, DynamicStream
+from loadtwin.stability.vehicle import VehicleStability
 
 __all__ = [
     "RULE_NAMES",
@@ -223,6 +225,15 @@ PAYLOAD_MODES = ("conservative", "mvrms", "instant")
 """Which estimate drives the stability numbers (:class:`AssessmentPipeline`)."""
 
 
+_DYN_NAN: dict[str, Any] = {
+    "fa_min_theta": _NAN,
+    "fa_edge": "",
+    "fa_static_min_theta": _NAN,
+    "time_to_tip_s": _NAN,
+}
+"""The dynamic measure's outputs before its first evaluation (``dynamic=True``)."""
+
+
 def payload_used(mode: str, mass: float, mvrms: float) -> float:
     """The payload [kg] the stability uses: ``"instant"`` the per-sample estimate ``mass``,
     ``"mvrms"`` the moving-window figure, ``"conservative"`` the larger of the two (the finite
@@ -262,6 +273,11 @@ class AssessmentPipeline:
             ``weigh_event``.
         target_kg: Target weight of the first load [kg] (None: none).
         lead: Add the rise lead to the per-sample estimate (module docstring; default True).
+        dynamic: Also the Force-Angle with the IMU's accelerations and the loader's inertia,
+            and its time to tip (:meth:`loadtwin.stability.dynamic.DynamicStability.stream`,
+            evaluated every ``dynamic_every`` samples, in ``extra``: ``fa_min_theta``,
+            ``fa_edge``, ``fa_static_min_theta``, ``time_to_tip_s``). Off by default, and
+            the status does not use it yet: its thresholds need a twin that drives.
 
     Attributes:
         samples: Samples processed.
@@ -287,6 +303,8 @@ class AssessmentPipeline:
         weighing: WeighingConfig | None = None,
         target_kg: float | None = None,
         lead: bool = True,
+        dynamic: bool = False,
+        dynamic_every: int = 10,
     ) -> None:
         if payload not in PAYLOAD_MODES:
             raise ValueError(f"payload must be one of {', '.join(PAYLOAD_MODES)}, got {payload!r}")
@@ -308,6 +326,14 @@ class AssessmentPipeline:
         lag = float(getattr(estimator, "estimate_lag", 0.0)) if lead else 0.0
         self._lead_of = RiseLead(lag, float(getattr(estimator, "dt_", 1e-3)))
         self._lead = self._lead_of.stream()
+        self._dynamic = (
+            DynamicStability(VehicleStability(machine, compliance=False)) if dynamic else None
+        )
+        self._dyn_every = max(1, int(dynamic_every))
+        self._dyn_dt = float(getattr(estimator, "dt_", 1e-3))
+        self._dyn: DynamicStream | None = None
+        self._dyn_out: dict[str, Any] = {}
+        self._dyn_reset()
         self.samples = 0
         self._t_last = -_INF
         self._held: tuple[float, float, float] | None = None  # (t, mass, sigma)
@@ -316,6 +342,11 @@ class AssessmentPipeline:
         wcfg = weighing or WeighingConfig(full_scale=machine.spec.loader.rated_payload)
         self.buckets = BucketTracker(wcfg)
         self.loads = LoadBook(target_kg, close_within_kg=wcfg.fill_threshold)
+
+    def _dyn_reset(self) -> None:
+        if self._dynamic is not None:
+            self._dyn = self._dynamic.stream(self._dyn_dt, every=self._dyn_every)
+            self._dyn_out = dict(_DYN_NAN)
 
     def reset(self) -> None:
         """Forget the status history and the held payload (and reset the estimator if it can);
@@ -327,6 +358,7 @@ class AssessmentPipeline:
         self._held = None
         self._t_last = -_INF
         self._lead = self._lead_of.stream()
+        self._dyn_reset()
         reset = getattr(self.estimator, "reset", None)
         if callable(reset):
             reset()
@@ -386,6 +418,8 @@ class AssessmentPipeline:
         )
 
         lead = self._lead.step(mass, valid)
+        if self._dyn is not None:
+            self._dyn.update(sample)
         m_use = payload_used(self.payload_mode, mass + lead, mvrms)
         sigma_use = sigma
         held = False
@@ -419,6 +453,7 @@ class AssessmentPipeline:
                 extra={
                     "payload_used": _NAN,
                     "payload_lead": lead,
+                    **({} if self._dyn is None else _DYN_NAN),
                     "payload_held": False,
                     "sensor_fault": not sensor_ok,
                     "rule": self.rule.name,
@@ -427,6 +462,8 @@ class AssessmentPipeline:
             )
 
         ev = self.stability.evaluate_one(pitch, roll, axle_roll, arm, imp, m_use, sigma_use, t)
+        if self._dyn is not None and self.samples % self._dyn_every == 0:
+            self._dyn_out = self._dyn.evaluate(sample, m_use)
         status = self.monitor.update(ev.min_margin, ev.load_ratio, True, t=t)
         if ev.polygon is not self._polygon:  # cached per attitude by the stability helper
             self._polygon = ev.polygon
@@ -450,6 +487,7 @@ class AssessmentPipeline:
             extra={
                 "payload_used": m_use,
                 "payload_lead": lead,
+                **(self._dyn_out if self._dyn is not None else {}),
                 "payload_held": held,
                 "critical_edge": ev.critical_edge,
                 "load_ratio": ev.load_ratio,

@@ -35,6 +35,7 @@ Force-Angle: ``θ_i = 0`` exactly where the static margin of edge ``i`` is 0.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -306,10 +307,11 @@ class DynamicStability:
                 out[col][rows] = fa.theta[:, k]
         return out
 
-    def stream(self, dt: float, trend_s: float = 0.5) -> DynamicStream:
+    def stream(self, dt: float, trend_s: float = 0.5, every: int = 1) -> DynamicStream:
         """A streaming form of :meth:`evaluate_log` for samples every ``dt`` [s]
-        (:class:`DynamicStream`); ``trend_s``: the window of its time-to-tip trend [s]."""
-        return DynamicStream(self, dt, trend_s)
+        (:class:`DynamicStream`); ``trend_s``: the window of its time-to-tip trend [s];
+        ``every``: samples per evaluation (the trend counts evaluations)."""
+        return DynamicStream(self, dt, trend_s, every)
 
 
 class DynamicStream:
@@ -323,12 +325,18 @@ class DynamicStream:
     :data:`RATE_FLOOR`), 0 once θ ≤ 0.
     A linear extrapolation: it says how soon the machine tips if the trend goes on.
 
+    :meth:`step` is :meth:`update` (the filters, every sample) then :meth:`evaluate` (the
+    Force-Angle at the filters' current state; a caller may evaluate every ``every`` samples).
+
     Args:
         ds: The batch form (machine, payload point, filter settings).
         dt: Sample period [s]. trend_s: The time-to-tip trend window [s].
+        every: Samples between evaluations (the trend's time step is ``every·dt``).
     """
 
-    def __init__(self, ds: DynamicStability, dt: float, trend_s: float = 0.5) -> None:
+    def __init__(
+        self, ds: DynamicStability, dt: float, trend_s: float = 0.5, every: int = 1
+    ) -> None:
         self.ds = ds
         pre, secs = StateFilter(ds.cutoff_hz, ds.zeta, dt, ds.order).sections()
         self._pre, self._secs = pre, secs
@@ -337,9 +345,10 @@ class DynamicStream:
         self._rigid = VehicleStability(
             ds.vs.machine, payload_point=ds.vs.payload_point, compliance=False
         )
-        self._h = max(1, round(0.5 * trend_s / dt))
+        self._dt = dt * max(1, int(every))
+        self._h = max(1, round(0.5 * trend_s / self._dt))
         self._theta: list[float] = []
-        self._dt = dt
+        self._state: tuple[float, ...] = (np.nan,) * 9
 
     def _filter(self, name: str, x: float) -> tuple[float, float, float]:
         """(position, velocity, acceleration) of channel ``name`` after sample ``x``."""
@@ -359,16 +368,29 @@ class DynamicStream:
         p, v, a = (biquad_step(sec, z[n + j], y) for j, sec in enumerate(self._secs))
         return p, v, a
 
-    def step(self, sample: dict[str, float], payload_mass: float) -> dict[str, Any]:
+    def step(self, sample: Mapping[str, float], payload_mass: float) -> dict[str, Any]:
         """One sample (``roll``, ``pitch``, ``axle_roll``, ``arm_angle``, ``implement_angle``,
         ``acc_x/y/z``; SI) and its payload [kg] → ``fa_min_theta`` [rad], ``fa_edge``,
         ``fa_static_min_theta`` [rad], ``time_to_tip_s`` [s] (NaN / "" while not assessed)."""
-        ds, m = self.ds, self.ds.vs.machine
+        self.update(sample)
+        return self.evaluate(sample, payload_mass)
+
+    def update(self, sample: Mapping[str, float]) -> None:
+        """Filter one sample's arm and implement angles and specific force."""
+        m = self.ds.vs.machine
         phi_raw = float(arm_phi_from_reading(m, sample["arm_angle"]))
         psi_raw = phi_raw + float(theta4_from_reading(m, sample["implement_angle"]))
-        phi, w3, e3 = self._filter("phi", phi_raw)
-        psi, w4, e4 = self._filter("psi", psi_raw)
-        spec = [self._filter(c, float(sample[c]))[0] for c in ACC_COLUMNS]
+        self._state = (
+            *self._filter("phi", phi_raw),
+            *self._filter("psi", psi_raw),
+            *(self._filter(c, float(sample[c]))[0] for c in ACC_COLUMNS),
+        )
+
+    def evaluate(self, sample: Mapping[str, float], payload_mass: float) -> dict[str, Any]:
+        """The Force-Angle at the filters' state after the last :meth:`update`, the attitude
+        and loader readings of ``sample`` and ``payload_mass`` [kg] (as :meth:`step`)."""
+        ds, m = self.ds, self.ds.vs.machine
+        phi, w3, e3, psi, w4, e4, *spec = self._state
         out: dict[str, Any] = {
             "fa_min_theta": np.nan,
             "fa_edge": "",
