@@ -26,10 +26,12 @@ fast path: every step works on small NumPy arrays, one sample at a time.
 3. **Moving window** (eq. 17): a NumPy ring buffer of the last W payloads and validity flags;
    mean and RMS by ``numpy.sum`` over the whole buffer each sample.
 4. **Stability**: :meth:`loadtwin.stability.VehicleStability.evaluate` (the general NumPy path)
-   with the pipeline's payload rule (moving RMS when valid, the last valid one held for
-   ``hold_s``), and :class:`~loadtwin.stability.StatusMonitor` for the status. With the
-   machine's compliance (``compliance=True``, the pipeline's default) the rigid numbers come from
-   ``VehicleStability(..., compliance=False).evaluate`` and the tipping payload is scaled by the
+   with the pipeline's payload rule (the larger of the per-sample estimate plus its rise lead,
+   recomputed from a plain history of the last 2h estimates, and the moving RMS, when valid;
+   the last valid one held for ``hold_s``), and :class:`~loadtwin.stability.StatusMonitor` for
+   the status. With the machine's compliance (``compliance=True``, the pipeline's default) the
+   rigid numbers come from ``VehicleStability(..., compliance=False).evaluate`` and the tipping
+   payload is scaled by the
    stability package's decimated correction (:class:`loadtwin.stability.compliance.CompliantTipping`
    with the sample time, refreshed by the same rule on the same samples as the pipeline's
    helper), as :class:`~loadtwin.stability.FastVehicleStability` does: a solve on every sample
@@ -165,6 +167,10 @@ class BaselinePipeline:
         self.monitor = StatusMonitor(thresholds if thresholds is not None else StatusThresholds())
         self.payload_mode = payload
         self.hold_s = float(hold_s)
+        # the rise lead (AssessmentPipeline, step 2): τ·max(0, rate), the rate from the means
+        # of the last and the previous h valid estimates, here recomputed from a plain history
+        self.lag = float(est.estimate_lag)
+        self.h = max(1, round(self.lag / dt))
         self.reset()
 
     # --- state -------------------------------------------------------------------------------
@@ -176,6 +182,8 @@ class BaselinePipeline:
             self.compliance.reset()
         self._held: tuple[float, float, float] | None = None
         self._t_pipe = -math.inf
+        self._lead_m: list[float] = []
+        self._lead_v: list[bool] = []
 
     def _reset_estimator(self) -> None:
         self._last_t = -math.inf
@@ -311,6 +319,23 @@ class BaselinePipeline:
         mvrms = self._window(mass, valid)
         return mass, mvrms, sigma, valid
 
+    def _rise_lead(self, mass: float, valid: bool) -> float:
+        """τ·max(0, ṁ) over the last 2h samples (0 until there are 2h, or if a half holds no
+        valid estimate): the pipeline's :class:`~loadtwin.signals.RiseLead`, written plainly."""
+        h = self.h
+        self._lead_m.append(mass)
+        self._lead_v.append(bool(valid) and math.isfinite(mass))
+        if len(self._lead_m) > 2 * h:
+            del self._lead_m[0], self._lead_v[0]
+        if self.lag == 0.0 or len(self._lead_m) < 2 * h:
+            return 0.0
+        m, v = np.array(self._lead_m), np.array(self._lead_v)
+        first, last = m[:h][v[:h]], m[h:][v[h:]]
+        if first.size == 0 or last.size == 0:
+            return 0.0
+        rate = (last.mean() - first.mean()) / (h * self.dt)
+        return self.lag * rate if rate > 0.0 else 0.0
+
     # --- the pipeline ------------------------------------------------------------------------
     def process(self, sample: Mapping[str, float]) -> BaselineResult:
         """One sample ``{'t': [s], channel: value [SI], ...}`` (as the pipeline takes it)."""
@@ -322,10 +347,12 @@ class BaselinePipeline:
         roll, pitch, axle_roll = sample["roll"], sample["pitch"], sample["axle_roll"]
         arm, imp = sample["arm_angle"], sample["implement_angle"]
         sensor_ok = bool(np.all(np.isfinite([roll, pitch, axle_roll, arm, imp])))
+        lead = self._rise_lead(mass, valid)
+        mass_led = mass + lead
         if self.payload_mode == "conservative":  # the larger, NaN only if both are
-            m_use = float(np.fmax(mass, mvrms))
+            m_use = float(np.fmax(mass_led, mvrms))
         else:
-            m_use = mvrms if self.payload_mode == "mvrms" else mass
+            m_use = mvrms if self.payload_mode == "mvrms" else mass_led
         s_use = sigma
         if valid and math.isfinite(m_use) and math.isfinite(sigma) and sigma >= 0.0:
             self._held = (t, m_use, sigma)
