@@ -32,7 +32,15 @@ from scipy import signal
 F64 = NDArray[np.float64]
 B = NDArray[np.bool_]
 
-__all__ = ["Biquad", "DelayLine", "StateFilter", "WindowStats", "biquad_step", "ffill"]
+__all__ = [
+    "Biquad",
+    "DelayLine",
+    "RiseLead",
+    "StateFilter",
+    "WindowStats",
+    "biquad_step",
+    "ffill",
+]
 
 
 @dataclass(frozen=True)

@@ -76,6 +76,7 @@ from loadtwin.stability import (
     assess,
     support_polygon,
 )
+from loadtwin.stability.dynamic import UNASSESSED as DYNAMIC_UNASSESSED
 from loadtwin.stability.dynamic import DynamicStability, DynamicStream
 from loadtwin.stability.vehicle import VehicleStability
 
@@ -225,15 +226,6 @@ PAYLOAD_MODES = ("conservative", "mvrms", "instant")
 """Which estimate drives the stability numbers (:class:`AssessmentPipeline`)."""
 
 
-_DYN_NAN: dict[str, Any] = {
-    "fa_min_theta": _NAN,
-    "fa_edge": "",
-    "fa_static_min_theta": _NAN,
-    "time_to_tip_s": _NAN,
-}
-"""The dynamic measure's outputs before its first evaluation (``dynamic=True``)."""
-
-
 def payload_used(mode: str, mass: float, mvrms: float) -> float:
     """The payload [kg] the stability uses: ``"instant"`` the per-sample estimate ``mass``,
     ``"mvrms"`` the moving-window figure, ``"conservative"`` the larger of the two (the finite
@@ -346,7 +338,7 @@ class AssessmentPipeline:
     def _dyn_reset(self) -> None:
         if self._dynamic is not None:
             self._dyn = self._dynamic.stream(self._dyn_dt, every=self._dyn_every)
-            self._dyn_out = dict(_DYN_NAN)
+            self._dyn_out = dict(DYNAMIC_UNASSESSED)
 
     def reset(self) -> None:
         """Forget the status history and the held payload (and reset the estimator if it can);
@@ -453,7 +445,7 @@ class AssessmentPipeline:
                 extra={
                     "payload_used": _NAN,
                     "payload_lead": lead,
-                    **({} if self._dyn is None else _DYN_NAN),
+                    **({} if self._dyn is None else DYNAMIC_UNASSESSED),
                     "payload_held": False,
                     "sensor_fault": not sensor_ok,
                     "rule": self.rule.name,

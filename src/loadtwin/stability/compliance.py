@@ -153,8 +153,11 @@ class ComplianceModel:
         self._rigid = fa.rigid
         self._stop = math.inf if fa.roll_stop is None else float(fa.roll_stop)
         self._k = [float(getattr(s.wheels, n).stiffness) for n in WHEELS]
-        self._kx = [float(getattr(s.wheels, n).longitudinal_stiffness or 0.0) for n in WHEELS]
-        self._ky = [float(getattr(s.wheels, n).lateral_stiffness or 0.0) for n in WHEELS]
+        w = s.wheels
+        kx = [float(getattr(w, n).longitudinal_stiffness or 0.0) for n in WHEELS]
+        ky = [float(getattr(w, n).lateral_stiffness or 0.0) for n in WHEELS]
+        self._k_tangential = ((kx, sum(kx)), (ky, sum(ky)))
+        """Contact-patch stiffnesses per wheel and their sum, along x and y (:meth:`slide`)."""
         self._g = float(s.model.gravity)
         self._M0 = float(vehicle_com(machine, 0.0, 0.0).mass_no_payload)
         # The support: 4 loads from vertical force, pitch and roll moments about the chassis
@@ -228,8 +231,7 @@ class ComplianceModel:
         contacts move by ``−(u − u0)``. (0, 0) for a direction without stiffnesses."""
         g0, g = self._downhill(att0, m0), self._downhill(att, m)
         out = [0.0, 0.0]
-        for j, k in enumerate((self._kx, self._ky)):
-            total = sum(k)
+        for j, (k, total) in enumerate(self._k_tangential):
             if total <= 0.0:
                 continue
             keff = sum(

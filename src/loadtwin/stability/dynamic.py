@@ -45,7 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 from loadtwin.dynamics.com import attitude_matrix, vehicle_com
 from loadtwin.kinematics.angles import arm_phi_from_reading, theta4_from_reading
 from loadtwin.kinematics.forward import loader_points
-from loadtwin.signals import StateFilter, biquad_step, ffill
+from loadtwin.signals import RiseLead, StateFilter, biquad_step, ffill
 from loadtwin.stability._common import edge_name_of
 from loadtwin.stability.force_angle import force_angle
 from loadtwin.stability.vehicle import VehicleStability, attitude_groups
@@ -55,6 +55,13 @@ F64 = NDArray[np.float64]
 ACC_COLUMNS = ("acc_x", "acc_y", "acc_z")
 RATE_FLOOR = 1e-9
 """[rad/s] a Force-Angle falling slower than this holds (the round-off of a machine at rest)."""
+UNASSESSED: dict[str, Any] = {
+    "fa_min_theta": np.nan,
+    "fa_edge": "",
+    "fa_static_min_theta": np.nan,
+    "time_to_tip_s": np.nan,
+}
+""":meth:`DynamicStream.evaluate`'s outputs where a sample is not assessed."""
 
 
 @dataclass(frozen=True)
@@ -320,8 +327,8 @@ class DynamicStream:
     last finite value, as the batch's forward fill), plus a time-to-tip.
 
     **Time to tip** ``θ/(−θ̇)`` [s]: the smallest Force-Angle ``θ`` over its falling rate
-    ``θ̇`` (the difference of the means of the last and the previous half of ``trend_s``,
-    as :class:`loadtwin.signals.RiseLead`); ``inf`` while θ does not fall (faster than
+    ``θ̇`` (:class:`loadtwin.signals.RiseLead` of ``−θ`` over ``trend_s``: the difference of
+    the means of its last and previous half); ``inf`` while θ does not fall (faster than
     :data:`RATE_FLOOR`), 0 once θ ≤ 0.
     A linear extrapolation: it says how soon the machine tips if the trend goes on.
 
@@ -345,9 +352,8 @@ class DynamicStream:
         self._rigid = VehicleStability(
             ds.vs.machine, payload_point=ds.vs.payload_point, compliance=False
         )
-        self._dt = dt * max(1, int(every))
-        self._h = max(1, round(0.5 * trend_s / self._dt))
-        self._theta: list[float] = []
+        self._half = 0.5 * trend_s  # [s] the fall's lead over half the window: τ·(−θ̇)
+        self._fall = RiseLead(self._half, dt * max(1, int(every))).stream()
         self._state: tuple[float, ...] = (np.nan,) * 9
 
     def _filter(self, name: str, x: float) -> tuple[float, float, float]:
@@ -391,12 +397,7 @@ class DynamicStream:
         and loader readings of ``sample`` and ``payload_mass`` [kg] (as :meth:`step`)."""
         ds, m = self.ds, self.ds.vs.machine
         phi, w3, e3, psi, w4, e4, *spec = self._state
-        out: dict[str, Any] = {
-            "fa_min_theta": np.nan,
-            "fa_edge": "",
-            "fa_static_min_theta": np.nan,
-            "time_to_tip_s": np.nan,
-        }
+        out = dict(UNASSESSED)
         roll, pitch, axle = (float(sample[k]) for k in ("roll", "pitch", "axle_roll"))
         pm = float(payload_mass)
         vals = (phi, w3, e3, psi, w4, e4, *spec, roll, pitch, axle, pm)
@@ -431,13 +432,7 @@ class DynamicStream:
         return out
 
     def _time_to_tip(self, theta: float) -> float:
-        h, hist = self._h, self._theta
-        hist.append(theta)
-        if len(hist) > 2 * h:
-            del hist[0]
+        fall = self._fall.step(-theta, True)  # τ·max(0, −θ̇), 0 until the window is full
         if theta <= 0.0:
             return 0.0
-        if len(hist) < 2 * h:
-            return np.inf
-        rate = (sum(hist[h:]) - sum(hist[:h])) / (h * h * self._dt)
-        return theta / -rate if rate < -RATE_FLOOR else np.inf
+        return theta * self._half / fall if fall > RATE_FLOOR * self._half else np.inf

@@ -182,8 +182,9 @@ class BaselinePipeline:
             self.compliance.reset()
         self._held: tuple[float, float, float] | None = None
         self._t_pipe = -math.inf
-        self._lead_m: list[float] = []
-        self._lead_v: list[bool] = []
+        self._lead_m = np.zeros(2 * self.h)  # the last 2h estimates, oldest first
+        self._lead_v = np.zeros(2 * self.h, dtype=bool)
+        self._lead_n = 0
 
     def _reset_estimator(self) -> None:
         self._last_t = -math.inf
@@ -322,14 +323,13 @@ class BaselinePipeline:
     def _rise_lead(self, mass: float, valid: bool) -> float:
         """τ·max(0, ṁ) over the last 2h samples (0 until there are 2h, or if a half holds no
         valid estimate): the pipeline's :class:`~loadtwin.signals.RiseLead`, written plainly."""
-        h = self.h
-        self._lead_m.append(mass)
-        self._lead_v.append(bool(valid) and math.isfinite(mass))
-        if len(self._lead_m) > 2 * h:
-            del self._lead_m[0], self._lead_v[0]
-        if self.lag == 0.0 or len(self._lead_m) < 2 * h:
+        h, m, v = self.h, self._lead_m, self._lead_v
+        m[:-1], v[:-1] = m[1:], v[1:]
+        v[-1] = bool(valid) and math.isfinite(mass)
+        m[-1] = mass if v[-1] else 0.0
+        self._lead_n += 1
+        if self.lag == 0.0 or self._lead_n < 2 * h:
             return 0.0
-        m, v = np.array(self._lead_m), np.array(self._lead_v)
         first, last = m[:h][v[:h]], m[h:][v[h:]]
         if first.size == 0 or last.size == 0:
             return 0.0
