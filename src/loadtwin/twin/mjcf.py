@@ -125,15 +125,15 @@ friction is as soft as the normal direction; ``impratio`` 60 brings that to < 0.
 
 
 ROLL_STOP_SOLREF = (0.05, 1.0)
-LS_ITERATIONS = 50
-"""The Newton solver's line-search iterations (MuJoCo's default). 20 were enough for the linear
-tyres (their logs are bitwise the same with 50), but a rear wheel landing on the progressive
-tyres ran 20 out with the gradient still large: the step after it gave the arm's rod 41 m/s and
-the loop opened (reference, build 1, 1500 kg work cycle, 2.63 s; 30 were enough there)."""
 """The front axle's roll stops on the progressive tyres (:mod:`loadtwin.twin.tyres`): a rubber
 bump stop, 50 ms time constant, critically damped (*assumed*). MuJoCo's default limit
 (20 ms) struck the loader's explicit hydraulic coupling hard enough to diverge when the axle
 reached its stop in the roll-slope tip test (measured; the first twin never reached it)."""
+LS_ITERATIONS = 50
+"""The Newton solver's line-search iterations (MuJoCo's default). Fewer were enough for the
+linear tyres (their logs are bitwise the same), but where a rear wheel lands on the progressive
+tyres the line search ran out with the gradient still large, and the step after it opened the
+arm's loop (``tests/test_twin_tyres.py`` keeps that case; docs/twin.md, *Tyres*)."""
 
 
 def build_model(
