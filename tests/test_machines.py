@@ -250,7 +250,10 @@ QUICK_S = 12.0
 def test_every_builtin_scenario_runs_on_the_compact(scenario: str) -> None:
     res = Twin("compact", scenario, seed=1).run(QUICK_S)
     df = res.df
-    assert len(df) == round(QUICK_S / 1e-3) and np.isfinite(df.to_numpy(float)).all()
+    # a run stops early only where its scenario says so (a tyre lifting off)
+    full = len(df) == round(QUICK_S / 1e-3)
+    assert full or res.metadata["rear_liftoff_time"] is not None
+    assert np.isfinite(df.to_numpy(float)).all()
     assert res.metadata["max_loop_error_m"] < 1e-4
 
 

@@ -308,9 +308,10 @@ def test_a_growing_load_is_led_by_the_estimates_lag() -> None:
 
 
 def test_the_dynamic_measure_is_the_streams_every_n_samples() -> None:
-    """``dynamic=True``: the pipeline's ``fa_min_theta`` / ``time_to_tip_s`` are the dynamic
-    stream's (:meth:`DynamicStability.stream`) evaluated every ``dynamic_every`` samples with
-    the payload used, held in between; off by default (no such keys)."""
+    """The pipeline's dynamic outputs (``fa_min_theta``, ``time_to_tip_s``, the dynamic load
+    ratios) are the dynamic stream's (:meth:`DynamicStability.stream`) evaluated every
+    ``dynamic_every`` samples with the conservative payload ``m + lead + k·σ``, held in
+    between; ``dynamic=False``: no such keys."""
     from loadtwin.stability import VehicleStability
     from loadtwin.stability.dynamic import DynamicStability
 
@@ -327,19 +328,21 @@ def test_the_dynamic_measure_is_the_streams_every_n_samples() -> None:
             )
         )
     pipe = AssessmentPipeline(MACHINE, FakeEstimator(600.0, 10.0), dynamic=True, dynamic_every=5)
-    st = DynamicStability(VehicleStability(MACHINE, compliance=False)).stream(1e-3, every=5)
+    st = DynamicStability(VehicleStability(MACHINE, compliance=False)).stream(
+        1e-3, every=5, horizon_s=pipe.horizon_s
+    )
     last = None
     for i, s in enumerate(rows, start=1):
         r = pipe.process(s)
         st.update(s)
         if i % 5 == 0:
-            last = st.evaluate(s, r.extra["payload_used"])
+            last = st.evaluate(s, r.extra["payload_used"] + 2.0 * r.payload_sigma)
         if last is not None:
-            assert r.extra["fa_min_theta"] == last["fa_min_theta"]
-            assert r.extra["fa_edge"] == last["fa_edge"]
-            assert r.extra["time_to_tip_s"] == last["time_to_tip_s"]
+            for k in ("fa_min_theta", "fa_edge", "time_to_tip_s", "fa_load_ratio_predicted"):
+                assert r.extra[k] == last[k], k
     assert math.isfinite(r.extra["fa_min_theta"]) and r.extra["fa_edge"]
-    assert "fa_min_theta" not in AssessmentPipeline(MACHINE, FakeEstimator()).process(rows[0]).extra
+    off = AssessmentPipeline(MACHINE, FakeEstimator(), dynamic=False).process(rows[0]).extra
+    assert "fa_min_theta" not in off
 
 
 def test_hold_last_valid_payload() -> None:

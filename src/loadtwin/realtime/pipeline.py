@@ -76,6 +76,7 @@ from loadtwin.stability import (
     assess,
     support_polygon,
 )
+from loadtwin.stability.dynamic import HORIZON_S as DYNAMIC_HORIZON_S
 from loadtwin.stability.dynamic import UNASSESSED as DYNAMIC_UNASSESSED
 from loadtwin.stability.dynamic import DynamicStability, DynamicStream
 from loadtwin.stability.vehicle import VehicleStability
@@ -265,11 +266,19 @@ class AssessmentPipeline:
             ``weigh_event``.
         target_kg: Target weight of the first load [kg] (None: none).
         lead: Add the rise lead to the per-sample estimate (module docstring; default True).
-        dynamic: Also the Force-Angle with the IMU's accelerations and the loader's inertia,
-            and its time to tip (:meth:`loadtwin.stability.dynamic.DynamicStability.stream`,
-            evaluated every ``dynamic_every`` samples, in ``extra``: ``fa_min_theta``,
-            ``fa_edge``, ``fa_static_min_theta``, ``time_to_tip_s``). Off by default, and
-            the status does not use it yet: its thresholds need a twin that drives.
+        dynamic: Also the Force-Angle with the IMU's accelerations and the loader's inertia
+            (:meth:`loadtwin.stability.dynamic.DynamicStability.stream`, evaluated every
+            ``dynamic_every`` samples on the conservative payload ``m + lead + k·σ``; in
+            ``extra``: ``fa_min_theta``, ``fa_edge``, ``fa_static_min_theta``,
+            ``time_to_tip_s``, ``fa_margin``, ``fa_tipping_mass``, ``fa_load_ratio`` and
+            ``fa_load_ratio_predicted``). On by default: the status's load ratio is then the
+            larger of the static one and the dynamic ratio predicted ``horizon_s`` ahead (the
+            payload over the payload that tips the machine under the accelerations it has, and
+            its rise; a machine that brakes, turns or swings its load shows it before a wheel
+            lifts; at rest it is the rigid static ratio, below the compliant one the static
+            status uses). ``docs/driving.md`` validates it on the twin that drives.
+        horizon_s: How far ahead the dynamic ratio is predicted [s]
+            (:data:`loadtwin.stability.dynamic.HORIZON_S`).
 
     Attributes:
         samples: Samples processed.
@@ -295,8 +304,9 @@ class AssessmentPipeline:
         weighing: WeighingConfig | None = None,
         target_kg: float | None = None,
         lead: bool = True,
-        dynamic: bool = False,
+        dynamic: bool = True,
         dynamic_every: int = 10,
+        horizon_s: float = DYNAMIC_HORIZON_S,
     ) -> None:
         if payload not in PAYLOAD_MODES:
             raise ValueError(f"payload must be one of {', '.join(PAYLOAD_MODES)}, got {payload!r}")
@@ -322,6 +332,7 @@ class AssessmentPipeline:
             DynamicStability(VehicleStability(machine, compliance=False)) if dynamic else None
         )
         self._dyn_every = max(1, int(dynamic_every))
+        self.horizon_s = float(horizon_s)
         self._dyn_dt = float(getattr(estimator, "dt_", 1e-3))
         self._dyn: DynamicStream | None = None
         self._dyn_out: dict[str, Any] = {}
@@ -337,7 +348,9 @@ class AssessmentPipeline:
 
     def _dyn_reset(self) -> None:
         if self._dynamic is not None:
-            self._dyn = self._dynamic.stream(self._dyn_dt, every=self._dyn_every)
+            self._dyn = self._dynamic.stream(
+                self._dyn_dt, every=self._dyn_every, horizon_s=self.horizon_s
+            )
             self._dyn_out = dict(DYNAMIC_UNASSESSED)
 
     def reset(self) -> None:
@@ -454,9 +467,14 @@ class AssessmentPipeline:
             )
 
         ev = self.stability.evaluate_one(pitch, roll, axle_roll, arm, imp, m_use, sigma_use, t)
-        if self._dyn is not None and self.samples % self._dyn_every == 0:
-            self._dyn_out = self._dyn.evaluate(sample, m_use)
-        status = self.monitor.update(ev.min_margin, ev.load_ratio, True, t=t)
+        ratio = ev.load_ratio
+        if self._dyn is not None:
+            if self.samples % self._dyn_every == 0:
+                self._dyn_out = self._dyn.evaluate(sample, m_use + self.k_sigma * sigma_use)
+            pred = self._dyn_out["fa_load_ratio_predicted"]
+            if pred > ratio:  # NaN (not assessed) leaves the static ratio
+                ratio = pred
+        status = self.monitor.update(ev.min_margin, ratio, True, t=t)
         if ev.polygon is not self._polygon:  # cached per attitude by the stability helper
             self._polygon = ev.polygon
             self._polygon_2d = ev.polygon.vertices_2d

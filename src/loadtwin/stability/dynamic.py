@@ -35,6 +35,7 @@ Force-Angle: ``θ_i = 0`` exactly where the static margin of edge ``i`` is 0.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -53,6 +54,11 @@ from loadtwin.stability.vehicle import VehicleStability, attitude_groups
 F64 = NDArray[np.float64]
 
 ACC_COLUMNS = ("acc_x", "acc_y", "acc_z")
+HORIZON_S = 0.5
+"""[s] how far ahead :class:`DynamicStream` predicts the dynamic load ratio (its rise over
+the last half second extrapolated): the warning time the operator's status must give before
+a wheel lifts (the goal of the driving validation, ``docs/driving.md``; *assumed* as the
+time an operator needs to react, not taken from a standard)."""
 RATE_FLOOR = 1e-9
 """[rad/s] a Force-Angle falling slower than this holds (the round-off of a machine at rest)."""
 UNASSESSED: dict[str, Any] = {
@@ -60,6 +66,10 @@ UNASSESSED: dict[str, Any] = {
     "fa_edge": "",
     "fa_static_min_theta": np.nan,
     "time_to_tip_s": np.nan,
+    "fa_tipping_mass": np.nan,
+    "fa_load_ratio": np.nan,
+    "fa_margin": np.nan,
+    "fa_load_ratio_predicted": np.nan,
 }
 """:meth:`DynamicStream.evaluate`'s outputs where a sample is not assessed."""
 
@@ -314,11 +324,27 @@ class DynamicStability:
                 out[col][rows] = fa.theta[:, k]
         return out
 
-    def stream(self, dt: float, trend_s: float = 0.5, every: int = 1) -> DynamicStream:
+    def stream(
+        self, dt: float, trend_s: float = 0.5, every: int = 1, horizon_s: float = 0.0
+    ) -> DynamicStream:
         """A streaming form of :meth:`evaluate_log` for samples every ``dt`` [s]
         (:class:`DynamicStream`); ``trend_s``: the window of its time-to-tip trend [s];
-        ``every``: samples per evaluation (the trend counts evaluations)."""
-        return DynamicStream(self, dt, trend_s, every)
+        ``every``: samples per evaluation (the trend counts evaluations); ``horizon_s``: how
+        far ahead the dynamic load ratio is predicted [s]."""
+        return DynamicStream(self, dt, trend_s, every, horizon_s)
+
+
+def tipping_payload(s_empty: F64, s_ref: F64, m_ref: float) -> float:
+    """The payload [kg] at which the first restoring moment reaches zero, from the restoring
+    moments ``s_empty`` with no payload and ``s_ref`` with ``m_ref`` [kg] (each edge's moment
+    is linear in the payload); 0 where the machine tips without one, inf where no payload
+    tips it."""
+    if np.any(s_empty <= 0.0):
+        return 0.0
+    k = (s_ref - s_empty) / m_ref  # [N·m/kg] < 0: the payload tips the machine over the edge
+    with np.errstate(divide="ignore"):
+        m = np.where(k < 0.0, s_empty / np.maximum(-k, 1e-300), np.inf)
+    return float(np.min(m))
 
 
 class DynamicStream:
@@ -332,6 +358,13 @@ class DynamicStream:
     :data:`RATE_FLOOR`), 0 once θ ≤ 0.
     A linear extrapolation: it says how soon the machine tips if the trend goes on.
 
+    **Dynamic tipping payload** ``fa_tipping_mass`` [kg]: the payload at which the first
+    restoring moment reaches zero under the same accelerations (each edge's moment is linear
+    in the payload; :func:`tipping_payload`), the **dynamic load ratio** ``fa_load_ratio`` (the
+    payload over it) and ``fa_load_ratio_predicted``: the ratio plus its rise over the trend
+    window extrapolated ``horizon_s`` ahead. ``fa_margin`` [m]: the net force's moment arm
+    about the critical axis (at rest the static margin).
+
     :meth:`step` is :meth:`update` (the filters, every sample) then :meth:`evaluate` (the
     Force-Angle at the filters' current state; a caller may evaluate every ``every`` samples).
 
@@ -342,7 +375,12 @@ class DynamicStream:
     """
 
     def __init__(
-        self, ds: DynamicStability, dt: float, trend_s: float = 0.5, every: int = 1
+        self,
+        ds: DynamicStability,
+        dt: float,
+        trend_s: float = 0.5,
+        every: int = 1,
+        horizon_s: float = 0.0,
     ) -> None:
         self.ds = ds
         pre, secs = StateFilter(ds.cutoff_hz, ds.zeta, dt, ds.order).sections()
@@ -354,6 +392,8 @@ class DynamicStream:
         )
         self._half = 0.5 * trend_s  # [s] the fall's lead over half the window: τ·(−θ̇)
         self._fall = RiseLead(self._half, dt * max(1, int(every))).stream()
+        self._rise = RiseLead(self._half, dt * max(1, int(every))).stream()
+        self.horizon = float(horizon_s)
         self._state: tuple[float, ...] = (np.nan,) * 9
 
     def _filter(self, name: str, x: float) -> tuple[float, float, float]:
@@ -389,7 +429,7 @@ class DynamicStream:
         self._state = (
             *self._filter("phi", phi_raw),
             *self._filter("psi", psi_raw),
-            *(self._filter(c, float(sample[c]))[0] for c in ACC_COLUMNS),
+            *(self._filter(c, float(sample.get(c, np.nan)))[0] for c in ACC_COLUMNS),
         )
 
     def evaluate(self, sample: Mapping[str, float], payload_mass: float) -> dict[str, Any]:
@@ -422,6 +462,13 @@ class DynamicStream:
         weight = ((ds.mass_no_payload + pm) * g) * poly.gravity[None, :]
         theta = float(np.asarray(fa.min_theta).ravel()[0])
         out["fa_min_theta"] = theta
+        # the moment arm of the net force about the critical axis, ‖l_i‖·sin θ_i [m]: at rest
+        # the distance of the COG's projection from the edge (the static margin)
+        k = int(np.asarray(fa.critical_index_angle).ravel()[0])
+        ax = poly.axes_3d[k]
+        r = poly.vertices_3d[k] - cog_w
+        lk = float(np.linalg.norm(r - (r @ ax) * ax))
+        out["fa_margin"] = lk * math.sin(theta)
         out["fa_edge"] = edge_name_of(
             poly.edge_names, np.asarray(fa.critical_index_angle).ravel()[0]
         )
@@ -429,6 +476,35 @@ class DynamicStream:
             np.asarray(force_angle(poly, cog_w[None, :], weight).min_theta).ravel()[0]
         )
         out["time_to_tip_s"] = self._time_to_tip(theta)
+        # the restoring moments are linear in the payload (every payload term is its mass
+        # times a point's specific force): with the payload taken out they give, per edge,
+        # the payload that makes the restoring moment zero (the dynamic tipping payload)
+        m_ref = pm if pm > 1.0 else 1000.0
+        cog_0 = np.asarray(
+            self._rigid.evaluate(
+                pitch, roll, axle, sample["arm_angle"], sample["implement_angle"], 0.0
+            ).cog,
+            float,
+        )
+        f0, n0 = ds._net(a1([0.0]), mot, a1([spec]), (R.T @ cog_0)[None, :])
+        s0 = np.asarray(force_angle(poly, cog_0[None, :], f0 @ R.T, n0 @ R.T).restoring_moment)
+        s_m = np.asarray(fa.restoring_moment)
+        if m_ref != pm:  # no payload to take out: a reference one, at its own COG
+            cog_r = np.asarray(
+                self._rigid.evaluate(
+                    pitch, roll, axle, sample["arm_angle"], sample["implement_angle"], m_ref
+                ).cog,
+                float,
+            )
+            fr, nr = ds._net(a1([m_ref]), mot, a1([spec]), (R.T @ cog_r)[None, :])
+            s_m = np.asarray(force_angle(poly, cog_r[None, :], fr @ R.T, nr @ R.T).restoring_moment)
+        tm = tipping_payload(s0.ravel(), s_m.ravel(), m_ref)
+        ratio = pm / tm if tm > 0.0 else np.inf
+        out["fa_tipping_mass"] = tm
+        out["fa_load_ratio"] = ratio
+        # the ratio's trend over the horizon: the rate from the half-window means (RiseLead)
+        rise = self._rise.step(ratio, bool(np.isfinite(ratio)))  # half·max(0, ṙ)
+        out["fa_load_ratio_predicted"] = ratio + (self.horizon / self._half) * rise
         return out
 
     def _time_to_tip(self, theta: float) -> float:

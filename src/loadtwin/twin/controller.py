@@ -18,6 +18,7 @@ import mujoco
 
 from loadtwin.kinematics.cylinders import SCALAR_OPS, cylinder_geometry
 from loadtwin.machine import Machine
+from loadtwin.twin.drive import Driver
 from loadtwin.twin.hydraulics import CylinderHydraulics
 from loadtwin.twin.layout import Layout
 from loadtwin.twin.scenario import Phase, Scenario
@@ -51,6 +52,8 @@ class ScenarioController:
         nominal: The machine as drawn (the operator's view: its cylinder Jacobians).
         hyd_arm, hyd_imp: The circuits (their chamber areas: the lever for a rod speed).
         max_flow: The valve's full flow [m³/s].
+        driver: The driver of a driving scenario (:class:`loadtwin.twin.drive.Driver`), or
+            None for a machine that stands.
     """
 
     def __init__(
@@ -61,8 +64,10 @@ class ScenarioController:
         hyd_arm: CylinderHydraulics,
         hyd_imp: CylinderHydraulics,
         max_flow: float,
+        driver: Driver | None = None,
     ) -> None:
         self.plant = plant
+        self.driver = driver
         self.sc = scenario
         self.phases = list(scenario.phases)
         self.i = -1
@@ -140,6 +145,8 @@ class ScenarioController:
         while self.ph is not None and t >= self.t_end - 1e-12:
             self._enter(self.i + 1, t)
         ph = self.ph
+        if self.driver is not None:
+            self.driver.control(self.plant.data, ph, dt)
         if ph is None:
             return 0.0, 0.0, False
         pl = self.plant
@@ -166,12 +173,12 @@ class ScenarioController:
         return la, li, self.stop
 
     @property
-    def watch(self) -> bool:
-        """Whether the run loop must watch for the rear lift-off (the phase's ``until``; the
-        loop counts the steps with both rear tyres below the lift-off force in
-        :attr:`lift_count`)."""
+    def watch(self) -> str | None:
+        """What lift-off the run loop must watch for (the phase's ``until``: ``"rear_liftoff"``,
+        both rear tyres; ``"wheel_liftoff"``, any tyre but a rut's; None: none). The loop
+        counts the steps with the tyres below the lift-off force in :attr:`lift_count`."""
         ph = self.ph
-        return ph is not None and ph.until == "rear_liftoff"
+        return None if ph is None else ph.until
 
     def finish(self, t: float) -> None:
         """The run stopped at time t [s]: close the open phase's log entry."""

@@ -55,6 +55,7 @@ import numpy as np
 
 from loadtwin.dynamics.com import attitude_matrix
 from loadtwin.machine import Machine
+from loadtwin.twin.drive import add_drive_actuators, add_drive_joints, add_rut
 from loadtwin.twin.effects import Effects
 from loadtwin.twin.loader_spec import add_loader, companion_spec
 from loadtwin.twin.spec import (
@@ -77,6 +78,7 @@ from loadtwin.twin.spec import (
     add_sensors,
     body,
     floats,
+    ground_geom,
     heap_inertia,
     joint,
     new_spec,
@@ -124,6 +126,14 @@ friction is as soft as the normal direction; ``impratio`` 60 brings that to < 0.
 (3 mm over a 35 s work cycle on the slope)."""
 
 
+DRIVE_IMPRATIO = 1.0
+"""``impratio`` of a driving twin (:mod:`loadtwin.twin.drive`; MuJoCo's default): with
+:data:`CONTACT_IMPRATIO`'s friction 60 times stiffer than the normal direction, a lightly
+loaded tyre that slides sideways in a turn chattered (its force zero on most steps) and lost
+its load early: on the side-slope turn with 600 kg the rear tyre's 0.1 s mean load fell below
+200 N 2 s before it did with ``impratio`` 1, which kept the tyre on the ground (measured). The
+price is the standing creep of the soft friction (a few mm/s on a 10° slope, while the
+driving twin stands in its first phase)."""
 ROLL_STOP_SOLREF = (0.05, 1.0)
 """The front axle's roll stops on the progressive tyres (:mod:`loadtwin.twin.tyres`): a rubber
 bump stop, 50 ms time constant, critically damped (*assumed*). MuJoCo's default limit
@@ -157,6 +167,9 @@ def build_model(
             f"front_wheels must be one of {FRONT_WHEELS}, not {initial.front_wheels!r}"
         )
     spin_front = free and initial.front_wheels == "free"
+    drive = free and initial.drive
+    if initial.drive and not free:
+        raise ValueError("a driving twin needs the tyre compliance (the ideal mode stands)")
     # a rigid front axle (``front_axle.type = "rigid"``) has no roll joint: the axle body is then
     # fixed to its carrier; without a suspension the carrier is part of the chassis
     roll = free and not fa.rigid
@@ -216,6 +229,8 @@ def build_model(
                 joint(b, f"tyre_{n}", SLIDE, (0, 0, 1), stiffness=wh.stiffness, damping=c_tyre)
         if spin_front and n[0] == "f":
             joint(b, f"spin_{n}", HINGE, (0, 1, 0))  # free rolling
+        if drive:
+            add_drive_joints(b, n)
         # the tyre-ground contacts are explicit pairs
         tyre = visual(b, SPHERE, (0.1, 0.1, 0.1, 0.6), size=[wh.radius])
         tyre.name = f"tyre_{n}"
@@ -227,21 +242,15 @@ def build_model(
     spec = new_spec(f"loadtwin-{machine.name}", dt, g)
     o = spec.option
     o.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
-    o.impratio = CONTACT_IMPRATIO
+    o.impratio = DRIVE_IMPRATIO if drive else CONTACT_IMPRATIO
     o.solver = mujoco.mjtSolver.mjSOL_NEWTON
     o.iterations = 30
     o.ls_iterations = LS_ITERATIONS
     o.tolerance = 1e-10
     o.disableflags = int(mujoco.mjtDisableBit.mjDSBL_ISLAND)
     spec.memory = 4 * 1024 * 1024
-    ground = spec.worldbody.add_geom(name="ground", type=PLANE)
+    ground = ground_geom(spec, "ground", PLANE, chq, (0.5, 0.6, 0.4, 1.0))
     ground.size = [30.0, 30.0, 0.1]
-    ground.quat = floats(chq)
-    ground.contype, ground.conaffinity = 1, 0
-    ground.rgba = [0.5, 0.6, 0.4, 1.0]
-    ground.friction = [FRICTION, 0.005, 0.0001]
-    ground.solref = floats(CONTACT_SOLREF)
-    ground.solimp = floats(CONTACT_SOLIMP)
     bc = body(
         spec.worldbody,
         "chassis",
@@ -293,8 +302,15 @@ def build_model(
     wheel("fl", axle, P)
     wheel("fr", axle, P)
     add_loader(bc, machine, eff, initial, cylinders=True)
+    grounds = {n: "ground" for n in WHEELS}
+    if drive:
+        add_drive_actuators(spec)
+        if initial.rut is not None:
+            wr = getattr(s.wheels, initial.rut[0])
+            contact = np.array(wr.center) - np.array([0.0, 0.0, wr.radius])
+            grounds[initial.rut[0]] = add_rut(spec, initial.rut, contact, chq, R)
     for n in WHEELS if free else ():
-        pr = spec.add_pair(name=f"tyre_{n}", geomname1="ground", geomname2=f"tyre_{n}")
+        pr = spec.add_pair(name=f"tyre_{n}", geomname1=grounds[n], geomname2=f"tyre_{n}")
         pr.condim = 3
         pr.friction = [FRICTION, FRICTION, 0.005, 0.0001, 0.0001]
         pr.solref = floats(CONTACT_SOLREF)
@@ -311,7 +327,7 @@ def build_model(
     lock = spec.add_equality(name="arm_lock", type=mujoco.mjtEq.mjEQ_JOINT, name1="arm")
     lock.active = False
     lock.solref, lock.solimp = floats(EQ_SOLREF), floats(EQ_SOLIMP)
-    add_sensors(spec)
+    add_sensors(spec, grounds)
     model = spec.compile()
     cspec = companion_spec(machine, eff, initial, dt, g)
 
@@ -378,6 +394,8 @@ def build_model(
     )
     if spin_front:
         joints += ["spin_fl", "spin_fr"]
+    if drive:
+        joints += ["steer_fl", "steer_fr", *(f"spin_{n}" for n in WHEELS)]
     for j in joints:
         jid = name(J, j)
         tm.qadr[j] = int(m.jnt_qposadr[jid])

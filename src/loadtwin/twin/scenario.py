@@ -16,7 +16,16 @@ Payload actions at the start of a phase: ``fill = true`` (payload becomes the sc
 ``payload`` [kg], overridable with ``--payload``), ``dump = true`` (payload 0),
 ``payload_rate`` [kg/s] grows it during the phase up to ``payload_max``. ``lock_arm = true``
 holds the arm joint rigidly (a MuJoCo joint equality) during the phase. ``until =
-"rear_liftoff"`` ends the phase (and the run) when both rear tyres have lost contact.
+"rear_liftoff"`` ends the phase (and the run) when both rear tyres have lost contact,
+``"wheel_liftoff"`` when any tyre has (but the one a ``rut`` drops).
+
+**Driving** (:mod:`loadtwin.twin.drive`): ``speed`` [m/s] (forward positive) is the driver's
+target ground speed, approached at ``acceleration`` [m/s²] (also the deceleration of a stop);
+``jerk`` [m/s³] limits how fast that acceleration builds (a brake pedal pressed
+progressively; none: at once); ``steer`` [rad] the target steer angle of the front axle's
+middle (positive to the left; the wheels follow Ackermann), approached at ``steer_rate``
+[rad/s]. Both hold into the next phase until it sets them. A ``[rut]`` table (``wheel``,
+``start`` [m], ``depth`` [m]) puts a rut under one front wheel's track.
 
 Top level: ``name``, ``description``, ``payload`` [kg], ``start_loaded``, ``payload_point``
 (x, z) [m] in the implement frame (default: the machine's), ``initial_arm``,
@@ -83,7 +92,12 @@ class Phase(_Model):
     payload_rate: NonNeg = 0.0
     payload_max: Pos | None = None
     lock_arm: bool = False
-    until: Literal["rear_liftoff"] | None = None
+    until: Literal["rear_liftoff", "wheel_liftoff"] | None = None
+    speed: Annotated[float, Field(ge=-15.0, le=15.0, allow_inf_nan=False)] | None = None
+    acceleration: Pos = 1.0
+    jerk: Pos | None = None
+    steer: Annotated[float, Field(ge=-0.6, le=0.6, allow_inf_nan=False)] | None = None
+    steer_rate: Pos = 0.2
 
     @model_validator(mode="after")
     def _one_drive(self) -> Phase:
@@ -100,10 +114,25 @@ class Controller(_Model):
     """Position controller: lever = ff·rate + gain·error, saturated at ±1.
 
     arm_gain, implement_gain [1/s]: proportional gain on the angle error, as a joint-rate
-    demand; the feed-forward turns the rate into a lever via the cylinder's no-load speed."""
+    demand; the feed-forward turns the rate into a lever via the cylinder's no-load speed.
+    speed_gain [1/s], speed_integral [1/s²]: the driver's speed controller (a driving
+    scenario): the longitudinal force is the machine's mass times the reference's
+    acceleration plus ``speed_gain·e + speed_integral·∫e`` (e: speed error [m/s])."""
 
     arm_gain: Pos = 3.0
     implement_gain: Pos = 4.0
+    speed_gain: Pos = 2.0
+    speed_integral: Pos = 1.0
+
+
+class Rut(_Model):
+    """A rut one front wheel drops into (a driving scenario): it starts ``start`` [m] ahead
+    of the wheel's contact along the machine's initial heading and is ``depth`` [m] deep from
+    there on (a step down; the wheel runs along its floor)."""
+
+    wheel: Literal["fl", "fr"]
+    start: Pos
+    depth: Annotated[float, Field(gt=0.0, le=0.5, allow_inf_nan=False)] = 0.15
 
 
 class Scenario(_Model):
@@ -121,6 +150,7 @@ class Scenario(_Model):
     rear_ballast: NonNeg = 0.0
     rear_ballast_cog: tuple[Real, Real, Real] = (-1.0, 0.0, 0.6)
     front_wheels: Literal["braked", "free"] = "braked"
+    rut: Rut | None = None
     controller: Controller = Controller()
     params: dict[str, Real | bool] = {}
     phases: Annotated[tuple[Phase, ...], Field(min_length=1)]
@@ -130,6 +160,20 @@ class Scenario(_Model):
     def duration(self) -> float:
         """Sum of the phase durations [s]."""
         return sum(p.duration for p in self.phases)
+
+    @property
+    def drives(self) -> bool:
+        """Whether the machine drives (a phase sets a speed or a steer angle, or a rut is
+        given): the twin then gets its wheel spin and steer joints (:mod:`loadtwin.twin.drive`)."""
+        return self.rut is not None or any(
+            p.speed is not None or p.steer is not None for p in self.phases
+        )
+
+    @model_validator(mode="after")
+    def _driving(self) -> Scenario:
+        if self.drives and self.front_wheels != "braked":
+            raise ValueError("front_wheels: a driving scenario steers and drives its front wheels")
+        return self
 
     def with_overrides(self, **changes: Any) -> Scenario:
         """A re-validated copy with top-level fields or ``[params]`` changed (e.g.
@@ -162,6 +206,10 @@ BUILTIN = (
     "tip-test-ballast",
     "hold",
     "truck-loading",
+    "turn-side-slope",
+    "brake-downhill",
+    "rut-side-slope",
+    "drive-flat",
 )
 """Built-in scenario names (``src/loadtwin/twin/scenarios/NAME.toml``)."""
 

@@ -36,6 +36,7 @@ from loadtwin.io.schema import SCHEMA_VERSION
 from loadtwin.machine import Machine, load_machine
 from loadtwin.twin.controller import ScenarioController, jacobian_phi
 from loadtwin.twin.divergence import DivergenceChecks
+from loadtwin.twin.drive import Driver
 from loadtwin.twin.effects import Effects
 from loadtwin.twin.hydraulics import CylinderHydraulics
 from loadtwin.twin.layout import COLUMNS, Layout
@@ -163,6 +164,8 @@ class Twin:
             slope_pitch=sc.slope_pitch,
             slope_roll=sc.slope_roll,
             front_wheels=sc.front_wheels,
+            drive=sc.drives,
+            rut=None if sc.rut is None else (sc.rut.wheel, sc.rut.start, sc.rut.depth),
         )
         self.tm: TwinModel = build_model(self.machine, eff, self.initial, self.dt)
         self.model = self.tm.model
@@ -222,9 +225,16 @@ class Twin:
             self.dt,
             self.beta_true,
         )
-        self.controller = ScenarioController(
-            self, sc, self.nominal, self.hyd_arm, self.hyd_imp, hyd.max_flow
+        self.driver = (
+            Driver(self.tm, sc, float(self.tm.model.body_subtreemass[0]))
+            if self.initial.drive
+            else None
         )
+        self.controller = ScenarioController(
+            self, sc, self.nominal, self.hyd_arm, self.hyd_imp, hyd.max_flow, self.driver
+        )
+        if sc.rut is not None:  # the rut wheel leaves the ground by design
+            self.stepper.watched = [w for w in self.stepper.watched if w[0] != sc.rut.wheel]
         self.stream_block = STREAM_BLOCK
         self._started = False
 
@@ -236,7 +246,9 @@ class Twin:
 
     @property
     def liftoff_time(self) -> float | None:
-        """When both rear tyres lifted off [s] (the tip test's ``until``), or None."""
+        """When the phase's ``until`` lift-off happened [s] (both rear tyres for the tip
+        test's ``"rear_liftoff"``, the first tyre for ``"wheel_liftoff"``: which one is
+        ``stepper.liftoff_wheel``), or None."""
         return self.stepper.liftoff_time
 
     @property
@@ -428,6 +440,7 @@ class Twin:
             "total_mass_kg": float(st.get("mass", 0.0)),
             "phases": self.phase_log,
             "rear_liftoff_time": self.liftoff_time,
+            "liftoff_wheel": self.stepper.liftoff_wheel or None,
             "payload_final_kg": self.payload_mass,
         }
 

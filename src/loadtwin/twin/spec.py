@@ -66,6 +66,9 @@ first)."""
 
 CONTACT_FORCE = 2
 """``intprm[0]`` of a contact sensor: which data (the XML ``data="force"``)."""
+CONTACT_NETFORCE = 3
+"""``intprm[1]`` of a contact sensor: how contacts are combined (the XML
+``reduce="netforce"``)."""
 
 
 FRONT_WHEELS = ("braked", "free")
@@ -86,6 +89,9 @@ class InitialState:
         slope_roll: Ground slope [rad], ISO sign (positive: left side up).
         front_wheels: ``"braked"`` (no spin joint) or ``"free"`` (a free hinge about each front
             wheel's axle: the front wheels roll).
+        drive: The machine drives (:mod:`loadtwin.twin.drive`): every wheel spins on a hinge
+            with a drive torque and a brake, the front wheels steer.
+        rut: ``(wheel, start [m], depth [m])`` of a rut under a front wheel's track, or None.
     """
 
     arm_phi: float
@@ -96,6 +102,8 @@ class InitialState:
     slope_pitch: float = 0.0
     slope_roll: float = 0.0
     front_wheels: str = "braked"
+    drive: bool = False
+    rut: tuple[str, float, float] | None = None
 
 
 @dataclass
@@ -256,6 +264,21 @@ def visual(
     return g
 
 
+def ground_geom(
+    spec: mujoco.MjSpec, name: str, kind: mujoco.mjtGeom, quat: Vec, rgba: Vec
+) -> mujoco.MjsGeom:
+    """A world geom the tyres touch (explicit pairs): the tyre-ground friction and contact
+    softness (:data:`FRICTION`, :data:`CONTACT_SOLREF`, :data:`CONTACT_SOLIMP`)."""
+    g = spec.worldbody.add_geom(name=name, type=kind)
+    g.quat = floats(quat)
+    g.contype, g.conaffinity = 1, 0
+    g.rgba = floats(rgba)
+    g.friction = [FRICTION, 0.005, 0.0001]
+    g.solref = floats(CONTACT_SOLREF)
+    g.solimp = floats(CONTACT_SOLIMP)
+    return g
+
+
 def site(b: mujoco.MjsBody, name: str, size: float, pos: Vec | None = None) -> None:
     """A site (a sphere of radius ``size`` [m])."""
     s = b.add_site(name=name)
@@ -264,9 +287,14 @@ def site(b: mujoco.MjsBody, name: str, size: float, pos: Vec | None = None) -> N
     s.size[0] = float(size)
 
 
-def add_sensors(spec: mujoco.MjSpec) -> None:
-    """The sensors of :data:`SENSORS`."""
+def add_sensors(spec: mujoco.MjSpec, grounds: dict[str, str] | None = None) -> None:
+    """The sensors of :data:`SENSORS`; ``grounds``: the geom each tyre touches where it is not
+    ``ground`` (a rut's lane, :mod:`loadtwin.twin.drive`)."""
+    alt = {f"tyre_{n}": g for n, g in (grounds or {}).items() if g != "ground"}
     for kind, name, objtype, objname, ref in SENSORS:
+        net = ref in alt
+        if net:
+            objname = alt[ref]
         s = spec.add_sensor(
             name=name,
             type=getattr(mujoco.mjtSensor, f"mjSENS_{kind}"),
@@ -276,4 +304,6 @@ def add_sensors(spec: mujoco.MjSpec) -> None:
         if ref:
             s.reftype = mujoco.mjtObj.mjOBJ_GEOM
             s.refname = ref
-            s.intprm = [CONTACT_FORCE, 0, 1]  # data="force", no reduction, num="1"
+            # data="force", no reduction, num="1"; on a rut's lane (a height field: several
+            # contacts at once) reduce="netforce", the sum
+            s.intprm = [CONTACT_FORCE, CONTACT_NETFORCE if net else 0, 1]

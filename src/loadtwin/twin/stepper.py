@@ -32,6 +32,16 @@ from loadtwin.twin.tyres import TyreLaw
 
 LIFTOFF_FORCE = 1.0  # [N] a rear tyre below this has lost contact
 LIFTOFF_STEPS = 20
+LIFTOFF_MEAN_STEPS = 100
+LIFTOFF_MEAN_FORCE = 200.0
+"""``until = "wheel_liftoff"`` (a driving scenario): a tyre has lifted off when its load
+averaged over the last 100 steps (0.1 s) is below 200 N (about 1 % of a wheel's static load);
+the lift-off instant is the start of that window (the earliest the load can have vanished:
+a lead time measured from it is not overstated). The mean, not the instant force: MuJoCo's
+soft contact makes a lightly loaded tyre that slides sideways chatter at about 100 Hz (force
+zero on most steps, a few kN on the others) while it still carries load on average (measured
+in the turn on the side slope: the rear tyre's mean load fell over 3 s, chattering, before
+it stayed at zero)."""
 CONTROL_EVERY = 10
 """The operator's levers (the scenario's position controller) update every 10 steps (100 Hz,
 a CAN joystick's rate); the valve spool lag (50 ms) smooths the steps."""
@@ -112,6 +122,15 @@ class Stepper:
         """Index of the next step."""
         self.levers = (0.0, 0.0)
         self.liftoff_time: float | None = None
+        """When the watched lift-off happened [s] (the phase's ``until``), or None."""
+        self.liftoff_wheel = ""
+        """Which tyre lifted for ``until = "wheel_liftoff"`` (the last one seen off)."""
+        self._rings = {n: [1e9] * LIFTOFF_MEAN_STEPS for n in ("fl", "fr", "rl", "rr")}
+        self._sums = dict.fromkeys(("fl", "fr", "rl", "rr"), 1e9 * LIFTOFF_MEAN_STEPS)
+        self._ring_i = 0
+        self.watched = [(n, layout.sensor[f"contact_{n}"]) for n in ("fl", "fr", "rl", "rr")]
+        """``(wheel, sensordata address)`` of the tyres ``"wheel_liftoff"`` watches (all; a
+        rut's wheel is taken out by the twin)."""
         self._scratch = mujoco.MjData(model)
         self.tyres = tyres
         self._blend: tuple[float, Sequence[tuple[int, float]]] | None = None
@@ -228,6 +247,7 @@ class Stepper:
         dt = self.dt
         lim = PRESSURE_DIVERGED
         s_rl, s_rr = lay.contact_rl, lay.contact_rr
+        any_of = self.watched
         k0 = self.k_next
         la, li = self.levers
         watch = controller.watch
@@ -282,7 +302,26 @@ class Stepper:
                 fail = i
                 break
             if watch:
-                if sd.item(s_rl) < LIFTOFF_FORCE and sd.item(s_rr) < LIFTOFF_FORCE:
+                if watch == "rear_liftoff":
+                    lifted = sd.item(s_rl) < LIFTOFF_FORCE and sd.item(s_rr) < LIFTOFF_FORCE
+                else:  # any tyre whose load over the last LIFTOFF_MEAN_STEPS is ~0
+                    lifted = False
+                    j = self._ring_i
+                    self._ring_i = (j + 1) % LIFTOFF_MEAN_STEPS
+                    for w, a in any_of:
+                        ring = self._rings[w]
+                        f = sd.item(a)
+                        self._sums[w] += f - ring[j]
+                        ring[j] = f
+                        if self._sums[w] < LIFTOFF_MEAN_FORCE * LIFTOFF_MEAN_STEPS:
+                            lifted = True
+                            self.liftoff_wheel = w
+                    if lifted:
+                        self.liftoff_time = (k0 + i + 1 - LIFTOFF_MEAN_STEPS) * dt
+                        controller.stop = True
+                        break
+                    continue
+                if lifted:
                     controller.lift_count += 1
                     if controller.lift_count >= LIFTOFF_STEPS and self.liftoff_time is None:
                         self.liftoff_time = (k0 + i) * dt - (LIFTOFF_STEPS - 1) * dt

@@ -210,6 +210,10 @@ class TruthChannels:
         bt = self.beta
         C = COLUMN
         out[:, lay.row_dst] = sd[:, lay.row_src]
+        rut = self.tm.initial.rut
+        if rut is not None:  # a rut lane's sensor sums its contacts in world axes
+            adr = self.tm.sensors[f"contact_{rut[0]}"][0]
+            out[:, C[f"true_fz_{rut[0]}"]] = sd[:, adr : adr + 3] @ self.tm.slope_rot[:, 2]
         out[:, C["true_payload_mass"]] = pm
         out[:, C["true_theta2"]] = bt - pitch
         out[:, C["true_theta3"]] = phi - bt

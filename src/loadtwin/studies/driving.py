@@ -1,0 +1,432 @@
+"""Driving with a raised load: does the status warn before the twin's first wheel lifts off?
+
+``python -m loadtwin.studies.driving --write docs/driving.md`` regenerates the tables of
+``docs/driving.md`` (minutes on one core; ``--quick``: one build of the turn, for the tests).
+
+For each driving scenario (:data:`SCENARIOS`) and machine as built (:data:`BUILDS`):
+
+1. **The tipping load.** The payload at which the twin's first tyre lifts off in that
+   scenario (``until = "wheel_liftoff"``: a tyre's load averaged over 0.1 s below 200 N,
+   :data:`loadtwin.twin.stepper.LIFTOFF_MEAN_FORCE`), by bisection between a payload that
+   does not tip it and one that does (:func:`tipping_load`, to :data:`BISECT_TOL`).
+2. **The runs.** The scenario at :data:`FRACTIONS` of that load (above it: the twin tips;
+   between 90 and 100 %: it comes within 10 % of tipping; below 80 %: far from it).
+3. **The operator's status** on each run's sensor channels: the real-time pipeline
+   (:class:`loadtwin.realtime.pipeline.AssessmentPipeline`, its defaults: the dynamic measure
+   on) with the payload estimator calibrated on that build's empty-bucket log and the machine
+   file as weighed on that build (:mod:`loadtwin.studies.stability_validation`). Reported:
+   when the status first reached ``danger`` and its lead on the lift-off (must be ≥
+   :data:`LEAD_GOAL_S` in every tipping run), and whether a run below 80 % of its tipping load
+   ever showed ``danger`` (must not).
+
+The rut (``rut-side-slope``: no sensor sees it coming) is run at :data:`RUT_PAYLOADS` and
+reported with its lead, whatever it is. The payload estimate's error while driving at 10 km/h
+on a flat field (``drive-flat``) is reported separately (:func:`driving_accuracy`).
+
+Only the sensor channels and the weighed machine file reach the pipeline; the twin's
+``true_*`` channels give the lift-off and the payload's truth.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from loadtwin.io.schema import SENSOR_NAMES
+from loadtwin.realtime.pipeline import AssessmentPipeline
+from loadtwin.studies.stability_validation import (
+    calibrated_estimator,
+    replace_block,
+    weighed_machine,
+)
+from loadtwin.twin.simulate import Twin
+
+SCENARIOS = ("turn-side-slope", "brake-downhill")
+"""The tipping scenarios of the must-show (a turn on a 10° side slope, braking downhill)."""
+RUT = "rut-side-slope"
+RUT_PAYLOADS = (0.0, 400.0, 800.0)
+"""[kg] the rut's runs (the drop lifts a tyre of the empty machine already at 10 km/h, so it
+has no tipping load to scale by)."""
+FLAT = "drive-flat"
+FLAT_PAYLOADS = (400.0, 800.0)
+"""[kg] the loads carried across the flat field."""
+BUILDS = (1, 2, 3)
+FRACTIONS = (1.1, 1.02, 0.95, 0.85, 0.75, 0.6, 0.5)
+"""Payloads of the runs as fractions of the tipping load."""
+BISECT_TOL = 0.02
+"""Relative width of the bracket the bisection stops at."""
+LEAD_GOAL_S = 0.5
+"""[s] the status must reach danger at least this long before the first lift-off."""
+HI_START = 1500.0
+"""[kg] the bisection's first guess of a payload that tips."""
+HI_MAX = 6000.0
+
+
+@dataclass
+class DriveRun:
+    """One driving run: its payload, the twin's lift-off and the operator's status."""
+
+    scenario: str
+    build: int
+    payload: float
+    fraction: float
+    liftoff_t: float | None
+    liftoff_wheel: str | None
+    danger_t: float | None
+    warning_t: float | None
+    maneuver_t: float
+    max_ratio: float
+    payload_error: float | None = None
+    danger_static: bool = False
+    """Whether the status showed danger before the maneuver (the static assessment)."""
+
+    @property
+    def lead(self) -> float | None:
+        """[s] lift-off time minus the first danger (to the millisecond: both are sample
+        times), None without either."""
+        if self.liftoff_t is None or self.danger_t is None:
+            return None
+        return round(self.liftoff_t - self.danger_t, 3)
+
+
+def _twin(scenario: str, machine: str, build: int, payload: float) -> Twin:
+    return Twin(machine, scenario, seed=build, payload=payload)
+
+
+def tips(scenario: str, machine: str, build: int, payload: float) -> bool:
+    """Whether the twin lifts a tyre in ``scenario`` with ``payload`` [kg]."""
+    tw = _twin(scenario, machine, build, payload)
+    tw.run()
+    return tw.liftoff_time is not None
+
+
+def tipping_load(
+    scenario: str, machine: str, build: int, tol: float = BISECT_TOL
+) -> tuple[float, float]:
+    """``(safe, tipping)`` payloads [kg] bracketing the tipping load to ``tol`` (relative).
+
+    Raises:
+        ValueError: The empty machine tips, or no payload up to :data:`HI_MAX` does.
+    """
+    if tips(scenario, machine, build, 0.0):
+        raise ValueError(f"{scenario}: the empty machine (build {build}) tips already")
+    lo, hi = 0.0, HI_START
+    while not tips(scenario, machine, build, hi):
+        lo, hi = hi, 2.0 * hi
+        if hi > HI_MAX:
+            raise ValueError(f"{scenario}: no payload up to {HI_MAX:.0f} kg tips build {build}")
+    while hi - lo > tol * hi:
+        mid = 0.5 * (lo + hi)
+        if tips(scenario, machine, build, mid):
+            hi = mid
+        else:
+            lo = mid
+    return lo, hi
+
+
+def operator_status(
+    df: pd.DataFrame, machine: Any, estimator: Any, **kw: Any
+) -> dict[str, np.ndarray]:
+    """The pipeline's status and dynamic figures per sample of a log's sensor channels."""
+    pipe = AssessmentPipeline(machine, estimator, **kw)
+    pipe.reset()  # the estimator's streaming state from an earlier run
+    cols = ["t", *SENSOR_NAMES]
+    data = df[cols].to_numpy(float)
+    n = len(data)
+    status = np.empty(n, dtype=object)
+    theta = np.full(n, np.nan)
+    ttt = np.full(n, np.nan)
+    mass = np.full(n, np.nan)
+    margin = np.full(n, np.nan)
+    static = np.full(n, np.nan)
+    ratio = np.full(n, np.nan)
+    for i in range(n):
+        res = pipe.process(dict(zip(cols, data[i].tolist(), strict=True)))
+        status[i] = res.status
+        ex = res.extra
+        theta[i] = ex.get("fa_margin_predicted", np.nan)
+        ttt[i] = ex.get("time_to_tip_s", np.nan)
+        mass[i] = res.payload_mass
+        margin[i] = ex.get("fa_margin", np.nan)
+        static[i] = res.min_margin
+        ratio[i] = ex.get("fa_load_ratio", np.nan)
+    return {
+        "status": status,
+        "theta": theta,
+        "time_to_tip": ttt,
+        "payload": mass,
+        "margin": margin,
+        "static_margin": static,
+        "ratio": ratio,
+    }
+
+
+def maneuver_start(meta: dict[str, Any]) -> float:
+    """[s] the start of the first phase after the loader's raise (the driving)."""
+    for p in meta["phases"]:
+        if p["name"] != "raise":
+            return float(p["t_start"])
+    return 0.0
+
+
+def run_case(
+    scenario: str,
+    machine: str,
+    build: int,
+    payload: float,
+    fraction: float,
+    estimator: Any,
+    operator_machine: Any,
+) -> DriveRun:
+    """Simulate one run and assess it as the operator's display would."""
+    tw = _twin(scenario, machine, build, payload)
+    res = tw.run()
+    df = res.df
+    st = operator_status(df, operator_machine, estimator)
+    t = df["t"].to_numpy(float)
+    t0 = maneuver_start(res.metadata)
+    status = st["status"]
+    danger = np.flatnonzero(status == "danger")
+    warning = np.flatnonzero((status == "warning") | (status == "danger"))
+    after = t >= t0
+    ratio = st["ratio"][after]
+    true = df["true_payload_mass"].to_numpy(float)
+    err = st["payload"] - true
+    moving = after & np.isfinite(err)
+    d0 = float(t[danger[0]]) if danger.size else None
+    return DriveRun(
+        scenario=scenario,
+        build=build,
+        payload=payload,
+        fraction=fraction,
+        liftoff_t=tw.liftoff_time,
+        liftoff_wheel=tw.stepper.liftoff_wheel or None,
+        danger_t=d0,
+        warning_t=float(t[warning[0]]) if warning.size else None,
+        maneuver_t=t0,
+        max_ratio=float(np.nanmax(ratio)) if np.isfinite(ratio).any() else math.nan,
+        payload_error=float(np.sqrt(np.mean(err[moving] ** 2))) if moving.any() else None,
+        danger_static=d0 is not None and d0 < t0,
+    )
+
+
+@dataclass
+class Build:
+    """A machine as built: the operator's estimator and machine file for it."""
+
+    seed: int
+    estimator: Any
+    machine: Any
+
+
+def operator_build(machine: str, seed: int) -> Build:
+    """The estimator calibrated on build ``seed``'s empty-bucket log and the machine file as
+    weighed on it (what the operator of that machine has)."""
+    return Build(
+        seed,
+        calibrated_estimator(machine, seed=seed),
+        weighed_machine(machine, seed=seed).machine,
+    )
+
+
+def scenario_runs(
+    scenario: str,
+    build: Build,
+    fractions: tuple[float, ...] = FRACTIONS,
+    machine: str = "reference",
+    progress: Any = None,
+) -> tuple[tuple[float, float], list[DriveRun]]:
+    """The tipping load of ``scenario`` on ``build`` and the runs at ``fractions`` of it (of
+    the bracket's tipping end)."""
+    lo, hi = tipping_load(scenario, machine, build.seed)
+    runs = []
+    for f in fractions:
+        r = run_case(scenario, machine, build.seed, f * hi, f, build.estimator, build.machine)
+        runs.append(r)
+        if progress is not None:
+            progress(r)
+    return (lo, hi), runs
+
+
+def driving_accuracy(
+    build: Build, payload: float, machine: str = "reference"
+) -> dict[str, dict[str, float]]:
+    """The payload estimate's error [kg] per phase of ``drive-flat`` (10 km/h on a flat field)
+    with ``payload`` [kg]: mean, RMS and the largest, of the per-sample estimate and of the
+    operator's figure (the 10 s moving RMS), and the fraction of samples flagged not valid."""
+    tw = _twin(FLAT, machine, build.seed, payload)
+    res = tw.run()
+    df = res.df
+    est = build.estimator
+    reset = getattr(est, "reset", None)
+    if callable(reset):
+        reset()
+    e = est.estimate(df)
+    t = df["t"].to_numpy(float)
+    true = df["true_payload_mass"].to_numpy(float)
+    out: dict[str, dict[str, float]] = {}
+    for ph in res.metadata["phases"]:
+        if ph["name"] == "raise":
+            continue
+        sel = (t >= ph["t_start"]) & (t < ph["t_end"])
+        row: dict[str, float] = {"valid": float(np.mean(e["valid"].to_numpy(bool)[sel]))}
+        for col, key in (("payload_mass", "instant"), ("payload_mass_mvrms", "mvrms")):
+            d = e[col].to_numpy(float)[sel] - true[sel]
+            d = d[np.isfinite(d)]
+            row[f"{key}_mean"] = float(d.mean()) if d.size else math.nan
+            row[f"{key}_rms"] = float(np.sqrt(np.mean(d * d))) if d.size else math.nan
+            row[f"{key}_max"] = float(np.abs(d).max()) if d.size else math.nan
+        out[ph["name"]] = row
+    return out
+
+
+# --- tables ------------------------------------------------------------------------------
+
+
+MS = "{:.3f}"
+"""Times and leads to the millisecond (the sample period)."""
+
+
+def _s(v: float | None, fmt: str = "{:.2f}") -> str:
+    return "—" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
+
+
+def runs_table(results: dict[str, dict[int, tuple[tuple[float, float], list[DriveRun]]]]) -> str:
+    """The validation table: per scenario, build and fraction of the tipping load."""
+    head = (
+        "| scenario | build | tipping load [kg] | run: % of it | payload [kg] | lift-off [s] "
+        "| first danger [s] | lead [s] | danger before the maneuver | largest dynamic ratio |\n"
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|\n"
+    )
+    lines = []
+    for sc, by_build in results.items():
+        for b, ((lo, hi), runs) in by_build.items():
+            for r in runs:
+                lines.append(
+                    f"| {sc} | {b} | {lo:.0f}–{hi:.0f} | {100 * r.fraction:.0f} | "
+                    f"{r.payload:.0f} | {_s(r.liftoff_t, MS)} | {_s(r.danger_t, MS)} | "
+                    f"{_s(r.lead, MS)} | "
+                    f"{'yes' if r.danger_static else 'no'} | {_s(r.max_ratio)} |"
+                )
+    return head + "\n".join(lines) + "\n"
+
+
+def summary(results: dict[str, dict[int, tuple[tuple[float, float], list[DriveRun]]]]) -> str:
+    """The must-show, counted: the tipping runs' leads and the danger in runs below 80 %."""
+    lines = []
+    for sc, by_build in results.items():
+        runs = [r for _, rs in by_build.values() for r in rs]
+        tipping = [r for r in runs if r.liftoff_t is not None]
+        leads = [r.lead for r in tipping if r.lead is not None]
+        ok = [r for r in tipping if r.lead is not None and r.lead >= LEAD_GOAL_S]
+        below = [r for r in runs if r.liftoff_t is None and r.fraction < 0.8]
+        false = [r for r in below if r.danger_t is not None]
+        near = [r for r in runs if r.liftoff_t is None and 0.8 <= r.fraction <= 1.0]
+        lines.append(
+            f"- **{sc}**: {len(ok)} of {len(tipping)} tipping runs showed danger at least "
+            f"{LEAD_GOAL_S:.1f} s before the lift-off (leads {_s(min(leads) if leads else None)}"
+            f" … {_s(max(leads) if leads else None)} s; danger already before the maneuver "
+            f"in {sum(r.danger_static for r in tipping)}); {len(false)} of {len(below)} runs "
+            f"below 80 % of the tipping load showed danger ("
+            + (", ".join(sorted({f"{100 * r.fraction:.0f} %" for r in false})) or "none")
+            + f"); {sum(r.danger_t is not None for r in near)} of {len(near)} runs between 80 "
+            "and 100 % that did not tip showed danger."
+        )
+    return "\n".join(lines) + "\n"
+
+
+def rut_table(by_build: dict[int, list[DriveRun]]) -> str:
+    """The rut: each run's payload, lift-off and lead."""
+    head = (
+        "| build | payload [kg] | lift-off [s] | first danger [s] | lead [s] "
+        "| largest dynamic ratio |\n|---:|---:|---:|---:|---:|---:|\n"
+    )
+    lines = [
+        f"| {b} | {r.payload:.0f} | {_s(r.liftoff_t, MS)} | {_s(r.danger_t, MS)} | "
+        f"{_s(r.lead, MS)} | "
+        f"{_s(r.max_ratio)} |"
+        for b, runs in by_build.items()
+        for r in runs
+    ]
+    return head + "\n".join(lines) + "\n"
+
+
+def accuracy_table(rows: dict[tuple[int, float], dict[str, dict[str, float]]]) -> str:
+    """The payload error while driving at 10 km/h on a flat field, per build, load and phase."""
+    head = (
+        "| build | payload [kg] | phase | per-sample error: mean / RMS / largest [kg] "
+        "| operator's figure (10 s RMS): mean / RMS / largest [kg] | valid |\n"
+        "|---:|---:|---|---|---|---:|\n"
+    )
+    lines = []
+    for (b, m), phases in rows.items():
+        for name, r in phases.items():
+            lines.append(
+                f"| {b} | {m:.0f} | {name} | {r['instant_mean']:+.0f} / {r['instant_rms']:.0f} / "
+                f"{r['instant_max']:.0f} | {r['mvrms_mean']:+.0f} / {r['mvrms_rms']:.0f} / "
+                f"{r['mvrms_max']:.0f} | {100 * r['valid']:.0f} % |"
+            )
+    return head + "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m loadtwin.studies.driving [--write docs/driving.md] [--quick]``: the driving
+    validation (tipping loads by bisection, the runs, the rut, the flat-field accuracy)."""
+    p = argparse.ArgumentParser(prog="python -m loadtwin.studies.driving", description=main.__doc__)
+    p.add_argument("--write", metavar="DOC", help="replace the tables in this Markdown file")
+    p.add_argument("--builds", default=",".join(map(str, BUILDS)), help="machines as built (seeds)")
+    p.add_argument(
+        "--quick", action="store_true", help="one build, the turn, two runs (for the tests)"
+    )
+    a = p.parse_args(argv)
+    builds = [int(x) for x in a.builds.split(",")]
+    scenarios: tuple[str, ...] = SCENARIOS
+    fractions: tuple[float, ...] = FRACTIONS
+    if a.quick:
+        builds, scenarios, fractions = builds[:1], ("turn-side-slope",), (1.1, 0.5)
+
+    def show(r: DriveRun) -> None:
+        print(
+            f"{r.scenario} build {r.build} {100 * r.fraction:.0f} % ({r.payload:.0f} kg): "
+            f"lift-off {_s(r.liftoff_t)} s, danger {_s(r.danger_t)} s, lead {_s(r.lead)} s",
+            flush=True,
+        )
+
+    ops = {b: operator_build("reference", b) for b in builds}
+    results = {
+        sc: {b: scenario_runs(sc, ops[b], fractions, progress=show) for b in builds}
+        for sc in scenarios
+    }
+    blocks = {"driving-runs": runs_table(results), "driving-summary": summary(results)}
+    if not a.quick:
+        rut = {
+            b: [
+                run_case(RUT, "reference", b, m, math.nan, ops[b].estimator, ops[b].machine)
+                for m in RUT_PAYLOADS
+            ]
+            for b in builds
+        }
+        blocks["driving-rut"] = rut_table(rut)
+        acc = {(b, m): driving_accuracy(ops[b], m) for b in builds for m in FLAT_PAYLOADS}
+        blocks["driving-accuracy"] = accuracy_table(acc)
+    if a.write:
+        path = Path(a.write)
+        text = path.read_text("utf-8")
+        for name, body in blocks.items():
+            text = replace_block(text, name, body)
+        path.write_text(text, "utf-8")
+    else:
+        for body in blocks.values():
+            print(body)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

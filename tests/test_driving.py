@@ -1,0 +1,247 @@
+"""The driving twin (``loadtwin.twin.drive``), the dynamic load ratio and the driving study.
+
+The generated tables of ``docs/driving.md`` come from ``python -m loadtwin.studies.driving``;
+the quick variant here runs one build of the turn with two runs.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from loadtwin.errors import ScenarioFileError
+from loadtwin.machine import load_machine
+from loadtwin.realtime.pipeline import AssessmentPipeline
+from loadtwin.stability import VehicleStability
+from loadtwin.stability.dynamic import DynamicStability, tipping_payload
+from loadtwin.twin.drive import Driver, ackermann
+from loadtwin.twin.scenario import builtin_text, load_scenario, parse_scenario, parse_scenario_dict
+from loadtwin.twin.simulate import Twin
+
+ROOT = Path(__file__).resolve().parents[1]
+MACHINE = load_machine()
+
+
+def test_a_driving_scenario_names_a_bad_field_and_its_line() -> None:
+    text = builtin_text("brake-downhill").replace("speed = 0.0\n", "speed = 40.0\n")
+    with pytest.raises(ScenarioFileError) as e:
+        parse_scenario(text, source="brake.toml")
+    line = next(i for i, t in enumerate(text.splitlines(), 1) if t == "speed = 40.0")
+    assert str(e.value).startswith(f"brake.toml:{line}: field 'phases[2].speed'")
+    sc = load_scenario("turn-side-slope")
+    assert sc.drives and not load_scenario("hold").drives
+    d = sc.to_dict()
+    d["front_wheels"] = "free"
+    with pytest.raises(ScenarioFileError, match="front_wheels"):
+        parse_scenario_dict(d)
+
+
+def test_only_a_driving_scenario_builds_the_driving_joints() -> None:
+    stand = Twin("reference", "hold")
+    drive = Twin("reference", "drive-flat")
+    joints = lambda m: {  # noqa: E731
+        mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)
+    }
+    assert stand.model.nu == 0 and not {j for j in joints(stand.model) if "spin" in j}
+    assert drive.model.nu == 6
+    assert {"steer_fl", "steer_fr", "spin_fl", "spin_fr", "spin_rl", "spin_rr"} <= joints(
+        drive.model
+    )
+
+
+def test_ackermann_wheel_axes_meet_on_the_rear_axle_line() -> None:
+    """Each front wheel's axis (perpendicular to its heading) crosses the rear axle's line
+    (x = 0) at the same point: the turn's centre, at ``L / tan δ`` from the middle."""
+    L, y = 2.73, 0.95
+    for delta in (0.3, -0.2, 0.05):
+        centre = L / math.tan(delta)
+        for yw in (y, -y):
+            dw = ackermann(delta, L, yw)
+            # the axis through (L, yw) perpendicular to the heading dw meets x = 0 at
+            assert yw + L / math.tan(dw) == pytest.approx(centre, rel=1e-12)
+
+
+def test_the_speed_reference_is_jerk_limited_and_stops_at_its_target() -> None:
+    drv = Driver.__new__(Driver)
+    drv.v_ref, drv._a_ref = 10.0, 0.0
+    dt, jerk, accel = 0.01, 1.5, 3.5
+    acc = []
+    for _ in range(900):
+        drv._speed_ref(0.0, accel, jerk, dt)
+        acc.append(drv._a_ref)
+    a = np.array(acc)
+    assert drv.v_ref == 0.0 and a[-1] == 0.0
+    assert np.max(np.abs(np.diff(a))) <= jerk * dt + 1e-12
+    assert a.min() >= -accel - 1e-12 and a.min() < -0.9 * accel  # it reaches the deceleration
+
+
+def test_the_twin_drives_at_its_target_speed() -> None:
+    """``drive-flat``: after its start the machine cruises at 10 km/h within 1 %, straight."""
+    tw = Twin("reference", "drive-flat", payload=400.0)
+    df = tw.run(duration=12.0).df
+    t = df["t"].to_numpy()
+    x, y = df["true_chassis_x"].to_numpy(), df["true_chassis_y"].to_numpy()
+    sel = (t > 10.0) & (t < 12.0)
+    v = np.hypot(np.diff(x[sel]), np.diff(y[sel])) / np.diff(t[sel])
+    assert np.mean(v) == pytest.approx(2.78, rel=0.01)
+    assert abs(y[-1]) < 0.05  # no steer: it keeps its heading
+
+
+def test_a_rut_lane_carries_its_wheel_like_the_ground_then_drops_it() -> None:
+    """Before the rut, the front-right tyre on its lane (a height field) carries what it
+    carries on the ground plane (within 2 %); past the rut's start the wheel drops by about
+    the rut's depth."""
+    rut = Twin("reference", "rut-side-slope", payload=300.0)
+    plain = Twin("reference", "rut-side-slope", payload=300.0, overrides={"rut": None})
+    a = rut.run(duration=9.0).df
+    b = plain.run(duration=9.0).df
+    t = a["t"].to_numpy()
+    before = (t > 6.0) & (t < 7.0)
+    fa, fb = a["true_fz_fr"].to_numpy()[before], b["true_fz_fr"].to_numpy()[before]
+    assert np.mean(fa) > 10e3
+    assert np.mean(fa) == pytest.approx(np.mean(fb), rel=0.02)
+    c = Twin("reference", "rut-side-slope", payload=300.0)
+    c.stepper.watched = []  # no stop at a lift-off
+    d = c.run(duration=14.0).df
+    # the front axle rolls right side down (ISO: positive) by about the drop over the track
+    axle = d["axle_roll"].to_numpy() - d["roll"].to_numpy()
+    w = c.machine.spec.wheels
+    track = w.fl.center[1] - w.fr.center[1]
+    drop = np.mean(axle[13_000:14_000]) - np.mean(axle[6_000:7_000])
+    assert drop == pytest.approx(math.atan(0.15 / track), rel=0.2)
+
+
+def test_a_wheel_has_lifted_when_its_mean_load_is_gone() -> None:
+    """``until = "wheel_liftoff"``: the lift-off instant starts the first 0.1 s window whose
+    mean load is below 200 N; the window before it still carried more."""
+    tw = Twin("reference", "turn-side-slope", payload=900.0)
+    df = tw.run().df
+    assert tw.liftoff_time is not None and tw.stepper.liftoff_wheel
+    t = df["t"].to_numpy()
+    f = df[f"true_fz_{tw.stepper.liftoff_wheel}"].to_numpy()
+    i = int(np.searchsorted(t, tw.liftoff_time - 1e-9))
+    assert np.mean(f[i : i + 100]) < 200.0
+    assert np.mean(f[i - 1 : i + 99]) >= 200.0 or np.mean(f[i - 100 : i]) > 200.0
+
+
+def _steady(acc_x: float, n: int = 400) -> list[dict[str, float]]:
+    from loadtwin.io.schema import SENSOR_NAMES
+
+    rows = []
+    for i in range(n):
+        s = dict.fromkeys(SENSOR_NAMES, 0.0)
+        s.update(
+            t=1e-3 * i, acc_x=acc_x, acc_z=9.81, arm_angle=0.3, implement_angle=-0.2, pitch=0.1
+        )
+        rows.append(s)
+    return rows
+
+
+def test_the_dynamic_tipping_payload_zeroes_the_restoring_moment() -> None:
+    """Under a braking specific force, the Force-Angle evaluated with the payload
+    ``fa_tipping_mass`` is on the point of tipping (its smallest angle 0), lighter is stable
+    and heavier tips: the payload is exact, not a linearization."""
+    ds = DynamicStability(VehicleStability(MACHINE, compliance=False))
+    rows = _steady(-3.0)
+
+    def last(payload: float) -> dict[str, float]:
+        st = ds.stream(1e-3)
+        for s in rows:
+            out = st.step(s, payload)
+        return out
+
+    m_tip = last(500.0)["fa_tipping_mass"]
+    assert 100.0 < m_tip < 5000.0
+    assert abs(last(m_tip)["fa_min_theta"]) < 1e-9
+    assert last(0.95 * m_tip)["fa_min_theta"] > 0.0 > last(1.05 * m_tip)["fa_min_theta"]
+    # the same from another reference payload: the moments are linear in it
+    assert last(2000.0)["fa_tipping_mass"] == pytest.approx(m_tip, rel=1e-9)
+    assert last(0.0)["fa_tipping_mass"] == pytest.approx(m_tip, rel=1e-9)  # a reference payload
+    assert tipping_payload(np.array([-1.0, 2.0]), np.array([0.0, 1.0]), 1.0) == 0.0
+    assert tipping_payload(np.array([1.0]), np.array([2.0]), 1.0) == math.inf
+
+
+class _Fixed:
+    def __init__(self, mass: float) -> None:
+        self.mass = mass
+
+    def update(self, sample: dict[str, float]) -> dict[str, float]:
+        m = self.mass
+        return {"payload_mass": m, "payload_mass_mvrms": m, "payload_sigma": 10.0, "valid": True}
+
+
+def test_braking_raises_the_status_the_static_assessment_does_not() -> None:
+    """The same attitude and payload: standing, the status is not danger; braking hard it is
+    (the dynamic ratio); with ``dynamic=False`` braking changes nothing."""
+
+    def run(acc_x: float, **kw: bool) -> list:  # type: ignore[type-arg]
+        pipe = AssessmentPipeline(MACHINE, _Fixed(1000.0), **kw)
+        return [pipe.process(s) for s in _steady(acc_x)]
+
+    static, braking, off = run(0.0), run(-4.0), run(-4.0, dynamic=False)
+    assert static[-1].status != "danger" and off[-1].status == static[-1].status
+    assert braking[-1].extra["fa_load_ratio"] > 0.9 and braking[-1].status == "danger"
+    assert static[-1].extra["fa_load_ratio"] < static[-1].extra["load_ratio"]
+
+
+def test_quick_driving_study_warns_before_the_lift_off_and_not_far_from_it(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """``python -m loadtwin.studies.driving --quick``: the turn on the side slope for one
+    machine as built, at 110 % and 50 % of its tipping load: the first tips, with danger at
+    least 0.5 s before; the second neither tips nor shows danger."""
+    from loadtwin.studies.driving import main
+
+    assert main(["--quick"]) == 0
+    out = capsys.readouterr().out
+    rows = [r for r in out.splitlines() if r.startswith("| turn-side-slope |")]
+    assert len(rows) == 2
+    cells = [[c.strip() for c in r.strip("|").split("|")] for r in rows]
+    tip, far = cells
+    assert tip[3] == "110" and tip[5] != "—" and float(tip[7]) >= 0.5
+    assert far[3] == "50" and far[5] == "—" and far[6] == "—"
+    assert re.search(r"1 of 1 tipping runs showed danger", out)
+
+
+def _block(name: str) -> str:
+    text = (ROOT / "docs" / "driving.md").read_text("utf-8")
+    return text.split(f"<!-- {name} -->")[1].split(f"<!-- /{name} -->")[0]
+
+
+def _rows(name: str) -> list[list[str]]:
+    lines = [ln for ln in _block(name).splitlines() if ln.startswith("|")][2:]
+    return [[c.strip() for c in ln.strip("|").split("|")] for ln in lines]
+
+
+def test_generated_driving_table_is_complete_and_its_summary_counts_it() -> None:
+    """docs/driving.md (``python -m loadtwin.studies.driving --write``): both scenarios × 3
+    builds × 7 runs; the turn's tipping runs all warned at least 0.5 s ahead; no run at half
+    its tipping load showed danger; and the summary's counts are the table's."""
+    rows = _rows("driving-runs")
+    assert len(rows) == 2 * 3 * 7
+    summary = _block("driving-summary")
+    for sc in ("turn-side-slope", "brake-downhill"):
+        mine = [r for r in rows if r[0] == sc]
+        tipping = [r for r in mine if r[5] != "—"]
+        assert tipping and all(float(r[3]) >= 100 for r in tipping)  # the bisection's bracket
+        ok = [r for r in tipping if r[7] != "—" and float(r[7]) >= 0.5]
+        below = [r for r in mine if r[5] == "—" and float(r[3]) < 80]
+        false = [r for r in below if r[6] != "—"]
+        assert f"**{sc}**: {len(ok)} of {len(tipping)} tipping runs" in summary
+        assert f"{len(false)} of {len(below)} runs below 80 %" in summary
+        assert all(r[6] == "—" for r in mine if r[3] == "50")
+        if sc == "turn-side-slope":
+            assert len(ok) == len(tipping)
+
+
+def test_generated_rut_and_accuracy_tables_cover_every_build() -> None:
+    rut = _rows("driving-rut")
+    assert sorted({r[0] for r in rut}) == ["1", "2", "3"] and len(rut) == 9
+    acc = _rows("driving-accuracy")
+    assert len(acc) == 3 * 2 * 3
+    assert {r[2] for r in acc} == {"accelerate", "cruise", "stop"}
