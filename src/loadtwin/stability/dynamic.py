@@ -443,62 +443,54 @@ class DynamicStream:
         vals = (phi, w3, e3, psi, w4, e4, *spec, roll, pitch, axle, pm)
         if not all(np.isfinite(v) for v in vals):
             return out
-        a1 = np.array
-        mot = _motion(
-            m, a1([phi]), a1([w3]), a1([e3]), a1([psi]), a1([w4]), a1([e4]), ds.vs.payload_point
-        )
-        cog_w = np.asarray(
-            self._rigid.evaluate(
-                pitch, roll, axle, sample["arm_angle"], sample["implement_angle"], pm
-            ).cog,
-            float,
+        # one batch of rows: the payload, none (the restoring moments are linear in the
+        # payload: every payload term is its mass times a point's specific force, so the two
+        # give the payload that makes each one zero), a reference payload where there is none
+        # to take out; and the static weight at the payload's COG (moment-free)
+        m_ref = pm if pm > 1.0 else 1000.0
+        masses = [pm, 0.0] + ([m_ref] if m_ref != pm else [])
+        n = len(masses)
+        rel = 0.0 if m.spec.front_axle.rigid else axle - roll
+        com = vehicle_com(
+            m,
+            np.full(n, float(arm_phi_from_reading(m, sample["arm_angle"]))),
+            np.full(n, float(theta4_from_reading(m, sample["implement_angle"]))),
+            np.array(masses),
+            ds.vs.payload_point,
+            axle_roll=np.full(n, rel),
         )
         R = attitude_matrix(roll, pitch)
-        force_c, moment_c = ds._net(a1([pm]), mot, a1([spec]), (R.T @ cog_w)[None, :])
-        force_w, moment_w = force_c @ R.T, moment_c @ R.T
+        cog_c = np.asarray(com.com, float)  # (n, 3) chassis frame
+        cogs = cog_c @ R.T
+        cog_w = cogs[0]
+        rows = lambda x: np.full(n, x)  # noqa: E731
+        mot = _motion(
+            m, rows(phi), rows(w3), rows(e3), rows(psi), rows(w4), rows(e4), ds.vs.payload_point
+        )
+        force_c, moment_c = ds._net(np.array(masses), mot, np.tile(spec, (n, 1)), cog_c)
         poly = ds.vs.polygon(roll, pitch, axle)
-        fa = force_angle(poly, cog_w[None, :], force_w, moment_w)
         g = m.spec.model.gravity
-        weight = ((ds.mass_no_payload + pm) * g) * poly.gravity[None, :]
-        theta = float(np.asarray(fa.min_theta).ravel()[0])
+        weight = ((ds.mass_no_payload + pm) * g) * poly.gravity
+        fa = force_angle(
+            poly,
+            np.vstack([cogs, cog_w]),
+            np.vstack([force_c @ R.T, weight]),
+            np.vstack([moment_c @ R.T, np.zeros(3)]),
+        )
+        theta = float(fa.min_theta[0])
         out["fa_min_theta"] = theta
         # the moment arm of the net force about the critical axis, ‖l_i‖·sin θ_i [m]: at rest
         # the distance of the COG's projection from the edge (the static margin)
-        k = int(np.asarray(fa.critical_index_angle).ravel()[0])
+        k = int(fa.critical_index_angle[0])
         ax = poly.axes_3d[k]
         r = poly.vertices_3d[k] - cog_w
         lk = float(np.linalg.norm(r - (r @ ax) * ax))
         out["fa_margin"] = lk * math.sin(theta)
-        out["fa_edge"] = edge_name_of(
-            poly.edge_names, np.asarray(fa.critical_index_angle).ravel()[0]
-        )
-        out["fa_static_min_theta"] = float(
-            np.asarray(force_angle(poly, cog_w[None, :], weight).min_theta).ravel()[0]
-        )
+        out["fa_edge"] = edge_name_of(poly.edge_names, k)
+        out["fa_static_min_theta"] = float(fa.min_theta[n])
         out["time_to_tip_s"] = self._time_to_tip(theta)
-        # the restoring moments are linear in the payload (every payload term is its mass
-        # times a point's specific force): with the payload taken out they give, per edge,
-        # the payload that makes the restoring moment zero (the dynamic tipping payload)
-        m_ref = pm if pm > 1.0 else 1000.0
-        cog_0 = np.asarray(
-            self._rigid.evaluate(
-                pitch, roll, axle, sample["arm_angle"], sample["implement_angle"], 0.0
-            ).cog,
-            float,
-        )
-        f0, n0 = ds._net(a1([0.0]), mot, a1([spec]), (R.T @ cog_0)[None, :])
-        s0 = np.asarray(force_angle(poly, cog_0[None, :], f0 @ R.T, n0 @ R.T).restoring_moment)
-        s_m = np.asarray(fa.restoring_moment)
-        if m_ref != pm:  # no payload to take out: a reference one, at its own COG
-            cog_r = np.asarray(
-                self._rigid.evaluate(
-                    pitch, roll, axle, sample["arm_angle"], sample["implement_angle"], m_ref
-                ).cog,
-                float,
-            )
-            fr, nr = ds._net(a1([m_ref]), mot, a1([spec]), (R.T @ cog_r)[None, :])
-            s_m = np.asarray(force_angle(poly, cog_r[None, :], fr @ R.T, nr @ R.T).restoring_moment)
-        tm = tipping_payload(s0.ravel(), s_m.ravel(), m_ref)
+        s_all = np.asarray(fa.restoring_moment)
+        tm = tipping_payload(s_all[1], s_all[n - 1 if m_ref != pm else 0], m_ref)
         ratio = pm / tm if tm > 0.0 else np.inf
         out["fa_tipping_mass"] = tm
         out["fa_load_ratio"] = ratio
