@@ -477,17 +477,18 @@ class DynamicStream:
             np.vstack([force_c @ R.T, weight]),
             np.vstack([moment_c @ R.T, np.zeros(3)]),
         )
-        theta = float(fa.min_theta[0])
+        min_theta = np.asarray(fa.min_theta)  # (n + 1,): the rows of the batch
+        theta = float(min_theta[0])
         out["fa_min_theta"] = theta
         # the moment arm of the net force about the critical axis, ‖l_i‖·sin θ_i [m]: at rest
         # the distance of the COG's projection from the edge (the static margin)
-        k = int(fa.critical_index_angle[0])
+        k = int(np.asarray(fa.critical_index_angle)[0])
         ax = poly.axes_3d[k]
         r = poly.vertices_3d[k] - cog_w
         lk = float(np.linalg.norm(r - (r @ ax) * ax))
         out["fa_margin"] = lk * math.sin(theta)
         out["fa_edge"] = edge_name_of(poly.edge_names, k)
-        out["fa_static_min_theta"] = float(fa.min_theta[n])
+        out["fa_static_min_theta"] = float(min_theta[n])
         out["time_to_tip_s"] = self._time_to_tip(theta)
         s_all = np.asarray(fa.restoring_moment)
         tm = tipping_payload(s_all[1], s_all[n - 1 if m_ref != pm else 0], m_ref)
