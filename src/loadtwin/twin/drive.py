@@ -71,8 +71,8 @@ brake torque over the wheel's spin (so it brakes with that torque at the spin it
 MuJoCo integrates it implicitly: a lightly loaded wheel's small inertia does not make it
 unstable, as an explicit torque did), its spin floored at this value (below it the brake acts
 as a damper; the machine then holds on the parking brake). MuJoCo's friction-loss
-constraint held the wheels only far below its bound while they rolled (measured: about a
-third of the demanded deceleration on the downhill)."""
+constraint held the wheels far below its bound while they rolled (measured on the downhill:
+the machine decelerated much less than demanded), so it is only the parking brake."""
 BRAKE_MIN = 50.0
 """[N·m] friction loss of a released brake (bearings and seals)."""
 STANDSTILL = 0.05

@@ -130,10 +130,9 @@ DRIVE_IMPRATIO = 1.0
 """``impratio`` of a driving twin (:mod:`loadtwin.twin.drive`; MuJoCo's default): with
 :data:`CONTACT_IMPRATIO`'s friction 60 times stiffer than the normal direction, a lightly
 loaded tyre that slides sideways in a turn chattered (its force zero on most steps) and lost
-its load early: on the side-slope turn with 600 kg the rear tyre's 0.1 s mean load fell below
-200 N 2 s before it did with ``impratio`` 1, which kept the tyre on the ground (measured). The
-price is the standing creep of the soft friction (a few mm/s on a 10° slope, while the
-driving twin stands in its first phase)."""
+its load early: on the side-slope turn its mean load vanished where with ``impratio`` 1 the
+tyre stayed on the ground (measured). The price is the standing creep of the soft friction
+(:data:`CONTACT_IMPRATIO`), while the driving twin stands in its first phase."""
 ROLL_STOP_SOLREF = (0.05, 1.0)
 """The front axle's roll stops on the progressive tyres (:mod:`loadtwin.twin.tyres`): a rubber
 bump stop, 50 ms time constant, critically damped (*assumed*). MuJoCo's default limit

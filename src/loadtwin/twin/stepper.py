@@ -38,10 +38,10 @@ LIFTOFF_MEAN_FORCE = 200.0
 averaged over the last 100 steps (0.1 s) is below 200 N (about 1 % of a wheel's static load);
 the lift-off instant is the start of that window (the earliest the load can have vanished:
 a lead time measured from it is not overstated). The mean, not the instant force: MuJoCo's
-soft contact makes a lightly loaded tyre that slides sideways chatter at about 100 Hz (force
-zero on most steps, a few kN on the others) while it still carries load on average (measured
-in the turn on the side slope: the rear tyre's mean load fell over 3 s, chattering, before
-it stayed at zero)."""
+soft contact makes a lightly loaded tyre that slides sideways chatter (force zero on most
+steps, a few kN on the others) while it still carries load on average (measured in the turn
+on the side slope: the rear tyre's mean load fell for seconds, chattering, before it stayed
+at zero)."""
 CONTROL_EVERY = 10
 """The operator's levers (the scenario's position controller) update every 10 steps (100 Hz,
 a CAN joystick's rate); the valve spool lag (50 ms) smooths the steps."""
