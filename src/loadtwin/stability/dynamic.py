@@ -387,9 +387,6 @@ class DynamicStream:
         self._pre, self._secs = pre, secs
         self._z: dict[str, list[list[float]]] = {}
         self._last: dict[str, float] = {}
-        self._rigid = VehicleStability(
-            ds.vs.machine, payload_point=ds.vs.payload_point, compliance=False
-        )
         self._half = 0.5 * trend_s  # [s] the fall's lead over half the window: τ·(−θ̇)
         self._fall = RiseLead(self._half, dt * max(1, int(every))).stream()
         self._rise = RiseLead(self._half, dt * max(1, int(every))).stream()

@@ -80,10 +80,8 @@ class DriveRun:
     liftoff_t: float | None
     liftoff_wheel: str | None
     danger_t: float | None
-    warning_t: float | None
     maneuver_t: float
     max_ratio: float
-    payload_error: float | None = None
     danger_static: bool = False
     """Whether the status showed danger before the maneuver (the static assessment)."""
 
@@ -134,38 +132,19 @@ def tipping_load(
 def operator_status(
     df: pd.DataFrame, machine: Any, estimator: Any, **kw: Any
 ) -> dict[str, np.ndarray]:
-    """The pipeline's status and dynamic figures per sample of a log's sensor channels."""
+    """The pipeline's status and dynamic load ratio per sample of a log's sensor channels."""
     pipe = AssessmentPipeline(machine, estimator, **kw)
     pipe.reset()  # the estimator's streaming state from an earlier run
     cols = ["t", *SENSOR_NAMES]
     data = df[cols].to_numpy(float)
     n = len(data)
     status = np.empty(n, dtype=object)
-    theta = np.full(n, np.nan)
-    ttt = np.full(n, np.nan)
-    mass = np.full(n, np.nan)
-    margin = np.full(n, np.nan)
-    static = np.full(n, np.nan)
     ratio = np.full(n, np.nan)
     for i in range(n):
         res = pipe.process(dict(zip(cols, data[i].tolist(), strict=True)))
         status[i] = res.status
-        ex = res.extra
-        theta[i] = ex.get("fa_margin_predicted", np.nan)
-        ttt[i] = ex.get("time_to_tip_s", np.nan)
-        mass[i] = res.payload_mass
-        margin[i] = ex.get("fa_margin", np.nan)
-        static[i] = res.min_margin
-        ratio[i] = ex.get("fa_load_ratio", np.nan)
-    return {
-        "status": status,
-        "theta": theta,
-        "time_to_tip": ttt,
-        "payload": mass,
-        "margin": margin,
-        "static_margin": static,
-        "ratio": ratio,
-    }
+        ratio[i] = res.extra.get("fa_load_ratio", np.nan)
+    return {"status": status, "ratio": ratio}
 
 
 def maneuver_start(meta: dict[str, Any]) -> float:
@@ -194,12 +173,7 @@ def run_case(
     t0 = maneuver_start(res.metadata)
     status = st["status"]
     danger = np.flatnonzero(status == "danger")
-    warning = np.flatnonzero((status == "warning") | (status == "danger"))
-    after = t >= t0
-    ratio = st["ratio"][after]
-    true = df["true_payload_mass"].to_numpy(float)
-    err = st["payload"] - true
-    moving = after & np.isfinite(err)
+    ratio = st["ratio"][t >= t0]
     d0 = float(t[danger[0]]) if danger.size else None
     return DriveRun(
         scenario=scenario,
@@ -209,10 +183,8 @@ def run_case(
         liftoff_t=tw.liftoff_time,
         liftoff_wheel=tw.stepper.liftoff_wheel or None,
         danger_t=d0,
-        warning_t=float(t[warning[0]]) if warning.size else None,
         maneuver_t=t0,
         max_ratio=float(np.nanmax(ratio)) if np.isfinite(ratio).any() else math.nan,
-        payload_error=float(np.sqrt(np.mean(err[moving] ** 2))) if moving.any() else None,
         danger_static=d0 is not None and d0 < t0,
     )
 

@@ -178,6 +178,7 @@ class Driver:
         c = scenario.controller
         self.kp, self.ki = c.speed_gain, c.speed_integral
         self.v_ref = 0.0
+        self._a_ref = 0.0
         self.delta_ref = 0.0
         self.integral = 0.0
         self.force = 0.0
@@ -188,11 +189,6 @@ class Driver:
         v = d.qvel[self.dof_chassis : self.dof_chassis + 3]
         x = d.xmat[self.body].reshape(3, 3)[:, 0]
         return float(v @ x)
-
-    def release(self, m: mujoco.MjModel) -> None:
-        """Brakes released to their :data:`BRAKE_MIN` (the run starts; the driver holds)."""
-        for j in self.dof_spin:
-            m.dof_frictionloss[j] = BRAKE_MIN
 
     def control(self, d: mujoco.MjData, ph: Phase | None, dt: float) -> None:
         """Set the torques, brakes and steer angles for the next ``dt`` [s] from phase ``ph``
@@ -222,10 +218,9 @@ class Driver:
             self.integral = max(-lim, min(lim, self.integral + e * dt))
             f = self.mass * (self._a_ref + G * x_z + self.kp * e + self.ki * self.integral)
         self.force = f
-        # a force against the motion brakes; one along it drives; shared by the tyres' loads
-        # (four-wheel drive and brakes whose torque each tyre can pass: a lifting wheel gets
-        # none and does not spin up or lock)
-        # the direction of travel (at a near standstill: the one the driver wants)
+        # a force against the direction of travel (at a near standstill: the driver's) brakes,
+        # one along it drives; shared by the tyres' loads (four-wheel drive and brakes whose
+        # torque each tyre can pass: a lifting wheel gets none and does not spin up or lock)
         sign = 1.0 if (v if abs(v) > STANDSTILL else self.v_ref) >= 0.0 else -1.0
         sd = d.sensordata
         loads = [max(float(sd[a]), 0.0) for a in self.contact]
@@ -252,8 +247,6 @@ class Driver:
                 m.dof_damping[j] = SPIN_DAMPING + abs(torque) / max(w, BRAKE_SLIP)
         for k, a in enumerate(self.act_steer):
             d.ctrl[a] = ackermann(self.delta_ref, self.wheelbase, self.y_front[k])
-
-    _a_ref = 0.0
 
     def _speed_ref(self, target: float, accel: float, jerk: float | None, dt: float) -> None:
         """Move the speed reference toward ``target`` [m/s] at most at ``accel`` [m/s²], its

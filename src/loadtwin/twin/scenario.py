@@ -117,7 +117,8 @@ class Controller(_Model):
     demand; the feed-forward turns the rate into a lever via the cylinder's no-load speed.
     speed_gain [1/s], speed_integral [1/s²]: the driver's speed controller (a driving
     scenario): the longitudinal force is the machine's mass times the reference's
-    acceleration plus ``speed_gain·e + speed_integral·∫e`` (e: speed error [m/s])."""
+    acceleration, the grade's pull and ``speed_gain·e + speed_integral·∫e`` (e: speed error
+    [m/s]; :mod:`loadtwin.twin.drive`)."""
 
     arm_gain: Pos = 3.0
     implement_gain: Pos = 4.0

@@ -28,6 +28,7 @@ from loadtwin.twin.controller import ScenarioController
 from loadtwin.twin.divergence import PRESSURE_DIVERGED, DivergenceChecks
 from loadtwin.twin.hydraulics import CylinderHydraulics
 from loadtwin.twin.layout import STATE_SPEC, Layout
+from loadtwin.twin.spec import WHEELS
 from loadtwin.twin.tyres import TyreLaw
 
 LIFTOFF_FORCE = 1.0  # [N] a rear tyre below this has lost contact
@@ -125,10 +126,10 @@ class Stepper:
         """When the watched lift-off happened [s] (the phase's ``until``), or None."""
         self.liftoff_wheel = ""
         """Which tyre lifted for ``until = "wheel_liftoff"`` (the last one seen off)."""
-        self._rings = {n: [1e9] * LIFTOFF_MEAN_STEPS for n in ("fl", "fr", "rl", "rr")}
-        self._sums = dict.fromkeys(("fl", "fr", "rl", "rr"), 1e9 * LIFTOFF_MEAN_STEPS)
+        self._rings = {n: [1e9] * LIFTOFF_MEAN_STEPS for n in WHEELS}
+        self._sums = dict.fromkeys(WHEELS, 1e9 * LIFTOFF_MEAN_STEPS)
         self._ring_i = 0
-        self.watched = [(n, layout.sensor[f"contact_{n}"]) for n in ("fl", "fr", "rl", "rr")]
+        self.watched = [(n, layout.sensor[f"contact_{n}"]) for n in WHEELS]
         """``(wheel, sensordata address)`` of the tyres ``"wheel_liftoff"`` watches (all; a
         rut's wheel is taken out by the twin)."""
         self._scratch = mujoco.MjData(model)
