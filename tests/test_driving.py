@@ -18,7 +18,7 @@ from loadtwin.errors import ScenarioFileError
 from loadtwin.machine import load_machine
 from loadtwin.realtime.pipeline import AssessmentPipeline
 from loadtwin.stability import VehicleStability
-from loadtwin.stability.dynamic import DynamicStability, tipping_payload
+from loadtwin.stability.dynamic import DynamicStability, tipping_axes, tipping_payload
 from loadtwin.twin.drive import Driver, ackermann
 from loadtwin.twin.scenario import builtin_text, load_scenario, parse_scenario, parse_scenario_dict
 from loadtwin.twin.simulate import Twin
@@ -166,6 +166,77 @@ def test_the_dynamic_tipping_payload_zeroes_the_restoring_moment() -> None:
     assert tipping_payload(np.array([1.0]), np.array([2.0]), 1.0) == math.inf
 
 
+def test_the_specific_force_reaches_the_measure_sooner_than_the_loader_angles() -> None:
+    """The specific force is not differentiated, so it goes through the state filter's
+    second-order section alone (``acc_order = 2``): half the angles' delay. A braking step
+    (specific force −3 m/s² from rest) moves the dynamic tipping payload half-way to its new
+    value about that much sooner than with the angles' fourth-order filter."""
+    vs = VehicleStability(MACHINE, compliance=False)
+    fast, slow = DynamicStability(vs), DynamicStability(vs, acc_order=4)
+    assert fast.acc_delay == pytest.approx(0.5 * slow.acc_delay, rel=1e-12)
+    rows = _steady(0.0, 500) + [dict(r, t=r["t"] + 0.5) for r in _steady(-3.0, 1500)]
+
+    def half_time(ds: DynamicStability) -> float:
+        st = ds.stream(1e-3)
+        tm = np.array([st.step(r, 800.0)["fa_tipping_mass"] for r in rows])
+        half = 0.5 * (tm[499] + tm[-1])
+        return float(rows[int(np.flatnonzero(tm < half)[0])]["t"]) - 0.5
+
+    t_fast, t_slow = half_time(fast), half_time(slow)
+    # a critically damped cascade's own 50 % point is 0.84·n·ζ/ω (n = 2) and 0.92·n·ζ/ω
+    # (n = 4); the tipping payload, hyperbolic in the specific force, passes half-way before
+    # it (measured 0.71 and 0.82 of the delays): under each delay, the fast one less than half
+    # as late as the slow one
+    assert 0.6 * fast.acc_delay < t_fast < fast.acc_delay
+    assert 0.6 * slow.acc_delay < t_slow < slow.acc_delay
+    assert t_fast < 0.5 * t_slow
+    with pytest.raises(ValueError, match="order"):
+        DynamicStability(vs, acc_order=3)
+
+
+def test_the_roll_over_axes_run_through_the_pin_and_the_front_wheels_roll() -> None:
+    """While the front axle floats, the Force-Angle's roll-over axes run from a rear contact
+    to the point above the apex at the pin's height, and the front contact line is a fourth
+    axis. The chassis can turn about such an axis with both front wheels rolling: the axle
+    follows the chassis's rotation but for the hinge's own (about the pin's axis), and that
+    moves each front contact only along the wheel (chassis x) — the claim the axes rest on.
+    Exact with the chassis unpitched; pitched, the axes' front point stays straight above the
+    apex (the static polygon's tipping condition at rest), ``h·sin(pitch)`` off the pin's
+    axis, so the claim holds only to that."""
+    vs = VehicleStability(MACHINE, compliance=False)
+    for roll, pitch in [(0.0, 0.0), (0.17, 0.0), (0.1, -0.15)]:
+        poly = vs.polygon(roll, pitch, roll)
+        ax = tipping_axes(vs, roll, pitch, roll)
+        assert poly.mode == "floating" and ax.edge_names == (*poly.edge_names, "front")
+        contacts, pivot = vs.contacts_world(roll, pitch, roll)
+        R = _attitude(roll, pitch)
+        pin = ax.vertices_3d[0]
+        # straight above the apex along gravity, on the pin's axis to the height
+        np.testing.assert_allclose(np.cross(pin - poly.vertices_3d[0], poly.gravity), 0, atol=1e-12)
+        up = -poly.gravity
+        assert (pin - poly.vertices_3d[0]) @ up > 0.3  # the pin is well above the ground
+        if pitch != 0.0:
+            continue
+        np.testing.assert_allclose(np.cross(pin - pivot, R[:, 0]), 0.0, atol=1e-12)  # on the pin
+        for k in (0, 2):  # front-left (pin → rl) and front-right (rr → pin)
+            u = ax.axes_3d[k]
+            w = R.T @ u  # the chassis's rotation per unit rate, chassis frame
+            w_axle = np.array([0.0, w[1], w[2]])  # the hinge takes the x part
+            for c in contacts[:2]:
+                v = np.cross(w_axle, R.T @ (c - pin))  # the contact's velocity, chassis frame
+                assert float(np.hypot(v[1], v[2])) < 1e-12
+        front = ax.axes_3d[3]
+        np.testing.assert_allclose(
+            front, (contacts[0] - contacts[1]) / np.linalg.norm(contacts[0] - contacts[1])
+        )
+
+
+def _attitude(roll: float, pitch: float) -> np.ndarray:
+    from loadtwin.dynamics import attitude_matrix
+
+    return np.asarray(attitude_matrix(roll, pitch), float)
+
+
 class _Fixed:
     def __init__(self, mass: float) -> None:
         self.mass = mass
@@ -176,8 +247,9 @@ class _Fixed:
 
 
 def test_braking_raises_the_status_the_static_assessment_does_not() -> None:
-    """The same attitude and payload: standing, the status is not danger; braking hard it is
-    (the dynamic ratio); with ``dynamic=False`` braking changes nothing."""
+    """The same attitude and payload: standing, the status is not danger and the dynamic
+    ratio is the static one; braking hard it is danger (the dynamic ratio); with
+    ``dynamic=False`` braking changes nothing."""
 
     def run(acc_x: float, **kw: bool) -> list:  # type: ignore[type-arg]
         pipe = AssessmentPipeline(MACHINE, _Fixed(1000.0), **kw)
@@ -186,7 +258,13 @@ def test_braking_raises_the_status_the_static_assessment_does_not() -> None:
     static, braking, off = run(0.0), run(-4.0), run(-4.0, dynamic=False)
     assert static[-1].status != "danger" and off[-1].status == static[-1].status
     assert braking[-1].extra["fa_load_ratio"] > 0.9 and braking[-1].status == "danger"
-    assert static[-1].extra["fa_load_ratio"] < static[-1].extra["load_ratio"]
+    # at rest (the specific force gravity's at the pitch) the dynamic ratio, with the
+    # compliance factor, is the static one
+    g, pitch = 9.81, 0.1
+    rest = [dict(r, acc_x=-g * math.sin(pitch), acc_z=g * math.cos(pitch)) for r in _steady(0.0)]
+    pipe = AssessmentPipeline(MACHINE, _Fixed(1000.0))
+    still = [pipe.process(r) for r in rest][-1].extra
+    assert still["fa_load_ratio"] == pytest.approx(still["load_ratio"], rel=1e-6)
 
 
 def test_quick_driving_study_warns_before_the_lift_off_and_not_far_from_it(
@@ -220,8 +298,13 @@ def _rows(name: str) -> list[list[str]]:
 
 def test_generated_driving_table_is_complete_and_its_summary_counts_it() -> None:
     """docs/driving.md (``python -m loadtwin.studies.driving --write``): both scenarios × 3
-    builds × 7 runs; the turn's tipping runs all warned at least 0.5 s ahead; no run at half
-    its tipping load showed danger; and the summary's counts are the table's."""
+    builds × 7 runs; every tipping run warned at least 0.5 s ahead; the turn's runs at 50
+    and 60 % of the tipping load showed no danger; and the summary's counts are the table's.
+
+    The measure alone (the dynamic ratio with the twin's true payload, the last column): in
+    every run that did not tip it peaks within 0.05 of the run's fraction of the tipping
+    load (the largest deviation measured is 0.04), and in the tipping runs it reached at
+    least 0.8 by the lift-off (measured 0.84 … 0.96: the filter's delay)."""
     rows = _rows("driving-runs")
     assert len(rows) == 2 * 3 * 7
     summary = _block("driving-summary")
@@ -234,9 +317,32 @@ def test_generated_driving_table_is_complete_and_its_summary_counts_it() -> None
         false = [r for r in below if r[6] != "—"]
         assert f"**{sc}**: {len(ok)} of {len(tipping)} tipping runs" in summary
         assert f"{len(false)} of {len(below)} runs below 80 %" in summary
-        assert all(r[6] == "—" for r in mine if r[3] == "50")
+        assert len(ok) == len(tipping)
+        for r in mine:
+            if r[5] == "—":
+                assert abs(float(r[10]) - float(r[3]) / 100.0) <= 0.05, r
+            else:
+                assert float(r[10]) >= 0.8, r
         if sc == "turn-side-slope":
-            assert len(ok) == len(tipping)
+            assert all(r[6] == "—" for r in mine if r[3] in ("50", "60"))
+
+
+def test_generated_braking_reach_table_is_complete_and_its_summary_counts_it() -> None:
+    """docs/driving.md's continued braking: 3 builds × (102, 75, 60 %); the 102 % payload,
+    which tips in the scenario itself, lifts a tyre within the scenario's braking (its gap
+    below 0, up to the controller's lag behind the commanded deceleration: 0.1 s), the lighter
+    ones only beyond it (a gap above 0); the summary counts the table."""
+    rows = _rows("driving-reach")
+    assert len(rows) == 9 and sorted({r[0] for r in rows}) == ["1", "2", "3"]
+    assert sorted({r[1] for r in rows}) == ["102", "60", "75"]
+    for r in rows:
+        if r[1] == "102":
+            assert r[5] != "—" and float(r[5]) < 0.1
+        elif r[5] != "—":
+            assert float(r[5]) > 0.0 and float(r[3]) > float(r[4])
+    below = [r for r in rows if r[1] in ("75", "60")]
+    close = [r for r in below if r[5] != "—" and float(r[5]) < 0.5]
+    assert f"{len(close)} of {len(below)} payloads" in _block("driving-reach-summary")
 
 
 def test_generated_rut_and_accuracy_tables_cover_every_build() -> None:

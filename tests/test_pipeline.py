@@ -32,6 +32,7 @@ from loadtwin.realtime.pipeline import (
     make_rule,
     payload_used,
     reference_evaluation,
+    with_compliance,
 )
 from loadtwin.realtime.service import Pipeline, Service
 from loadtwin.realtime.stream import SensorWatchdog
@@ -335,10 +336,23 @@ def test_the_dynamic_measure_is_the_streams_every_n_samples() -> None:
     for i, s in enumerate(rows, start=1):
         r = pipe.process(s)
         st.update(s)
-        if i % 5 == 0:
-            last = st.evaluate(s, r.extra["payload_used"] + 2.0 * r.payload_sigma)
+        if i % 5 == 0:  # with the static assessment's compliance factor of that sample
+            last = with_compliance(
+                st.evaluate(s, r.extra["payload_used"] + 2.0 * r.payload_sigma),
+                r.extra["tipping_mass"],
+                r.extra["tipping_mass_rigid"],
+            )
+            assert 0.0 < last["fa_compliance"] <= 1.0
         if last is not None:
-            for k in ("fa_min_theta", "fa_edge", "time_to_tip_s", "fa_load_ratio_predicted"):
+            for k in (
+                "fa_min_theta",
+                "fa_edge",
+                "time_to_tip_s",
+                "fa_tipping_mass",
+                "fa_load_ratio",
+                "fa_load_ratio_predicted",
+                "fa_compliance",
+            ):
                 assert r.extra[k] == last[k], k
     assert math.isfinite(r.extra["fa_min_theta"]) and r.extra["fa_edge"]
     off = AssessmentPipeline(MACHINE, FakeEstimator(), dynamic=False).process(rows[0]).extra

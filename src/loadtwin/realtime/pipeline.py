@@ -77,7 +77,7 @@ from loadtwin.stability import (
     support_polygon,
 )
 from loadtwin.stability.dynamic import HORIZON_S as DYNAMIC_HORIZON_S
-from loadtwin.stability.dynamic import UNASSESSED as DYNAMIC_UNASSESSED
+from loadtwin.stability.dynamic import UNASSESSED as _DYN_UNASSESSED
 from loadtwin.stability.dynamic import DynamicStability, DynamicStream
 from loadtwin.stability.vehicle import VehicleStability
 
@@ -223,6 +223,35 @@ def reference_evaluation(
     }
 
 
+DYNAMIC_UNASSESSED: dict[str, Any] = {**_DYN_UNASSESSED, "fa_compliance": math.nan}
+"""The dynamic measure's ``extra`` keys while a sample is not assessed."""
+
+
+def with_compliance(dyn: dict[str, Any], tipping: float, rigid: float) -> dict[str, Any]:
+    """The dynamic measure's tipping payload and load ratios with the machine's compliance.
+
+    The dynamic stream is rigid (the attitude it is given is the one measured now); adding
+    the payload that would tip the machine deflects the tyres further and tips it sooner.
+    The static assessment's compliance factor ``k = min(1, tipping/rigid)`` of the current
+    sample (``loadtwin.stability.compliance``: the compliant over the rigid static tipping
+    payload, both [kg]) scales ``fa_tipping_mass`` by ``k`` and the ratios by ``1/k``; ``k``
+    goes into ``fa_compliance``. At rest the dynamic ratio is then the static one.
+    """
+    k = 1.0
+    if math.isfinite(tipping) and math.isfinite(rigid) and rigid > 0.0 and tipping >= 0.0:
+        k = min(1.0, tipping / rigid)
+    out = dict(dyn)
+    out["fa_compliance"] = k
+    if k > 0.0:
+        out["fa_tipping_mass"] = dyn["fa_tipping_mass"] * k
+        out["fa_load_ratio"] = dyn["fa_load_ratio"] / k
+        out["fa_load_ratio_predicted"] = dyn["fa_load_ratio_predicted"] / k
+    else:  # the machine tips with no payload (compliant): every payload tips it
+        out["fa_tipping_mass"] = 0.0
+        out["fa_load_ratio"] = out["fa_load_ratio_predicted"] = math.inf
+    return out
+
+
 PAYLOAD_MODES = ("conservative", "mvrms", "instant")
 """Which estimate drives the stability numbers (:class:`AssessmentPipeline`)."""
 
@@ -275,8 +304,9 @@ class AssessmentPipeline:
             larger of the static one and the dynamic ratio predicted ``horizon_s`` ahead (the
             payload over the payload that tips the machine under the accelerations it has, and
             its rise; a machine that brakes, turns or swings its load shows it before a wheel
-            lifts; at rest it is the rigid static ratio, below the compliant one the static
-            status uses). ``docs/driving.md`` validates it on the twin that drives.
+            lifts; with the static assessment's compliance factor, :func:`with_compliance`,
+            so that at rest it is the static ratio). ``docs/driving.md`` validates it on the
+            twin that drives.
         horizon_s: How far ahead the dynamic ratio is predicted [s]
             (:data:`loadtwin.stability.dynamic.HORIZON_S`).
 
@@ -470,7 +500,11 @@ class AssessmentPipeline:
         ratio = ev.load_ratio
         if self._dyn is not None:
             if self.samples % self._dyn_every == 0:
-                self._dyn_out = self._dyn.evaluate(sample, m_use + self.k_sigma * sigma_use)
+                self._dyn_out = with_compliance(
+                    self._dyn.evaluate(sample, m_use + self.k_sigma * sigma_use),
+                    ev.tipping_mass,
+                    ev.tipping_mass_rigid,
+                )
             pred = self._dyn_out["fa_load_ratio_predicted"]
             if pred > ratio:  # NaN (not assessed) leaves the static ratio
                 ratio = pred

@@ -25,9 +25,12 @@ on the COG *excluding the support reactions*. Per sample of a log:
 Left out (small, documented): the cylinders' inertia (20 kg against 1.6 t of loader), the
 Coriolis and centripetal terms of the chassis rotation and the IMU's offset from the COG (the
 chassis turns by a few mrad/s while it stands), the payload's own rotational inertia about its
-COG unless given. Angles and specific force go through the same filter, so gravity and
-inertia stay aligned; every term is delayed by the filter's ``order·ζ/ω`` (≈ 0.4 s at 1.5 Hz,
-order 4).
+COG unless given. The angles go through the state filter, whose extra low-pass section exists
+so that their *derivatives* roll off; the specific force is not differentiated, so it goes
+through the state section's position output alone (``acc_order = 2``, the same cut-off and
+damping): the loader's inertial terms are delayed by the filter's ``order·ζ/ω``, the chassis
+term (gravity and the chassis acceleration, what a braking or a turn changes) by ``2·ζ/ω``,
+half as long (:attr:`DynamicStability.acc_delay`). ``acc_order = order`` delays both alike.
 
 With the machine at rest (``f = R_Cᵀ·(0, 0, g)``, no loader motion) the result is the static
 Force-Angle: ``θ_i = 0`` exactly where the static margin of edge ``i`` is 0.
@@ -60,7 +63,8 @@ the last half second extrapolated): the warning time the operator's status must 
 a wheel lifts (the goal of the driving validation, ``docs/driving.md``; *assumed* as the
 time an operator needs to react, not taken from a standard)."""
 RATE_FLOOR = 1e-9
-"""[rad/s] a Force-Angle falling slower than this holds (the round-off of a machine at rest)."""
+"""[1/s] a restoring moment falling by less than this fraction of itself per second holds (the
+round-off of a machine at rest)."""
 UNASSESSED: dict[str, Any] = {
     "fa_min_theta": np.nan,
     "fa_edge": "",
@@ -176,6 +180,70 @@ def _motion(
     )
 
 
+@dataclass(frozen=True)
+class TippingAxes:
+    """The tip-over axes of the Force-Angle while the machine moves (duck-typed for
+    :func:`loadtwin.stability.force_angle`: a point and a unit direction per axis).
+
+    Attributes:
+        vertices_3d: (K, 3) a point of each axis [m], world frame.
+        axes_3d: (K, 3) unit axis directions [-] (the polygon's counter-clockwise sense).
+        edge_names: The axes' names.
+    """
+
+    vertices_3d: F64
+    axes_3d: F64
+    edge_names: tuple[str, ...]
+
+
+def tipping_axes(vs: VehicleStability, roll: float, pitch: float, axle_roll: float) -> Any:
+    """The support polygon's edges as tip-over axes under forces that are not weight alone.
+
+    With the front axle floating (the polygon's ``floating`` mode), the axle passes the
+    chassis its lateral force at the pin, not at the ground, and it is rigid in pitch
+    (``loadtwin.stability.polygon``). So:
+
+    * the two edges through the pivot point (``front-left``, ``front-right``: a roll-over)
+      run from a rear contact to the **pin**, the point of the pivot axis above the front
+      contact line: the chassis turns about that line with the front wheels rolling (a turn
+      about a line through the pin needs, besides the hinge's own rotation, only a yaw and a
+      pitch of the axle about the pin, which move both front contacts along the wheels'
+      rolling direction; exact with the chassis unpitched, since pitched the point is kept
+      straight above the apex, ``h·sin(pitch)`` off the pin's axis);
+    * a **front** axis through the two front contacts (``fr`` → ``fl``), the forward tip-over
+      of the axle rigid in pitch, which the triangle meets only at its apex.
+
+    For weight alone both give the static polygon's tipping condition: the axes' front point
+    is straight above the pivot point along gravity, at the height where the pin's axis meets
+    the plane of the front contact line and gravity, so each axis lies in one plane with
+    gravity and the polygon's edge, and the front axis bounds the triangle only at its apex.
+    A lateral or a longitudinal force is where they differ (the lateral force's height above
+    the axis, the braking's moment about the front contact line). With the axle on a stop or
+    rigid, the polygon's edges (the wheel contacts) are returned unchanged.
+
+    Returns:
+        The polygon itself (not floating) or a :class:`TippingAxes`.
+    """
+    poly = vs.polygon(roll, pitch, axle_roll)
+    if poly.mode != "floating":
+        return poly
+    contacts, pivot = vs.contacts_world(roll, pitch, axle_roll)
+    x_c = attitude_matrix(roll, pitch)[:, 0]  # the pin's axis: the chassis x axis, world
+    apex = poly.vertices_3d[0]
+    fl, fr = contacts[0], contacts[1]
+    # the pin's axis meets the plane of the front contact line and gravity at ``hit``; the
+    # axes' front point is straight above the apex (along −ĝ) at that height
+    up = -poly.gravity
+    n = np.cross(up, fr - fl)
+    hit = pivot + float(n @ (apex - pivot)) / float(n @ x_c) * x_c
+    pin = apex + float((hit - apex) @ up) * up
+    v3 = np.array((pin, poly.vertices_3d[1], poly.vertices_3d[2], fr))
+    ends = np.array((poly.vertices_3d[1], poly.vertices_3d[2], pin, fl))
+    ax = ends - v3
+    ax /= np.sqrt((ax * ax).sum(axis=1))[:, None]
+    return TippingAxes(v3, ax, (*poly.edge_names, "front"))
+
+
 def _lift(xz: F64) -> F64:
     return np.stack([xz[..., 0], np.zeros(xz.shape[:-1]), xz[..., 1]], axis=-1)
 
@@ -190,6 +258,9 @@ class DynamicStability:
             force (:class:`~loadtwin.signals.StateFilter`).
         payload_inertia: Payload principal moment about the y axis per kg [m²] (a heap in a
             bucket ≈ 0.04); 0 treats the payload as a point mass.
+        acc_order: Order of the specific force's filter (2, 4 or 6; the same cut-off and
+            damping as the angles'): 2 by default, the position output of the state section
+            alone, since the specific force is not differentiated (module docstring).
     """
 
     def __init__(
@@ -200,13 +271,21 @@ class DynamicStability:
         zeta: float = 1.0,
         order: int = 4,
         payload_inertia: float = 0.0,
+        acc_order: int = 2,
     ) -> None:
+        StateFilter(cutoff_hz, zeta, 1e-3, acc_order)  # validates the order
         self.vs = stability
         self.cutoff_hz = cutoff_hz
         self.zeta = zeta
         self.order = order
         self.payload_inertia = payload_inertia
+        self.acc_order = int(acc_order)
         self.mass_no_payload = vehicle_com(stability.machine, 0.0, 0.0).mass_no_payload  # [kg]
+
+    @property
+    def acc_delay(self) -> float:
+        """[s] the specific force's low-frequency delay ``acc_order·ζ/ω``."""
+        return self.acc_order * self.zeta / (2.0 * math.pi * self.cutoff_hz)
 
     def loads(
         self, df: Any, payload_mass: ArrayLike, cog_chassis: F64, dt: float
@@ -235,7 +314,7 @@ class DynamicStability:
             zeta=self.zeta,
             order=self.order,
         )
-        filt = StateFilter(self.cutoff_hz, self.zeta, dt, self.order)
+        filt = StateFilter(self.cutoff_hz, self.zeta, dt, self.acc_order)
         spec = np.stack([_states(filt, df[c].to_numpy(float))[0] for c in ACC_COLUMNS], axis=-1)
         force, moment = self._net(pm, mot, spec, cog_chassis)
         return force, moment, spec
@@ -310,12 +389,13 @@ class DynamicStability:
         )
         for rows in attitude_groups(att, ok):
             r, p, ax = att[rows[0]]
-            poly = self.vs.polygon(r, p, ax)
+            poly = tipping_axes(self.vs, r, p, ax)
+            grav = self.vs.polygon(r, p, ax).gravity
             fa = force_angle(poly, cog_w[rows], force_w[rows], moment_w[rows])
             out["fa_min_theta"][rows] = fa.min_theta
             out["fa_min_beta"][rows] = fa.min_beta
             out["fa_edge"][rows] = edge_name_of(poly.edge_names, fa.critical_index_angle)
-            weight = ((self.mass_no_payload + pm[rows]) * g)[:, None] * poly.gravity[None, :]
+            weight = ((self.mass_no_payload + pm[rows]) * g)[:, None] * grav[None, :]
             out["fa_static_min_theta"][rows] = force_angle(poly, cog_w[rows], weight).min_theta
             for k, name in enumerate(poly.edge_names):
                 col = f"fa_theta_{name}"
@@ -352,11 +432,14 @@ class DynamicStream:
     numbers from the first sample on whose channels are all finite; a NaN holds the channel's
     last finite value, as the batch's forward fill), plus a time-to-tip.
 
-    **Time to tip** ``θ/(−θ̇)`` [s]: the smallest Force-Angle ``θ`` over its falling rate
-    ``θ̇`` (:class:`loadtwin.signals.RiseLead` of ``−θ`` over ``trend_s``: the difference of
-    the means of its last and previous half); ``inf`` while θ does not fall (faster than
-    :data:`RATE_FLOOR`), 0 once θ ≤ 0.
-    A linear extrapolation: it says how soon the machine tips if the trend goes on.
+    **Time to tip** ``min_i s_i/(−ṡ_i)`` [s]: over the tip-over axes, each restoring moment
+    ``s_i`` [N·m] over its falling rate ``ṡ_i`` (:class:`loadtwin.signals.RiseLead` of ``−s_i``
+    over ``trend_s``: the difference of the means of its last and previous half), the
+    soonest; ``inf`` while none falls (faster than :data:`RATE_FLOOR` of itself), 0 once one
+    is ``≤ 0`` (where the smallest Force-Angle reaches 0 too). A linear extrapolation: it
+    says how soon the machine tips if the trend goes on. The restoring moments are linear in
+    the specific force, so a braking or a turn that builds at a steady rate is extrapolated
+    exactly; the angle θ, an arctangent of them, is not.
 
     **Dynamic tipping payload** ``fa_tipping_mass`` [kg]: the payload at which the first
     restoring moment reaches zero under the same accelerations (each edge's moment is linear
@@ -383,12 +466,15 @@ class DynamicStream:
         horizon_s: float = 0.0,
     ) -> None:
         self.ds = ds
-        pre, secs = StateFilter(ds.cutoff_hz, ds.zeta, dt, ds.order).sections()
-        self._pre, self._secs = pre, secs
+        self._sections = {
+            "angle": StateFilter(ds.cutoff_hz, ds.zeta, dt, ds.order).sections(),
+            "acc": StateFilter(ds.cutoff_hz, ds.zeta, dt, ds.acc_order).sections(),
+        }
         self._z: dict[str, list[list[float]]] = {}
         self._last: dict[str, float] = {}
         self._half = 0.5 * trend_s  # [s] the fall's lead over half the window: τ·(−θ̇)
-        self._fall = RiseLead(self._half, dt * max(1, int(every))).stream()
+        self._trend = RiseLead(self._half, dt * max(1, int(every)))
+        self._fall: dict[str, Any] = {}  # per tip-over axis: the trend of −s_i
         self._rise = RiseLead(self._half, dt * max(1, int(every))).stream()
         self.horizon = float(horizon_s)
         self._state: tuple[float, ...] = (np.nan,) * 9
@@ -400,15 +486,16 @@ class DynamicStream:
             if not np.isfinite(x):
                 return np.nan, np.nan, np.nan
         self._last[name] = x
+        pre, secs = self._sections["acc" if name in ACC_COLUMNS else "angle"]
         z = self._z.get(name)
         if z is None:  # steady state at the first finite value, as the batch
-            z = [sec.state(x) for sec in self._pre] + [sec.state(x) for sec in self._secs]
+            z = [sec.state(x) for sec in pre] + [sec.state(x) for sec in secs]
             self._z[name] = z
         y = x
-        for k, sec in enumerate(self._pre):
+        for k, sec in enumerate(pre):
             y = biquad_step(sec, z[k], y)
-        n = len(self._pre)
-        p, v, a = (biquad_step(sec, z[n + j], y) for j, sec in enumerate(self._secs))
+        n = len(pre)
+        p, v, a = (biquad_step(sec, z[n + j], y) for j, sec in enumerate(secs))
         return p, v, a
 
     def step(self, sample: Mapping[str, float], payload_mass: float) -> dict[str, Any]:
@@ -465,9 +552,9 @@ class DynamicStream:
             m, rows(phi), rows(w3), rows(e3), rows(psi), rows(w4), rows(e4), ds.vs.payload_point
         )
         force_c, moment_c = ds._net(np.array(masses), mot, np.tile(spec, (n, 1)), cog_c)
-        poly = ds.vs.polygon(roll, pitch, axle)
+        poly = tipping_axes(ds.vs, roll, pitch, axle)
         g = m.spec.model.gravity
-        weight = ((ds.mass_no_payload + pm) * g) * poly.gravity
+        weight = ((ds.mass_no_payload + pm) * g) * ds.vs.polygon(roll, pitch, axle).gravity
         fa = force_angle(
             poly,
             np.vstack([cogs, cog_w]),
@@ -486,8 +573,8 @@ class DynamicStream:
         out["fa_margin"] = lk * math.sin(theta)
         out["fa_edge"] = edge_name_of(poly.edge_names, k)
         out["fa_static_min_theta"] = float(min_theta[n])
-        out["time_to_tip_s"] = self._time_to_tip(theta)
         s_all = np.asarray(fa.restoring_moment)
+        out["time_to_tip_s"] = self._time_to_tip(poly.edge_names, s_all[0])
         tm = tipping_payload(s_all[1], s_all[n - 1 if m_ref != pm else 0], m_ref)
         ratio = pm / tm if tm > 0.0 else np.inf
         out["fa_tipping_mass"] = tm
@@ -497,8 +584,16 @@ class DynamicStream:
         out["fa_load_ratio_predicted"] = ratio + (self.horizon / self._half) * rise
         return out
 
-    def _time_to_tip(self, theta: float) -> float:
-        fall = self._fall.step(-theta, True)  # τ·max(0, −θ̇), 0 until the window is full
-        if theta <= 0.0:
-            return 0.0
-        return theta * self._half / fall if fall > RATE_FLOOR * self._half else np.inf
+    def _time_to_tip(self, names: tuple[str, ...], s: F64) -> float:
+        """[s] the soonest any axis's restoring moment ``s_i`` [N·m] reaches 0 at its trend
+        (an axis that appears, e.g. when the front axle reaches a stop, starts its trend)."""
+        if any(name not in self._fall for name in names) or len(names) != len(self._fall):
+            self._fall = {n: self._fall.get(n) or self._trend.stream() for n in names}
+        soonest = np.inf
+        for name, si in zip(names, np.asarray(s, float).tolist(), strict=True):
+            fall = self._fall[name].step(-si, True)  # τ·max(0, −ṡ_i), 0 until the window is full
+            if si <= 0.0:
+                soonest = 0.0
+            elif fall > RATE_FLOOR * self._half * si:
+                soonest = min(soonest, si * self._half / fall)
+        return soonest

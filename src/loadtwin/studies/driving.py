@@ -46,6 +46,7 @@ from loadtwin.studies.stability_validation import (
     replace_block,
     weighed_machine,
 )
+from loadtwin.twin.scenario import load_scenario, parse_scenario_dict
 from loadtwin.twin.simulate import Twin
 
 SCENARIOS = ("turn-side-slope", "brake-downhill")
@@ -64,6 +65,13 @@ BISECT_TOL = 0.02
 """Relative width of the bracket the bisection stops at."""
 LEAD_GOAL_S = 0.5
 """[s] the status must reach danger at least this long before the first lift-off."""
+REACH_FRACTIONS = (1.02, 0.75, 0.6)
+"""Payload fractions of the braking continued beyond the scenario's peak (:func:`brake_reach`)."""
+REACH_SPEED = 6.0
+"""[m/s] the speed the continued braking starts from (the deceleration keeps building at the
+scenario's jerk up to ``sqrt(speed·jerk)``: 3 m/s² at 1.5 m/s³)."""
+REACH_DRIVE_ACCELERATION = 2.0
+"""[m/s²] the drive phase's acceleration, so that :data:`REACH_SPEED` is reached in it."""
 HI_START = 1500.0
 """[kg] the bisection's first guess of a payload that tips."""
 HI_MAX = 6000.0
@@ -82,6 +90,10 @@ class DriveRun:
     danger_t: float | None
     maneuver_t: float
     max_ratio: float
+    max_ratio_true: float = math.nan
+    """The largest dynamic load ratio with the twin's true payload (the measure alone, without
+    the estimate's conservative end): at a lift-off 1 would be exact, below 1 the measure
+    misses it."""
     danger_static: bool = False
     """Whether the status showed danger before the maneuver (the static assessment)."""
 
@@ -147,6 +159,28 @@ def operator_status(
     return {"status": status, "ratio": ratio}
 
 
+class TruePayload:
+    """A stand-in estimator that gives the twin's true payload (``true_payload_mass``) per
+    sample, with no uncertainty: the pipeline then shows the dynamic measure alone."""
+
+    def __init__(self, df: pd.DataFrame) -> None:
+        self.mass = df["true_payload_mass"].to_numpy(float)
+        self.i = 0
+
+    def reset(self) -> None:
+        self.i = 0
+
+    def update(self, sample: Any) -> dict[str, Any]:
+        m = float(self.mass[min(self.i, len(self.mass) - 1)])
+        self.i += 1
+        return {"payload_mass": m, "payload_mass_mvrms": m, "payload_sigma": 0.0, "valid": True}
+
+
+def measure_ratio(df: pd.DataFrame, machine: Any) -> np.ndarray:
+    """The pipeline's dynamic load ratio per sample with the twin's true payload."""
+    return operator_status(df, machine, TruePayload(df))["ratio"]
+
+
 def maneuver_start(meta: dict[str, Any]) -> float:
     """[s] the start of the first phase after the loader's raise (the driving)."""
     for p in meta["phases"]:
@@ -173,7 +207,9 @@ def run_case(
     t0 = maneuver_start(res.metadata)
     status = st["status"]
     danger = np.flatnonzero(status == "danger")
+    during = (t >= t0) & (t <= (tw.liftoff_time if tw.liftoff_time is not None else np.inf))
     ratio = st["ratio"][t >= t0]
+    true_ratio = measure_ratio(df, operator_machine)
     d0 = float(t[danger[0]]) if danger.size else None
     return DriveRun(
         scenario=scenario,
@@ -185,8 +221,63 @@ def run_case(
         danger_t=d0,
         maneuver_t=t0,
         max_ratio=float(np.nanmax(ratio)) if np.isfinite(ratio).any() else math.nan,
+        max_ratio_true=_nanmax(true_ratio[during]),
         danger_static=d0 is not None and d0 < t0,
     )
+
+
+def _nanmax(x: np.ndarray) -> float:
+    return float(np.nanmax(x)) if np.isfinite(x).any() else math.nan
+
+
+@dataclass
+class Reach:
+    """The braking continued beyond the scenario's peak deceleration with one payload."""
+
+    build: int
+    fraction: float
+    payload: float
+    peak: float
+    """[m/s²] the scenario's own peak deceleration (``min(deceleration, sqrt(speed·jerk))``)."""
+    jerk: float
+    """[m/s³] how fast the deceleration builds (the scenario's)."""
+    lift_deceleration: float | None
+    """[m/s²] the commanded deceleration at the lift-off (``jerk·(t − braking start)``), None
+    if no tyre lifted."""
+
+    @property
+    def gap_s(self) -> float | None:
+        """[s] how much longer than the scenario's braking builds before this payload lifts a
+        tyre (negative: it lifts within the scenario's braking)."""
+        if self.lift_deceleration is None:
+            return None
+        return (self.lift_deceleration - self.peak) / self.jerk
+
+
+def brake_reach(build: int, fraction: float, tipping: float, machine: str = "reference") -> Reach:
+    """``brake-downhill`` with ``fraction·tipping`` [kg], the braking built at the scenario's
+    jerk from :data:`REACH_SPEED` (so it does not stop building at the scenario's peak): at
+    what deceleration does this payload lift a tyre? A warning ``LEAD_GOAL_S`` ahead that
+    assumes the braking keeps building must fire at the scenario's peak for every payload
+    whose gap is shorter than that."""
+    raw = load_scenario("brake-downhill").to_dict()  # the phases with their values
+    drive = next(ph for ph in raw["phases"] if ph["name"] == "drive")
+    brake = next(ph for ph in raw["phases"] if ph["name"] == "brake")
+    v0, jerk, decel = float(drive["speed"]), float(brake["jerk"]), float(brake["acceleration"])
+    peak = min(decel, math.sqrt(v0 * jerk))
+    drive["speed"] = REACH_SPEED
+    drive["acceleration"] = REACH_DRIVE_ACCELERATION
+    brake["acceleration"] = math.sqrt(REACH_SPEED * jerk)
+    raw["payload"] = fraction * tipping
+    sc = parse_scenario_dict(raw, source="brake-downhill+reach")
+    tw = Twin(machine, sc, seed=build)
+    res = tw.run()
+    lift = tw.liftoff_time
+    a_lift = None
+    if lift is not None:
+        t_b = next(float(p["t_start"]) for p in res.metadata["phases"] if p["name"] == "brake")
+        a_lift = jerk * (lift - t_b) if lift >= t_b else 0.0
+    return Reach(build, fraction, fraction * tipping, peak, jerk, a_lift)
 
 
 @dataclass
@@ -274,8 +365,9 @@ def runs_table(results: dict[str, dict[int, tuple[tuple[float, float], list[Driv
     """The validation table: per scenario, build and fraction of the tipping load."""
     head = (
         "| scenario | build | tipping load [kg] | run: % of it | payload [kg] | lift-off [s] "
-        "| first danger [s] | lead [s] | danger before the maneuver | largest dynamic ratio |\n"
-        "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|\n"
+        "| first danger [s] | lead [s] | danger before the maneuver | largest dynamic ratio "
+        "| the same, true payload |\n"
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|\n"
     )
     lines = []
     for sc, by_build in results.items():
@@ -285,7 +377,8 @@ def runs_table(results: dict[str, dict[int, tuple[tuple[float, float], list[Driv
                     f"| {sc} | {b} | {lo:.0f}–{hi:.0f} | {100 * r.fraction:.0f} | "
                     f"{r.payload:.0f} | {_s(r.liftoff_t, MS)} | {_s(r.danger_t, MS)} | "
                     f"{_s(r.lead, MS)} | "
-                    f"{'yes' if r.danger_static else 'no'} | {_s(r.max_ratio)} |"
+                    f"{'yes' if r.danger_static else 'no'} | {_s(r.max_ratio)} | "
+                    f"{_s(r.max_ratio_true)} |"
                 )
     return head + "\n".join(lines) + "\n"
 
@@ -312,6 +405,35 @@ def summary(results: dict[str, dict[int, tuple[tuple[float, float], list[DriveRu
             "and 100 % that did not tip showed danger."
         )
     return "\n".join(lines) + "\n"
+
+
+def reach_table(rows: list[Reach]) -> str:
+    """The braking continued: at what deceleration each payload lifts a tyre."""
+    head = (
+        "| build | payload: % of the tipping load | payload [kg] | deceleration at the lift-off "
+        "[m/s²] | the scenario's peak [m/s²] | braking built longer than the scenario's [s] |\n"
+        "|---:|---:|---:|---:|---:|---:|\n"
+    )
+    lines = [
+        f"| {r.build} | {100 * r.fraction:.0f} | {r.payload:.0f} | {_s(r.lift_deceleration)} | "
+        f"{r.peak:.2f} | {_s(r.gap_s)} |"
+        for r in rows
+    ]
+    return head + "\n".join(lines) + "\n"
+
+
+def reach_summary(rows: list[Reach]) -> str:
+    """The continued braking, counted: below 80 % of the tipping load, how many payloads lift
+    a tyre when the braking builds less than :data:`LEAD_GOAL_S` longer than the scenario's."""
+    below = [r for r in rows if r.fraction < 0.8]
+    close = [r for r in below if r.gap_s is not None and r.gap_s < LEAD_GOAL_S]
+    gaps = [r.gap_s for r in below if r.gap_s is not None]
+    return (
+        f"- **brake-downhill, the braking continued**: {len(close)} of {len(below)} payloads "
+        f"below 80 % of the tipping load lift a tyre when the braking builds less than "
+        f"{LEAD_GOAL_S:.1f} s longer than the scenario's (by "
+        f"{_s(min(gaps) if gaps else None)} … {_s(max(gaps) if gaps else None)} s).\n"
+    )
 
 
 def rut_table(by_build: dict[int, list[DriveRun]]) -> str:
@@ -386,6 +508,14 @@ def main(argv: list[str] | None = None) -> int:
             for b in builds
         }
         blocks["driving-rut"] = rut_table(rut)
+        if "brake-downhill" in results:
+            reach = [
+                brake_reach(b, f, results["brake-downhill"][b][0][1])
+                for b in builds
+                for f in REACH_FRACTIONS
+            ]
+            blocks["driving-reach"] = reach_table(reach)
+            blocks["driving-reach-summary"] = reach_summary(reach)
         acc = {(b, m): driving_accuracy(ops[b], m) for b in builds for m in FLAT_PAYLOADS}
         blocks["driving-accuracy"] = accuracy_table(acc)
     if a.write:
