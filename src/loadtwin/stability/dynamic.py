@@ -189,11 +189,13 @@ class TippingAxes:
         vertices_3d: (K, 3) a point of each axis [m], world frame.
         axes_3d: (K, 3) unit axis directions [-] (the polygon's counter-clockwise sense).
         edge_names: The axes' names.
+        gravity: (3,) unit gravity direction [-], the polygon's.
     """
 
     vertices_3d: F64
     axes_3d: F64
     edge_names: tuple[str, ...]
+    gravity: F64
 
 
 def tipping_axes(vs: VehicleStability, roll: float, pitch: float, axle_roll: float) -> Any:
@@ -241,7 +243,7 @@ def tipping_axes(vs: VehicleStability, roll: float, pitch: float, axle_roll: flo
     ends = np.array((poly.vertices_3d[1], poly.vertices_3d[2], pin, fl))
     ax = ends - v3
     ax /= np.sqrt((ax * ax).sum(axis=1))[:, None]
-    return TippingAxes(v3, ax, (*poly.edge_names, "front"))
+    return TippingAxes(v3, ax, (*poly.edge_names, "front"), poly.gravity)
 
 
 def _lift(xz: F64) -> F64:
@@ -273,7 +275,8 @@ class DynamicStability:
         payload_inertia: float = 0.0,
         acc_order: int = 2,
     ) -> None:
-        StateFilter(cutoff_hz, zeta, 1e-3, acc_order)  # validates the order
+        if acc_order not in (2, 4, 6):
+            raise ValueError(f"filter order must be 2, 4 or 6, not {acc_order}")
         self.vs = stability
         self.cutoff_hz = cutoff_hz
         self.zeta = zeta
@@ -390,12 +393,11 @@ class DynamicStability:
         for rows in attitude_groups(att, ok):
             r, p, ax = att[rows[0]]
             poly = tipping_axes(self.vs, r, p, ax)
-            grav = self.vs.polygon(r, p, ax).gravity
             fa = force_angle(poly, cog_w[rows], force_w[rows], moment_w[rows])
             out["fa_min_theta"][rows] = fa.min_theta
             out["fa_min_beta"][rows] = fa.min_beta
             out["fa_edge"][rows] = edge_name_of(poly.edge_names, fa.critical_index_angle)
-            weight = ((self.mass_no_payload + pm[rows]) * g)[:, None] * grav[None, :]
+            weight = ((self.mass_no_payload + pm[rows]) * g)[:, None] * poly.gravity[None, :]
             out["fa_static_min_theta"][rows] = force_angle(poly, cog_w[rows], weight).min_theta
             for k, name in enumerate(poly.edge_names):
                 col = f"fa_theta_{name}"
@@ -554,7 +556,7 @@ class DynamicStream:
         force_c, moment_c = ds._net(np.array(masses), mot, np.tile(spec, (n, 1)), cog_c)
         poly = tipping_axes(ds.vs, roll, pitch, axle)
         g = m.spec.model.gravity
-        weight = ((ds.mass_no_payload + pm) * g) * ds.vs.polygon(roll, pitch, axle).gravity
+        weight = ((ds.mass_no_payload + pm) * g) * poly.gravity
         fa = force_angle(
             poly,
             np.vstack([cogs, cog_w]),
@@ -587,7 +589,7 @@ class DynamicStream:
     def _time_to_tip(self, names: tuple[str, ...], s: F64) -> float:
         """[s] the soonest any axis's restoring moment ``s_i`` [N·m] reaches 0 at its trend
         (an axis that appears, e.g. when the front axle reaches a stop, starts its trend)."""
-        if any(name not in self._fall for name in names) or len(names) != len(self._fall):
+        if tuple(self._fall) != names:
             self._fall = {n: self._fall.get(n) or self._trend.stream() for n in names}
         soonest = np.inf
         for name, si in zip(names, np.asarray(s, float).tolist(), strict=True):

@@ -220,7 +220,7 @@ def run_case(
         liftoff_wheel=tw.stepper.liftoff_wheel or None,
         danger_t=d0,
         maneuver_t=t0,
-        max_ratio=float(np.nanmax(ratio)) if np.isfinite(ratio).any() else math.nan,
+        max_ratio=_nanmax(ratio),
         max_ratio_true=_nanmax(true_ratio[during]),
         danger_static=d0 is not None and d0 < t0,
     )
