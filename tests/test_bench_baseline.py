@@ -3,7 +3,7 @@ mathematics and the project's general functions) gives the pipeline's numbers.
 
 On a twin log (calibration and test runs of the reference machine as built), with bad samples
 injected (a NaN burst in a pressure, a pressure outside the schema's range, a NaN pitch, a time
-gap) and a restart (time going backwards), the payload, its sigma, the moving RMS, the minimum
+gap), an IMU that reads a braking (the estimator's chassis acceleration) and a restart (time going backwards), the payload, its sigma, the moving RMS, the minimum
 margin and the allowable weight of :class:`BaselinePipeline` and
 :class:`~loadtwin.realtime.pipeline.AssessmentPipeline` agree to **1e-9 relative**; validity and
 status agree exactly; NaN at the same samples.
@@ -59,6 +59,8 @@ def setup(tmp_path_factory: pytest.TempPathFactory):
     df.loc[(i >= 3000) & (i < 3040), "p_arm_cap"] = np.nan  # a NaN burst
     df.loc[i == 3500, "p_imp_rod"] = 9.0e8  # outside the schema's range
     df.loc[(i >= 4200) & (i < 4203), "pitch"] = np.nan  # a NaN attitude
+    df.loc[(i >= 1000) & (i < 2500), "acc_x"] -= 2.5  # the IMU reads a braking
+    df.loc[(i >= 2000) & (i < 2010), "acc_z"] = np.nan  # and drops out in it
     df = df.drop(index=range(5000, 5005))  # a 6 ms gap in time
     rows = sample_rows(df)
     rows += rows[:600]  # a restart (time backwards)
@@ -88,6 +90,11 @@ def test_baseline_gives_the_pipelines_numbers(setup, rule: str) -> None:
     assert valid[:3000].any() and not valid[3000 + k : 3100 + k].any()
     assert any(math.isnan(r.min_margin) for r in a[4200:4203])
     assert not valid[len(rows) - 600 : len(rows) - 300].any()  # the restart re-settles
+    # the chassis acceleration was used (the estimator's diagnostic), so the baseline's
+    # apparent gravity was compared where it matters
+    est.reset()
+    used = [est.update(r)["chassis_accel"] for r in rows[:3000]]
+    assert max(used[1500:2500]) > 1.0 and max(used[:900]) == 0.0
 
 
 def test_baseline_refuses_what_it_does_not_implement(setup) -> None:

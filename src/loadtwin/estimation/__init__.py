@@ -44,6 +44,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "latency": "none",
             "payload_point": "implement",
             "extrapolate": False,
+            "chassis_accel": False,
         },
         "tuerlinckx2025-none": {
             "damping": "none",
@@ -53,6 +54,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "latency": "none",
             "payload_point": "implement",
             "extrapolate": False,
+            "chassis_accel": False,
         },
     },
     "static": {"yung2016": {"payload_point": "implement", "loss": "linear", "latency": "none"}},

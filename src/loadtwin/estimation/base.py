@@ -300,7 +300,7 @@ class PayloadEstimator(abc.ABC):
             return self._row(t, None, None)
         gap = t - self._last_t > GAP_FACTOR * self.dt_ and math.isfinite(self._last_t)
         self._last_t = t
-        raw = [math.nan if gap else float(sample.get(k, math.nan)) for k in INPUTS]
+        raw = [math.nan if gap else float(sample.get(k, math.nan)) for k in self._inputs]
         st, win = self._stream
         r = self._stream_step(st, raw)
         w = win.step(r[0], r[2])
@@ -422,6 +422,10 @@ class PayloadEstimator(abc.ABC):
         for k in INPUTS:
             v = df[k].to_numpy(dtype=float)
             cols[k] = np.where(gap, np.nan, v) if gap.any() else v
+        for k in self._optional_inputs():
+            if k in df.columns:
+                v = df[k].to_numpy(dtype=float)
+                cols[k] = np.where(gap, np.nan, v) if gap.any() else v
         return cols
 
     def _window(self) -> int:
@@ -517,6 +521,15 @@ class PayloadEstimator(abc.ABC):
     def _needs_pressures(self) -> bool:
         """Whether the method uses the filtered mean chamber pressures."""
         return False
+
+    def _optional_inputs(self) -> tuple[str, ...]:
+        """Log channels the method reads when the log has them (after :data:`INPUTS` in the
+        stream's ``raw``); a log without them is estimated without what they add."""
+        return ()
+
+    @property
+    def _inputs(self) -> tuple[str, ...]:
+        return INPUTS + self._optional_inputs()
 
     def _diag_names(self) -> tuple[str, ...]:
         """The method's diagnostic columns (after the base columns)."""

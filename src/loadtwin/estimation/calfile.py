@@ -58,6 +58,7 @@ SETTING_RANGES: dict[str, tuple[float, float]] = {
     "window_s": (1e-3, 3600.0),
     "settle_s": (0.0, 3600.0),
     "range_margin": (0.0, 1.0),
+    "accel_deadband": (0.0, 10.0),
     "gain_sigma": (0.0, 1.0),
     "max_condition": (1.0, 1e15),
     "max_latency_s": (0.0, 10.0),

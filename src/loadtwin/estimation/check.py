@@ -398,6 +398,11 @@ _PI = (
 )
 
 
+ACC_OFFSET_WARN = 1.0
+"""[m/s²] the chassis IMU's offset at rest (``acc_offset_``) above which the check warns: a
+tilt of about 6° against the pitch sensor (*assumed*: more than a mounting tolerance)."""
+
+
 def _check_dynamic(est: Any, rep: CalibrationReport, rated: float) -> None:
     m = est.machine
     nom = physical_parameters(m)
@@ -429,6 +434,19 @@ def _check_dynamic(est: Any, rep: CalibrationReport, rated: float) -> None:
                 name,
                 f"{meaning}: {v:.4g} {unit}, {v / n:.2f} × the machine file's {n:.4g} {unit}",
                 "check the machine file's masses and inertias",
+            )
+    off = getattr(est, "acc_offset_", None)
+    if off is not None and getattr(est, "chassis_accel", False):
+        mag = math.hypot(float(off[0]), float(off[1]))
+        if mag > ACC_OFFSET_WARN:
+            rep.add(
+                "warning",
+                "acc_offset_",
+                f"the chassis IMU reads {mag:.2f} m/s² off its attitude at rest (x "
+                f"{float(off[0]):+.2f}, z {float(off[1]):+.2f}): a tilt of "
+                f"{math.degrees(math.asin(min(1.0, mag / m.g))):.1f}°",
+                "check how the IMU is mounted, and that acc_x, acc_z and pitch are the same "
+                "IMU's (the calibration takes the offset off; a tilt this large is unusual)",
             )
     ea, ei = (info.get("eta_identified") or [None, None])[:2]
     ese = info.get("eta_se") or [None, None]

@@ -34,10 +34,14 @@ filter, delay ``order·ζ/ω``), the payload by eq. (13) corrected
 ``valid`` false where ``|denominator|`` is small and (``accel_gate``) where accelerations are
 too large to trust the model. Outside the calibrated angle range (``range_`` ± ``range_margin``)
 a sample is flagged ``extrapolated`` and its ``payload_sigma`` widened by the factor
-``1 + extrapolation_gain·d`` (``d`` [rad]: how far the farthest joint lies outside the range);
+``1 + extrapolation_gain·d`` (``d`` [rad]: how far the arm or the implement lies outside its
+range; the chassis pitch turns only gravity's direction, which the model holds at any pitch);
 with ``extrapolate=False`` (the paper) such samples are invalid instead.
 
-Beyond the paper (options): ``latency="machine"|"identify"`` aligns the channels;
+Beyond the paper (options): ``chassis_accel=True`` (default) adds the chassis's translational
+acceleration from the IMU's specific force to the model's gravity
+(:class:`~loadtwin.estimation.frontend.ApparentGravity`: θ2 turned and ``g`` scaled to the
+apparent gravity ``g − a``); ``latency="machine"|"identify"`` aligns the channels;
 ``payload_point="nominal"`` puts the payload at the machine file's payload point instead of the
 implement's COG, ``"estimate"`` solves both rows for the payload and its COG along the implement;
 ``median=True`` adds a moving median next to the moving mean and RMS; ``payload_sigma`` comes
@@ -60,6 +64,7 @@ from loadtwin.dynamics import loader_regressor, physical_parameters
 from loadtwin.errors import CalibrationError
 from loadtwin.estimation.base import PayloadEstimator, as_log
 from loadtwin.estimation.check import rated_payload
+from loadtwin.estimation.frontend import ACC_INPUTS, ACCEL_DEADBAND, ApparentGravity
 from loadtwin.estimation.identify import (
     Samples,
     build_problem,
@@ -86,7 +91,7 @@ from loadtwin.signals import WindowStats
 COG_CHUNK = 1 << 16
 """Samples per block of the payload-COG solve in batch (memory: its temporaries per block)."""
 
-_COG_STATES = ("t2", "t3", "t4", "w2", "w3", "w4", "e2", "e3", "e4")
+_COG_STATES = ("t2", "t3", "t4", "w2", "w3", "w4", "e2", "e3", "e4", "gs")
 
 F64 = NDArray[np.float64]
 
@@ -120,7 +125,16 @@ class DynamicEstimator(PayloadEstimator):
         payload_point: ``"implement"`` (eq. 13's assumption), ``"nominal"`` or ``"estimate"``.
         extrapolate: Keep estimating outside the calibrated range (flagged ``extrapolated``,
             σ widened); ``False``: invalid there.
-        extrapolation_gain: σ widening per radian outside the calibrated range [1/rad].
+        extrapolation_gain: σ widening per radian outside the calibrated range of the arm
+            or the implement [1/rad] (the chassis pitch turns only gravity's direction, which
+            the rigid-body model holds at any pitch: it flags a sample ``extrapolated`` but
+            does not widen σ).
+        chassis_accel: The chassis's translational acceleration from the IMU's specific force
+            enters the model's gravity (:class:`~loadtwin.estimation.frontend.ApparentGravity`,
+            optional channels ``acc_x``, ``acc_z``, ``roll``; diagnostic column
+            ``chassis_accel`` [m/s²]); ``False``: the attitude alone (the papers).
+        accel_deadband: The part of that acceleration ignored [m/s²]
+            (:data:`~loadtwin.estimation.frontend.ACCEL_DEADBAND`, *assumed*).
         accel_gate: Invalidate samples where ``|θ̈23|`` or ``|θ̈234|`` exceed this [rad/s²].
         min_denominator: Invalidate samples where ``|denominator|`` is below this [N·m/kg]
             (default ``0.3·g·a3``).
@@ -146,6 +160,7 @@ class DynamicEstimator(PayloadEstimator):
         "latency_s_",
         "report_",
         "s_load_",
+        "acc_offset_",
     )
     learned_shapes: ClassVar[dict[str, tuple[int, ...]]] = {
         "dt_": (),
@@ -159,8 +174,9 @@ class DynamicEstimator(PayloadEstimator):
         "residual_rms_": (2,),
         "latency_s_": (),
         "s_load_": (),
+        "acc_offset_": (2,),
     }
-    learned_defaults: ClassVar[dict[str, Any]] = {"s_load_": 0.0}
+    learned_defaults: ClassVar[dict[str, Any]] = {"s_load_": 0.0, "acc_offset_": [0.0, 0.0]}
     diag_names: ClassVar[tuple[str, ...]] = (
         "denominator",
         "tau34_excess",
@@ -170,6 +186,7 @@ class DynamicEstimator(PayloadEstimator):
         "acc_imp",
         "in_range",
         "extrapolated",
+        "chassis_accel",
     )
 
     def __init__(
@@ -184,6 +201,8 @@ class DynamicEstimator(PayloadEstimator):
         payload_point: str = "implement",
         extrapolate: bool = True,
         extrapolation_gain: float = 10.0,
+        chassis_accel: bool = True,
+        accel_deadband: float = ACCEL_DEADBAND,
         accel_gate: float | None = None,
         min_denominator: float | None = None,
         range_margin: float = 0.05,
@@ -214,6 +233,10 @@ class DynamicEstimator(PayloadEstimator):
         self.payload_point = payload_point
         self.extrapolate = extrapolate
         self.extrapolation_gain = extrapolation_gain
+        self.chassis_accel = bool(chassis_accel)
+        if not (math.isfinite(accel_deadband) and accel_deadband >= 0.0):
+            raise ValueError(f"accel_deadband must be finite and >= 0, got {accel_deadband}")
+        self.accel_deadband = float(accel_deadband)
         self.accel_gate = accel_gate
         self.min_denominator = min_denominator
         self.range_margin = range_margin
@@ -227,6 +250,18 @@ class DynamicEstimator(PayloadEstimator):
     def _diag_names(self) -> tuple[str, ...]:
         extra = ("payload_x",) if self.payload_point == "estimate" else ()
         return type(self).diag_names + extra
+
+    def _optional_inputs(self) -> tuple[str, ...]:
+        return ACC_INPUTS if self.chassis_accel else ()
+
+    def _gravity(self) -> ApparentGravity:
+        m = self.machine
+        imu = m.spec.sensors.imu_chassis.position
+        lever = (float(imu[0] - m.pitch_joint[0]), float(imu[2] - m.pitch_joint[1]))
+        off = getattr(self, "acc_offset_", (0.0, 0.0))
+        return ApparentGravity(
+            self._frontend(), m.g, lever, self.accel_deadband, (float(off[0]), float(off[1]))
+        )
 
     def _needs_pressures(self) -> bool:
         return any(t in ("coul_p", "tanh_p") for t in self._terms())
@@ -363,6 +398,22 @@ class DynamicEstimator(PayloadEstimator):
         info["samples_used"] = int(sum(s.q.shape[0] for s in samples))
         self.report_ = info
         self._kp: KernelParams | None = None
+        self.acc_offset_ = self._fit_acc_offset(cols)
+
+    def _fit_acc_offset(self, cols: list[dict[str, F64]]) -> list[float]:
+        """The IMU's offset [m/s²] (chassis x, z): the median of what it reads beyond the
+        attitude over the calibration logs (:meth:`ApparentGravity.residual`). A calibration
+        log is recorded standing, so the chassis does not accelerate on average and what is
+        left is the IMU's mounting and bias; (0, 0) without the IMU's channels."""
+        self.acc_offset_ = [0.0, 0.0]
+        ag = self._gravity()
+        parts = [ag.residual(c, self._frontend().batch(c)) for c in cols]
+        rx = np.concatenate([p[0] for p in parts])
+        rz = np.concatenate([p[1] for p in parts])
+        ok = np.isfinite(rx) & np.isfinite(rz)
+        if not ok.any():
+            return [0.0, 0.0]
+        return [float(np.median(rx[ok])), float(np.median(rz[ok]))]
 
     def _decimation(self) -> int:
         return max(1, int(1.0 / (20.0 * self.cutoff_hz * self.dt_)))
@@ -583,8 +634,10 @@ class DynamicEstimator(PayloadEstimator):
             & (t4 >= r[2][0])
             & (t4 <= r[2][1])
         )
+        # σ widens outside the arm's and the implement's range: the chassis pitch (θ2) turns
+        # only gravity's direction, exact in the rigid-body model at any pitch
         dist = 0.0
-        for x, (lo, hi) in zip((t2, t3, t4), r, strict=True):
+        for x, (lo, hi) in zip((t3, t4), r[1:], strict=True):
             d = o.maximum(o.maximum(lo - x, x - hi), 0.0)
             dist = o.maximum(dist, d)
         v = ok & (o.abs(den) >= self._dmin())
@@ -631,11 +684,16 @@ class DynamicEstimator(PayloadEstimator):
     def _batch(self, cols: dict[str, F64]) -> dict[str, NDArray[Any]]:
         o = self._frontend().batch(cols)
         P = self._params()
+        if self.chassis_accel:
+            shift, gs, accel = self._gravity().batch(cols, o)
+        else:
+            shift, gs, accel = np.zeros(o.t2.size), np.ones(o.t2.size), np.zeros(o.t2.size)
+        t2g = o.t2 - shift  # θ2 of the apparent gravity (θ2 = β − pitch)
         with np.errstate(all="ignore"):
             M, den, d34, var34, v3, v4, tau4 = payload_kernel(
                 VECTOR,
                 P,
-                o.t2,
+                t2g,
                 o.t3,
                 o.t4,
                 o.w2,
@@ -648,6 +706,7 @@ class DynamicEstimator(PayloadEstimator):
                 o.fi,
                 o.pa,
                 o.pi,
+                gs,
             )
             e23, e234 = o.e2 + o.e3, o.e2 + o.e3 + o.e4
             valid, inr, dist = self._valid(VECTOR, o.ok, den, o.t2, o.t3, o.t4, e23, e234)
@@ -661,9 +720,12 @@ class DynamicEstimator(PayloadEstimator):
                 "acc_imp": e234,
                 "in_range": inr,
                 "extrapolated": ~inr,
+                "chassis_accel": accel,
             }
             if self.payload_point == "estimate":
-                mm, u, okc = self._cog(VECTOR, P, o, d34, tau4, den)
+                cs = SimpleNamespace(**{k: getattr(o, k) for k in _COG_STATES[1:-1]})
+                cs.t2, cs.gs = t2g, gs
+                mm, u, okc = self._cog(VECTOR, P, cs, d34, tau4, den)
                 valid = valid & okc
                 M = np.where(okc, mm, M)
                 ws = WindowStats(self._window())
@@ -688,7 +750,7 @@ class DynamicEstimator(PayloadEstimator):
                 mm[b], u[b], okc[b] = self._cog(o, P, blk, d34[b], tau4[b], den[b])
             return mm, u, okc
         mm, u = payload_cog_kernel(
-            o, P, s.t2, s.t3, s.t4, s.w2, s.w3, s.w4, s.e2, s.e3, s.e4, d34, tau4
+            o, P, s.t2, s.t3, s.t4, s.w2, s.w3, s.w4, s.e2, s.e3, s.e4, d34, tau4, s.gs
         )
         # trust the joint solve only where it is well posed and agrees in sign with eq. 13
         okc = (mm == mm) & (o.abs(d34 / den - mm) <= 0.5 * o.abs(d34 / den) + 50.0)
@@ -697,33 +759,37 @@ class DynamicEstimator(PayloadEstimator):
     # --- stream ------------------------------------------------------------------------------
     def _stream_init(self) -> Any:
         st: dict[str, Any] = {"fe": self._frontend().stream(), "P": self._params()}
+        st["ag"] = self._gravity().stream() if self.chassis_accel else None
         if self.payload_point == "estimate":
             st["wu"] = WindowStats(self._window()).stream()
             st["wm"] = WindowStats(self._window()).stream()
         return st
 
     def _stream_step(self, st: Any, raw: list[float]) -> tuple[Any, ...]:
-        r = st["fe"].step(raw)
+        r = st["fe"].step(raw[:7] if len(raw) > 7 else raw)
         nan = math.nan
         est = self.payload_point == "estimate"
         if r is None:
             if est:
                 st["wu"].step(nan, False)
                 st["wm"].step(nan, False)
-            return (nan, nan, False, nan, nan, nan, nan, nan, nan, False, False) + (
+            return (nan, nan, False, nan, nan, nan, nan, nan, nan, False, False, nan) + (
                 (nan,) if est else ()
             )
         (t2, t3, t4, w2, w3, w4, e2, e3, e4, fa, fi, pa, pim), ok = r
         P = st["P"]
+        ag = st["ag"]
+        shift, gs, accel = (0.0, 1.0, 0.0) if ag is None else ag.step(*raw[7:10], t2, w2, e2)
+        t2g = t2 - shift
         M, den, d34, var34, v3, v4, tau4 = _scalar_kernel(
-            P, t2, t3, t4, w2, w3, w4, e2, e3, e4, fa, fi, pa, pim
+            P, t2g, t3, t4, w2, w3, w4, e2, e3, e4, fa, fi, pa, pim, gs
         )
         e23, e234 = e2 + e3, e2 + e3 + e4
         valid, inr, dist = self._valid(SCALAR, ok, den, t2, t3, t4, e23, e234)
         sigma = self._sigma(SCALAR, var34, den, M, dist) if den else nan
         extra: tuple[float, ...] = ()
         if est:
-            s = _S(t2, t3, t4, w2, w3, w4, e2, e3, e4)
+            s = _S(t2g, t3, t4, w2, w3, w4, e2, e3, e4, gs)
             try:
                 mm, u, okc = self._cog(SCALAR, P, s, d34, tau4, den)
             except ZeroDivisionError:
@@ -735,14 +801,25 @@ class DynamicEstimator(PayloadEstimator):
             _, sm, _, _ = st["wm"].step(mm, valid)
             extra = (su / sm if sm else nan,)
         valid = bool(valid) and math.isfinite(M)
-        return (M, sigma, valid, den, d34, v3, v4, e23, e234, bool(inr), not inr, *extra)
+        return (M, sigma, valid, den, d34, v3, v4, e23, e234, bool(inr), not inr, accel, *extra)
 
 
 class _S:
-    __slots__ = ("e2", "e3", "e4", "t2", "t3", "t4", "w2", "w3", "w4")
+    __slots__ = ("e2", "e3", "e4", "gs", "t2", "t3", "t4", "w2", "w3", "w4")
 
     def __init__(self, *v: float) -> None:
-        (self.t2, self.t3, self.t4, self.w2, self.w3, self.w4, self.e2, self.e3, self.e4) = v
+        (
+            self.t2,
+            self.t3,
+            self.t4,
+            self.w2,
+            self.w3,
+            self.w4,
+            self.e2,
+            self.e3,
+            self.e4,
+            self.gs,
+        ) = v
 
 
 def _scalar_kernel(P: KernelParams, *a: float) -> tuple[float, ...]:

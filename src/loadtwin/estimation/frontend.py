@@ -18,6 +18,10 @@ Per sample, in this order:
    forces exactly as the angles keeps torques and states aligned (same delay ``2ζ/ω``).
 5. **Validity**: ``ok`` is false from a bad sample (after its delay) until ``settle`` samples
    have passed, and for the first ``settle`` samples.
+
+:class:`ApparentGravity` (the dynamic estimator's, optional channels :data:`ACC_INPUTS`) adds
+the chassis's translational acceleration in the loader's plane from the IMU's specific force:
+the gravity the loader feels is ``g − a``, turned and scaled from the one the attitude gives.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ from numpy.typing import NDArray
 from loadtwin.hydraulics import chamber_areas
 from loadtwin.io.schema import CHANNELS_BY_NAME
 from loadtwin.machine import Machine
-from loadtwin.signals import Biquad, DelayLine, StateFilter, ffill
+from loadtwin.signals import Biquad, DelayLine, StateFilter, biquad_step, ffill
 
 F64 = NDArray[np.float64]
 
@@ -51,6 +55,18 @@ OUTPUTS = ("t2", "t3", "t4", "w2", "w3", "w4", "e2", "e3", "e4", "fa", "fi", "pa
 """Front-end outputs: θ [rad], θ̇ [rad/s], θ̈ [rad/s²] for joints 2, 3, 4; arm and implement
 rod force [N]; arm and implement mean chamber pressure ``(p_cap + p_rod)/2`` [Pa] (all
 filtered)."""
+
+ACC_INPUTS = ("acc_x", "acc_z", "roll")
+"""Optional log channels of the chassis IMU (specific force x, z [m/s²], roll [rad]) that
+:class:`ApparentGravity` reads; a log without them is estimated without the correction."""
+
+ACCEL_DEADBAND = 0.8
+"""[m/s²] the part of the low-passed translational acceleration :class:`ApparentGravity`
+ignores (*assumed*). The correction is for a machine that brakes or starts (1 to 3 m/s²), not
+for what the IMU of a standing machine reads off its attitude: an IMU tilted 4.7° against the
+chassis (its mounting, a cab on rubber mounts as the loader moves) reads this much; the
+calibration takes off only the constant part (``acc_offset_``). Below it a standing
+machine's estimate is the attitude's alone."""
 
 _P_LO = CHANNELS_BY_NAME["p_arm_cap"].lo
 _P_HI = CHANNELS_BY_NAME["p_arm_cap"].hi
@@ -349,3 +365,220 @@ class FrontendStream:
         self.z = z
         self.plan = [(j, (*c.b, *c.a)) for j, c in plan]
         self.cp = (*bp.b, *bp.a)
+
+
+def apparent_gravity(
+    fx: Any,
+    fz: Any,
+    roll: Any,
+    pitch: Any,
+    g: float,
+    deadband: float,
+    offset: tuple[float, float] = (0.0, 0.0),
+) -> tuple[Any, Any, Any]:
+    """The gravity the loader feels, from the chassis IMU, relative to the attitude's.
+
+    In the chassis x-z plane the specific force at rest is ``e = g·(−sin p, cos p·cos r)``
+    (ISO 8855 pitch ``p`` nose-down +, roll ``r``); what the accelerometer reads beyond it,
+    ``a = f − e``, is the chassis's translational acceleration, felt by the loader as gravity
+    ``g − a``, once the IMU's own ``offset`` (x, z) [m/s²] is taken off (what it reads beyond
+    the attitude on a machine that stands: its mounting and bias, from the calibration logs).
+    The part of ``|a|`` below ``deadband`` [m/s²] is dropped (shrunk towards 0, continuous).
+    For floats and arrays alike (NumPy).
+
+    Args:
+        fx, fz: Low-passed specific force along chassis x and z [m/s²].
+        roll, pitch: Low-passed attitude [rad].
+        g: Gravity [m/s²].
+        deadband: [m/s²] (≥ 0).
+
+    Returns:
+        ``(shift, scale, accel)``: the apparent gravity's angle from the attitude's [rad]
+        (the model's θ2 becomes ``θ2 − shift``, since ``θ2 = β − pitch``), its magnitude over
+        the attitude's [-], and the acceleration used [m/s²]; exactly ``(0, 1, 0)`` within
+        the deadband.
+    """
+    ex = -g * np.sin(pitch)
+    ez = g * np.cos(pitch) * np.cos(roll)
+    ax, az = fx - ex - offset[0], fz - ez - offset[1]
+    an = np.hypot(ax, az)
+    k = np.where(an > deadband, 1.0 - deadband / np.where(an > 0.0, an, 1.0), 0.0)
+    gx, gz = ex + k * ax, ez + k * az
+    shift = np.arctan2(-gx, gz) - np.arctan2(-ex, ez)
+    scale = np.hypot(gx, gz) / np.hypot(ex, ez)
+    return shift, scale, k * an
+
+
+def at_pitch_joint(fx: Any, fz: Any, w2: Any, e2: Any, rx: float, rz: float) -> tuple[Any, Any]:
+    """The specific force at the model's pitch joint from the IMU's, chassis x and z [m/s²].
+
+    The chassis is rigid: the IMU at ``r = (rx, rz)`` [m] from the pitch joint (chassis frame)
+    reads ``a_J + α×r + ω×(ω×r)`` beyond gravity, with the pitch rate ``q = −θ̇2`` and
+    ``q̇ = −θ̈2`` (``θ2 = β − pitch``). The model turns the loader about the pitch joint itself
+    (θ̇2, θ̈2), so what it lacks is the joint's own acceleration ``a_J``::
+
+        f_J,x = f_x + θ̈2·rz + θ̇2²·rx        f_J,z = f_z − θ̈2·rx + θ̇2²·rz
+    """
+    w2s = w2 * w2
+    return fx + e2 * rz + w2s * rx, fz - e2 * rx + w2s * rz
+
+
+def _apparent_gravity_1(
+    fx: float,
+    fz: float,
+    roll: float,
+    pitch: float,
+    g: float,
+    deadband: float,
+    offset: tuple[float, float],
+) -> tuple[float, float, float]:
+    """:func:`apparent_gravity` for one sample (``math``: the stream's per-sample cost)."""
+    ex = -g * math.sin(pitch)
+    ez = g * math.cos(pitch) * math.cos(roll)
+    ax, az = fx - ex - offset[0], fz - ez - offset[1]
+    an = math.hypot(ax, az)
+    if not an > deadband:
+        return 0.0, 1.0, 0.0
+    k = 1.0 - deadband / an
+    gx, gz = ex + k * ax, ez + k * az
+    return (
+        math.atan2(-gx, gz) - math.atan2(-ex, ez),
+        math.hypot(gx, gz) / math.hypot(ex, ez),
+        k * an,
+    )
+
+
+class ApparentGravity:
+    """The chassis's translational acceleration for the loader model (optional channels).
+
+    ``acc_x``, ``acc_z`` and ``roll`` (:data:`ACC_INPUTS`) get the pitch channel's alignment
+    delay and the front-end's low-pass (the position output of the same state filter, so they
+    refer to the same instant as θ2), are moved from the IMU's position (the machine file's
+    ``sensors.imu_chassis.position``) to the model's pitch joint (:func:`at_pitch_joint`, with
+    the filtered θ̇2, θ̈2), then :func:`apparent_gravity` with the filtered pitch ``β − θ2``.
+    A channel that is not finite holds its last good value; before all three have had one,
+    and in a log without them, there is no correction (``(0, 1, 0)``).
+
+    Args:
+        fe: The front-end (its filter, delays and β).
+        g: Gravity [m/s²].
+        deadband: :data:`ACCEL_DEADBAND` [m/s²].
+    """
+
+    def __init__(
+        self,
+        fe: Frontend,
+        g: float,
+        lever: tuple[float, float],
+        deadband: float = ACCEL_DEADBAND,
+        offset: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
+        self.fe = fe
+        self.g = float(g)
+        self.rx, self.rz = (float(v) for v in lever)
+        self.deadband = float(deadband)
+        self.offset = (float(offset[0]), float(offset[1]))
+
+    def batch(self, cols: dict[str, F64], o: FrontendOut) -> tuple[F64, ...]:
+        """``(shift, scale, accel)`` per sample (arrays) for the front-end's output ``o`` (its
+        filtered θ2, θ̇2, θ̈2 and where it has started, ``live``)."""
+        n = o.t2.size
+        shift, scale, accel = np.zeros(n), np.ones(n), np.zeros(n)
+        f = self._filtered(cols, o)
+        if f is None:
+            return shift, scale, accel
+        a, fx, fz, roll = f
+        with np.errstate(invalid="ignore"):
+            out = apparent_gravity(
+                fx, fz, roll, self.fe.beta - o.t2[a:], self.g, self.deadband, self.offset
+            )
+        shift[a:], scale[a:], accel[a:] = out
+        return shift, scale, accel
+
+    def residual(self, cols: dict[str, F64], o: FrontendOut) -> tuple[F64, F64]:
+        """What the IMU reads beyond the attitude at the pitch joint, chassis x and z [m/s²]
+        (low-passed; no offset, no deadband), on the samples where it reads at all: on a
+        machine that stands, its mounting and bias."""
+        f = self._filtered(cols, o)
+        if f is None:
+            return np.zeros(0), np.zeros(0)
+        a, fx, fz, roll = f
+        p = self.fe.beta - o.t2[a:]
+        return fx + self.g * np.sin(p), fz - self.g * np.cos(p) * np.cos(roll)
+
+    def _filtered(self, cols: dict[str, F64], o: FrontendOut) -> tuple[int, F64, F64, F64] | None:
+        """``(a, fx, fz, roll)``: from sample ``a`` on, the IMU's specific force at the pitch
+        joint and the roll, aligned and low-passed; None where there is nothing to read."""
+        live = o.live
+        if any(k not in cols for k in ACC_INPUTS) or not live.any():
+            return None
+        i0 = int(np.argmax(live))
+        x = [np.asarray(cols[k], dtype=float)[i0:] for k in ACC_INPUTS]
+        good = np.isfinite(x[0]) & np.isfinite(x[1]) & np.isfinite(x[2])
+        if not good.any():
+            return None
+        j = int(np.argmax(good))
+        dl = DelayLine(self.fe.cfg.delays.pitch)
+        y = []
+        for v in x:
+            v = dl.batch(ffill(v, j)[j:])
+            v0 = float(v[0])
+            for sec in self.fe.pre:
+                v = sec.batch(v, v0)
+            y.append(self.fe.bq[0].batch(v, v0))
+        a = i0 + j
+        fx, fz = at_pitch_joint(y[0], y[1], o.w2[a:], o.e2[a:], self.rx, self.rz)
+        return a, fx, fz, y[2]
+
+    def stream(self) -> ApparentGravityStream:
+        """A fresh streaming state."""
+        return ApparentGravityStream(self)
+
+
+class ApparentGravityStream:
+    """Streaming form of :class:`ApparentGravity`: call :meth:`step` for every sample the
+    front-end's stream returned a state for."""
+
+    def __init__(self, ag: ApparentGravity) -> None:
+        self.ag = ag
+        self.hold: list[float] | None = None
+        self.rings: list[list[float]] = []
+        self.z: list[list[list[float]]] = []
+        self.n = 0
+
+    def step(
+        self, fx: float, fz: float, roll: float, t2: float, w2: float, e2: float
+    ) -> tuple[float, float, float]:
+        """``(shift, scale, accel)`` for one sample (``t2``, ``w2``, ``e2``: the front-end's
+        filtered θ2, θ̇2, θ̈2)."""
+        x = [fx, fz, roll]
+        fin = [math.isfinite(v) for v in x]
+        if self.hold is None:
+            if not all(fin):
+                return 0.0, 1.0, 0.0
+            self._start(x)
+        assert self.hold is not None
+        for k in range(3):
+            if fin[k]:
+                self.hold[k] = x[k]
+        fe = self.ag.fe
+        secs = [*fe.pre, fe.bq[0]]
+        y = []
+        for k in range(3):
+            ring = self.rings[k]
+            m = len(ring)
+            ring[self.n % m] = self.hold[k]
+            v = ring[(self.n + 1) % m]
+            for sec, zz in zip(secs, self.z[k], strict=True):
+                v = biquad_step(sec, zz, v)
+            y.append(v)
+        self.n += 1
+        ag = self.ag
+        jx, jz = at_pitch_joint(y[0], y[1], w2, e2, ag.rx, ag.rz)
+        return _apparent_gravity_1(jx, jz, y[2], fe.beta - t2, ag.g, ag.deadband, ag.offset)
+
+    def _start(self, x: list[float]) -> None:
+        fe = self.ag.fe
+        self.hold = list(x)
+        self.rings = [DelayLine(fe.cfg.delays.pitch).state(v) for v in x]  # type: ignore[misc]
+        self.z = [[sec.state(v) for sec in (*fe.pre, fe.bq[0])] for v in x]

@@ -190,9 +190,12 @@ def payload_kernel(
     fi: Any,
     pa: Any = 0.0,
     pi_: Any = 0.0,
+    g_scale: Any = 1.0,
 ) -> tuple[Any, ...]:
     """The payload per sample (eq. 13 corrected, with eq. 14-15 compensation); ``pa``, ``pi_``
-    the mean chamber pressures [Pa] of the arm and implement cylinders.
+    the mean chamber pressures [Pa] of the arm and implement cylinders; ``g_scale`` the
+    apparent gravity's magnitude over ``P.g`` [-] (its direction is in ``t2``:
+    :class:`~loadtwin.estimation.frontend.ApparentGravity`).
 
     Returns:
         ``(M, den, d34, var34, v3, v4, tau4)``: payload [kg]; denominator [N·m/kg]; τL,34 − τNL,34
@@ -214,7 +217,7 @@ def payload_kernel(
     tau34 = J3 * (fa - friction(o, P.fr_arm, v3, pa)) - tau4
     w2s = w2 * w2
     w234s = w234 * w234
-    a2, a3, g = P.a2, P.a3, P.g
+    a2, a3, g = P.a2, P.a3, P.g * g_scale
     k2 = e2 * c3 + w2s * s3
     pi = P.pi
     nl34 = (
@@ -273,8 +276,10 @@ def payload_cog_kernel(
     e4: Any,
     d34: Any,
     tau4: Any,
+    g_scale: Any = 1.0,
 ) -> tuple[Any, Any]:
-    """Payload mass and first moment along the implement from both rows (option).
+    """Payload mass and first moment along the implement from both rows (option); ``g_scale``
+    as in :func:`payload_kernel`.
 
     Unknowns ``m`` [kg] and ``u = m·x_p`` [kg·m] (payload COG along the implement's x axis),
     with the COG height ``z_p = P.pz`` assumed; the payload's point-mass inertia about the
@@ -293,7 +298,7 @@ def payload_cog_kernel(
     w234 = w23 + w4
     e23 = e2 + e3
     e234 = e23 + e4
-    a2, a3, g = P.a2, P.a3, P.g
+    a2, a3, g = P.a2, P.a3, P.g * g_scale
     pi = P.pi
     c3, s3, c4, s4 = o.cos(t3), o.sin(t3), o.cos(t4), o.sin(t4)
     c34, s34, c234, s234 = o.cos(t34), o.sin(t34), o.cos(t234), o.sin(t234)

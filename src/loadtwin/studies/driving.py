@@ -96,6 +96,11 @@ class DriveRun:
     misses it."""
     danger_static: bool = False
     """Whether the status showed danger before the maneuver (the static assessment)."""
+    payload_rms: float = math.nan
+    """[kg] the per-sample payload estimate's RMS error over the maneuver (up to a lift-off)."""
+    payload_rms_attitude: float = math.nan
+    """[kg] the same with the estimator's gravity from the attitude alone
+    (``chassis_accel=False``: the IMU's translational acceleration left out)."""
 
     @property
     def lead(self) -> float | None:
@@ -181,6 +186,27 @@ def measure_ratio(df: pd.DataFrame, machine: Any) -> np.ndarray:
     return operator_status(df, machine, TruePayload(df))["ratio"]
 
 
+def payload_errors(estimator: Any, df: pd.DataFrame, sel: np.ndarray) -> tuple[float, float]:
+    """[kg] the per-sample estimate's RMS error over ``sel`` with the estimator as it is and
+    with ``chassis_accel=False`` (NaN for both if the estimator has no such setting)."""
+    if not hasattr(estimator, "chassis_accel"):
+        return math.nan, math.nan
+    true = df["true_payload_mass"].to_numpy(float)
+    keep = estimator.chassis_accel
+    out = []
+    try:
+        for on in (keep, False):
+            estimator.chassis_accel = on
+            e = estimator.estimate(df)
+            ok = sel & e["valid"].to_numpy(bool)
+            d = e["payload_mass"].to_numpy(float)[ok] - true[ok]
+            d = d[np.isfinite(d)]
+            out.append(float(np.sqrt(np.mean(d * d))) if d.size else math.nan)
+    finally:
+        estimator.chassis_accel = keep
+    return out[0], out[1]
+
+
 def maneuver_start(meta: dict[str, Any]) -> float:
     """[s] the start of the first phase after the loader's raise (the driving)."""
     for p in meta["phases"]:
@@ -210,6 +236,7 @@ def run_case(
     during = (t >= t0) & (t <= (tw.liftoff_time if tw.liftoff_time is not None else np.inf))
     ratio = st["ratio"][t >= t0]
     true_ratio = measure_ratio(df, operator_machine)
+    rms, rms_att = payload_errors(estimator, df, during)
     d0 = float(t[danger[0]]) if danger.size else None
     return DriveRun(
         scenario=scenario,
@@ -223,6 +250,8 @@ def run_case(
         max_ratio=_nanmax(ratio),
         max_ratio_true=_nanmax(true_ratio[during]),
         danger_static=d0 is not None and d0 < t0,
+        payload_rms=rms,
+        payload_rms_attitude=rms_att,
     )
 
 
@@ -347,6 +376,21 @@ def driving_accuracy(
             row[f"{key}_rms"] = float(np.sqrt(np.mean(d * d))) if d.size else math.nan
             row[f"{key}_max"] = float(np.abs(d).max()) if d.size else math.nan
         out[ph["name"]] = row
+    plain = None
+    if hasattr(est, "chassis_accel"):
+        keep, est.chassis_accel = est.chassis_accel, False
+        try:
+            plain = est.estimate(df)
+        finally:
+            est.chassis_accel = keep
+    for ph in res.metadata["phases"]:
+        if ph["name"] in out:
+            sel = (t >= ph["t_start"]) & (t < ph["t_end"])
+            d = math.nan * true[sel]
+            if plain is not None:
+                d = plain["payload_mass"].to_numpy(float)[sel] - true[sel]
+            d = d[np.isfinite(d)]
+            out[ph["name"]]["attitude_rms"] = float(np.sqrt(np.mean(d * d))) if d.size else math.nan
     return out
 
 
@@ -404,6 +448,16 @@ def summary(results: dict[str, dict[int, tuple[tuple[float, float], list[DriveRu
             + f"); {sum(r.danger_t is not None for r in near)} of {len(near)} runs between 80 "
             "and 100 % that did not tip showed danger."
         )
+        rms = [r.payload_rms for r in runs if math.isfinite(r.payload_rms)]
+        att = [r.payload_rms_attitude for r in runs if math.isfinite(r.payload_rms_attitude)]
+        if rms and att:
+            lines.append(
+                f"- **{sc}**, the payload estimate over the maneuver (per-sample RMS error, up "
+                f"to a lift-off), median over the runs: {np.median(rms):.0f} kg (runs "
+                f"{min(rms):.0f} … {max(rms):.0f}) with the chassis acceleration from the IMU, "
+                f"{np.median(att):.0f} kg ({min(att):.0f} … {max(att):.0f}) with the "
+                "attitude alone."
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -456,8 +510,9 @@ def accuracy_table(rows: dict[tuple[int, float], dict[str, dict[str, float]]]) -
     """The payload error while driving at 10 km/h on a flat field, per build, load and phase."""
     head = (
         "| build | payload [kg] | phase | per-sample error: mean / RMS / largest [kg] "
-        "| operator's figure (10 s RMS): mean / RMS / largest [kg] | valid |\n"
-        "|---:|---:|---|---|---|---:|\n"
+        "| operator's figure (10 s RMS): mean / RMS / largest [kg] | valid "
+        "| per-sample RMS, the attitude alone [kg] |\n"
+        "|---:|---:|---|---|---|---:|---:|\n"
     )
     lines = []
     for (b, m), phases in rows.items():
@@ -465,7 +520,8 @@ def accuracy_table(rows: dict[tuple[int, float], dict[str, dict[str, float]]]) -
             lines.append(
                 f"| {b} | {m:.0f} | {name} | {r['instant_mean']:+.0f} / {r['instant_rms']:.0f} / "
                 f"{r['instant_max']:.0f} | {r['mvrms_mean']:+.0f} / {r['mvrms_rms']:.0f} / "
-                f"{r['mvrms_max']:.0f} | {100 * r['valid']:.0f} % |"
+                f"{r['mvrms_max']:.0f} | {100 * r['valid']:.0f} % | "
+                f"{_s(r['attitude_rms'], '{:.0f}')} |"
             )
     return head + "\n".join(lines) + "\n"
 

@@ -22,7 +22,10 @@ fast path: every step works on small NumPy arrays, one sample at a time.
    :func:`~loadtwin.dynamics.payload_denominator`; validity: calibrated angle range,
    ``|denominator| ≥ min_denominator``, optional acceleration gate, finite payload; σ from the
    residual model, the seals' band at rest (:func:`~loadtwin.estimation.model.stiction_variance`)
-   and the load term.
+   and the load term. With the estimator's ``chassis_accel``, the IMU's ``acc_x``, ``acc_z`` and
+   ``roll`` held, delayed as the pitch and low-passed as the angles (``lfilter`` again), then
+   :func:`~loadtwin.estimation.frontend.apparent_gravity`: the regressor and the denominator
+   take θ2 turned and ``g`` scaled to the apparent gravity.
 3. **Moving window** (eq. 17): a NumPy ring buffer of the last W payloads and validity flags;
    mean and RMS by ``numpy.sum`` over the whole buffer each sample.
 4. **Stability**: :meth:`loadtwin.stability.VehicleStability.evaluate` (the general NumPy path)
@@ -54,7 +57,7 @@ from scipy.signal import lfilter
 
 from loadtwin.dynamics import loader_regressor, payload_denominator
 from loadtwin.estimation.base import GAP_FACTOR, PayloadEstimator
-from loadtwin.estimation.frontend import INPUTS
+from loadtwin.estimation.frontend import ACC_INPUTS, INPUTS, apparent_gravity, at_pitch_joint
 from loadtwin.estimation.model import VECTOR, friction, stiction_variance
 from loadtwin.hydraulics import piston_force
 from loadtwin.io.schema import CHANNELS_BY_NAME
@@ -146,6 +149,11 @@ class BaselinePipeline:
         self.range = np.asarray(est.range_, dtype=float)
         self.dmin = 0.3 * m.g * m.a3 if est.min_denominator is None else float(est.min_denominator)
         self.accel_gate = None if est.accel_gate is None else float(est.accel_gate)
+        # the chassis's translational acceleration (the estimator's ``chassis_accel``)
+        self.accel = bool(getattr(est, "chassis_accel", False))
+        self.deadband = float(getattr(est, "accel_deadband", 0.0))
+        off = getattr(est, "acc_offset_", (0.0, 0.0))
+        self.acc_offset = (float(off[0]), float(off[1]))
         imp = m.spec.loader.implement
         if est.payload_point == "implement":
             self.r4, self.alpha4 = float(imp.r), float(imp.alpha)
@@ -200,6 +208,10 @@ class BaselinePipeline:
         self._wx = np.zeros(self.W)
         self._wv = np.zeros(self.W, dtype=bool)
         self._wi = 0
+        self._acc_hold: np.ndarray | None = None
+        self._acc_n = 0
+        self._acc_hist = np.zeros((int(self.delays[0]) + 1, 3))
+        self._acc_z: list[np.ndarray] = []
 
     # --- estimator ---------------------------------------------------------------------------
     def _channels(self, x: np.ndarray) -> np.ndarray:
@@ -257,20 +269,55 @@ class BaselinePipeline:
         self._n = n + 1
         return np.concatenate([pos[:, 0], vel[:, 0], acc[:, 0]]), ok
 
-    def _payload(self, f: np.ndarray, ok: bool) -> tuple[float, float, bool]:
+    def _gravity(self, x: np.ndarray, t2: float, w2: float, e2: float) -> tuple[float, float]:
+        """The apparent gravity's (shift [rad], scale [-]) from the IMU's ``acc_x``, ``acc_z``
+        and ``roll``: held where not finite, none until all three have been, delayed as the
+        pitch channel, low-passed by the state filter's position output, moved to the pitch
+        joint (:func:`~loadtwin.estimation.frontend.at_pitch_joint`), then
+        :func:`~loadtwin.estimation.frontend.apparent_gravity`."""
+        fin = np.isfinite(x)
+        if self._acc_hold is None:
+            if not fin.all():
+                return 0.0, 1.0
+            self._acc_hold = x.copy()
+            self._acc_hist[:] = x
+            self._acc_z = [zi[None, :] * x[:, None] for _, _, zi in (*self.pre, self.sec[0])]
+        else:
+            self._acc_hold = np.where(fin, x, self._acc_hold)
+        n, D = self._acc_n, self._acc_hist.shape[0]
+        self._acc_hist[n % D] = self._acc_hold
+        u = self._acc_hist[(n - int(self.delays[0])) % D]
+        for k, (b, a, _) in enumerate((*self.pre, self.sec[0])):
+            y, self._acc_z[k] = lfilter(b, a, u[:, None], axis=-1, zi=self._acc_z[k])
+            u = y[:, 0]
+        self._acc_n = n + 1
+        m = self.machine
+        imu = m.spec.sensors.imu_chassis.position
+        rx, rz = imu[0] - m.pitch_joint[0], imu[2] - m.pitch_joint[1]
+        fx, fz = at_pitch_joint(u[0], u[1], w2, e2, rx, rz)
+        shift, scale, _ = apparent_gravity(
+            fx, fz, u[2], m.beta - t2, m.g, self.deadband, self.acc_offset
+        )
+        return float(shift), float(scale)
+
+    def _payload(
+        self, f: np.ndarray, ok: bool, shift: float = 0.0, scale: float = 1.0
+    ) -> tuple[float, float, bool]:
         m = self.machine
         q, fa, fi, pa, pim = f[0:3], f[3:4], f[4:5], f[5:6], f[6:7]
         qd, qdd = f[7:10], f[10:13]
+        qg = q - np.array([shift, 0.0, 0.0])  # θ2 of the apparent gravity
+        g = m.g * scale
         j3 = self.geo_arm.jacobian(q[1:2])
         j4 = self.geo_imp.jacobian(q[2:3])
         v3 = j3 * qd[1:2]
         v4 = j4 * qd[2:3]
         tau4 = j4 * (fi - friction(VECTOR, self.fr_imp, v4, pim))
         tau34 = j3 * (fa - friction(VECTOR, self.fr_arm, v3, pa)) - tau4
-        Y = loader_regressor(q[None, :], qd[None, :], qdd[None, :], m.a2, m.a3, m.g)
+        Y = loader_regressor(qg[None, :], qd[None, :], qdd[None, :], m.a2, m.a3, g)
         nl34 = Y[:, 1, :] @ self.pi
         den = payload_denominator(
-            q[None, :], qd[None, :], qdd[None, :], m.a2, m.a3, self.r4, self.alpha4, m.g
+            qg[None, :], qd[None, :], qdd[None, :], m.a2, m.a3, self.r4, self.alpha4, g
         )
         with np.errstate(all="ignore"):
             mass = (tau34 - nl34) / den
@@ -316,7 +363,12 @@ class BaselinePipeline:
         if fe is None:
             mass, sigma, valid = _NAN, _NAN, False
         else:
-            mass, sigma, valid = self._payload(*fe)
+            shift, scale = 0.0, 1.0
+            if self.accel:
+                acc = np.array([_NAN if gap else float(sample.get(k, _NAN)) for k in ACC_INPUTS])
+                f = fe[0]
+                shift, scale = self._gravity(acc, float(f[0]), float(f[7]), float(f[10]))
+            mass, sigma, valid = self._payload(*fe, shift, scale)
         mvrms = self._window(mass, valid)
         return mass, mvrms, sigma, valid
 
