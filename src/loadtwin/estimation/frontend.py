@@ -68,6 +68,9 @@ chassis (its mounting, a cab on rubber mounts as the loader moves) reads this mu
 calibration takes off only the constant part (``acc_offset_``). Below it a standing
 machine's estimate is the attitude's alone."""
 
+GRAVITY_CHUNK = 1 << 16
+"""Samples per block of :meth:`ApparentGravity.batch` (memory: its temporaries per block)."""
+
 _P_LO = CHANNELS_BY_NAME["p_arm_cap"].lo
 _P_HI = CHANNELS_BY_NAME["p_arm_cap"].hi
 
@@ -391,6 +394,7 @@ def apparent_gravity(
         roll, pitch: Low-passed attitude [rad].
         g: Gravity [m/s²].
         deadband: [m/s²] (≥ 0).
+        offset: The IMU's own reading beyond the attitude at rest, chassis x and z [m/s²].
 
     Returns:
         ``(shift, scale, accel)``: the apparent gravity's angle from the attitude's [rad]
@@ -488,11 +492,25 @@ class ApparentGravity:
         if f is None:
             return shift, scale, accel
         a, fx, fz, roll = f
-        with np.errstate(invalid="ignore"):
-            out = apparent_gravity(
-                fx, fz, roll, self.fe.beta - o.t2[a:], self.g, self.deadband, self.offset
-            )
-        shift[a:], scale[a:], accel[a:] = out
+        # in blocks (memory: a few block-sized temporaries, not whole-log ones), and the
+        # apparent gravity only where the acceleration passes the deadband (elsewhere it is
+        # exactly (0, 1, 0), already in place)
+        g, off = self.g, self.offset
+        for b0 in range(0, fx.size, GRAVITY_CHUNK):
+            b = slice(b0, min(fx.size, b0 + GRAVITY_CHUNK))
+            ob = slice(a + b.start, a + b.stop)
+            jx, jz = at_pitch_joint(fx[b], fz[b], o.w2[ob], o.e2[ob], self.rx, self.rz)
+            p = self.fe.beta - o.t2[ob]
+            with np.errstate(invalid="ignore"):
+                ax = jx + g * np.sin(p) - off[0]
+                az = jz - g * np.cos(p) * np.cos(roll[b]) - off[1]
+                idx = np.flatnonzero(np.hypot(ax, az) > self.deadband)
+                if idx.size:
+                    sh, sc, ac = apparent_gravity(
+                        jx[idx], jz[idx], roll[b][idx], p[idx], g, self.deadband, off
+                    )
+                    k = idx + ob.start
+                    shift[k], scale[k], accel[k] = sh, sc, ac
         return shift, scale, accel
 
     def residual(self, cols: dict[str, F64], o: FrontendOut) -> tuple[F64, F64]:
@@ -503,12 +521,13 @@ class ApparentGravity:
         if f is None:
             return np.zeros(0), np.zeros(0)
         a, fx, fz, roll = f
+        jx, jz = at_pitch_joint(fx, fz, o.w2[a:], o.e2[a:], self.rx, self.rz)
         p = self.fe.beta - o.t2[a:]
-        return fx + self.g * np.sin(p), fz - self.g * np.cos(p) * np.cos(roll)
+        return jx + self.g * np.sin(p), jz - self.g * np.cos(p) * np.cos(roll)
 
     def _filtered(self, cols: dict[str, F64], o: FrontendOut) -> tuple[int, F64, F64, F64] | None:
-        """``(a, fx, fz, roll)``: from sample ``a`` on, the IMU's specific force at the pitch
-        joint and the roll, aligned and low-passed; None where there is nothing to read."""
+        """``(a, fx, fz, roll)``: from sample ``a`` on, the IMU's specific force (at the IMU)
+        and the roll, aligned and low-passed; None where there is nothing to read."""
         live = o.live
         if any(k not in cols for k in ACC_INPUTS) or not live.any():
             return None
@@ -526,9 +545,7 @@ class ApparentGravity:
             for sec in self.fe.pre:
                 v = sec.batch(v, v0)
             y.append(self.fe.bq[0].batch(v, v0))
-        a = i0 + j
-        fx, fz = at_pitch_joint(y[0], y[1], o.w2[a:], o.e2[a:], self.rx, self.rz)
-        return a, fx, fz, y[2]
+        return i0 + j, y[0], y[1], y[2]
 
     def stream(self) -> ApparentGravityStream:
         """A fresh streaming state."""
