@@ -295,12 +295,13 @@ class PayloadEstimator(abc.ABC):
         self._check()
         if self._stream is None:
             self._stream = (self._stream_init(), WindowStats(self._window(), self.median).stream())
+            self._stream_inputs = INPUTS + self._optional_inputs()
         t = float(sample.get("t", math.nan))
         if not (t > self._last_t):
             return self._row(t, None, None)
         gap = t - self._last_t > GAP_FACTOR * self.dt_ and math.isfinite(self._last_t)
         self._last_t = t
-        raw = [math.nan if gap else float(sample.get(k, math.nan)) for k in self._inputs]
+        raw = [math.nan if gap else float(sample.get(k, math.nan)) for k in self._stream_inputs]
         st, win = self._stream
         r = self._stream_step(st, raw)
         w = win.step(r[0], r[2])
@@ -526,10 +527,6 @@ class PayloadEstimator(abc.ABC):
         """Log channels the method reads when the log has them (after :data:`INPUTS` in the
         stream's ``raw``); a log without them is estimated without what they add."""
         return ()
-
-    @property
-    def _inputs(self) -> tuple[str, ...]:
-        return INPUTS + self._optional_inputs()
 
     def _diag_names(self) -> tuple[str, ...]:
         """The method's diagnostic columns (after the base columns)."""

@@ -405,8 +405,7 @@ class DynamicEstimator(PayloadEstimator):
         attitude over the calibration logs (:meth:`ApparentGravity.residual`). A calibration
         log is recorded standing, so the chassis does not accelerate on average and what is
         left is the IMU's mounting and bias; (0, 0) without the IMU's channels."""
-        self.acc_offset_ = [0.0, 0.0]
-        ag = self._gravity()
+        ag = self._gravity()  # the residual does not use the offset
         parts = [ag.residual(c, self._frontend().batch(c)) for c in cols]
         rx = np.concatenate([p[0] for p in parts])
         rz = np.concatenate([p[1] for p in parts])

@@ -466,7 +466,9 @@ class ApparentGravity:
     Args:
         fe: The front-end (its filter, delays and β).
         g: Gravity [m/s²].
+        lever: The IMU's position from the model's pitch joint, chassis x and z [m].
         deadband: :data:`ACCEL_DEADBAND` [m/s²].
+        offset: The IMU's reading beyond the attitude at rest, chassis x and z [m/s²].
     """
 
     def __init__(

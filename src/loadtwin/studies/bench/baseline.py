@@ -154,6 +154,8 @@ class BaselinePipeline:
         self.deadband = float(getattr(est, "accel_deadband", 0.0))
         off = getattr(est, "acc_offset_", (0.0, 0.0))
         self.acc_offset = (float(off[0]), float(off[1]))
+        imu = m.spec.sensors.imu_chassis.position
+        self.lever = (float(imu[0] - m.pitch_joint[0]), float(imu[2] - m.pitch_joint[1]))
         imp = m.spec.loader.implement
         if est.payload_point == "implement":
             self.r4, self.alpha4 = float(imp.r), float(imp.alpha)
@@ -292,9 +294,7 @@ class BaselinePipeline:
             u = y[:, 0]
         self._acc_n = n + 1
         m = self.machine
-        imu = m.spec.sensors.imu_chassis.position
-        rx, rz = imu[0] - m.pitch_joint[0], imu[2] - m.pitch_joint[1]
-        fx, fz = at_pitch_joint(u[0], u[1], w2, e2, rx, rz)
+        fx, fz = at_pitch_joint(u[0], u[1], w2, e2, *self.lever)
         shift, scale, _ = apparent_gravity(
             fx, fz, u[2], m.beta - t2, m.g, self.deadband, self.acc_offset
         )
