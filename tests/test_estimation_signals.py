@@ -81,6 +81,10 @@ def test_ffill_and_delay():
     np.testing.assert_array_equal(ffill(x, 0), [1, 1, 1, 4, 4, 6])
     d = DelayLine(2)
     np.testing.assert_array_equal(d.batch(np.arange(5.0)), [0, 0, 0, 1, 2])
+    # longer than the signal: the first value throughout; flags delay alike
+    np.testing.assert_array_equal(DelayLine(7).batch(np.arange(1.0, 4.0)), [1, 1, 1])
+    np.testing.assert_array_equal(d.batch(np.array([True, False, False])), [True, True, True])
+    np.testing.assert_array_equal(d.batch(np.array([False, True, False, False])), [0, 0, 0, 1])
     ring = d.state(0.0)
     got = []
     for n, v in enumerate(np.arange(5.0)):

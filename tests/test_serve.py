@@ -253,41 +253,51 @@ def test_serve_ctrl_c_stops_cleanly(runs: dict[str, Path], free_port: int) -> No
     assert "Traceback" not in out
 
 
+def _demo_counts(out: str) -> tuple[int, int, int]:
+    m = re.search(r"twin sent (\d+) packets; received (\d+), accepted (\d+)", out)
+    assert m, out
+    sent, received, accepted = (int(g) for g in m.groups())
+    return sent, received, accepted
+
+
 def test_demo_runs_by_itself_and_stops_on_ctrl_c(tmp_path: Path, free_port: int) -> None:
-    """A fresh cache: the demo calibrates, serves, the twin sends; Ctrl-C ends it cleanly."""
+    """A fresh cache: the demo calibrates, then serves its whole ``--duration`` (the set-up
+    not counted) and stops by itself; a second start uses the cache and Ctrl-C ends it."""
     env = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
-    proc = _start(
-        [
-            "demo",
-            "--http",
-            f"127.0.0.1:{free_port}",
-            "--udp",
-            "127.0.0.1:0",
-            "--no-browser-wait",
-            "--duration",
-            "60",
-        ],
-        env,
-    )
+    argv = ["demo", "--http", f"127.0.0.1:{free_port}", "--udp", "127.0.0.1:0"]
+    proc = _start([*argv, "--no-browser-wait", "--duration", "5"], env)
     try:
-        lines = _wait_for(proc, r"loading a truck: five buckets", 90.0)
-        text = "".join(lines)
-        assert "calibration saved to" in text and str(tmp_path / "cache" / "loadtwin") in text
-        assert f"operator display at http://127.0.0.1:{free_port}/" in text
-        time.sleep(3.0)
+        # the calibration alone takes longer than the duration (tens of seconds here)
+        out, _ = proc.communicate(timeout=150.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out
+    assert "calibration saved to" in out and str(tmp_path / "cache" / "loadtwin") in out
+    assert f"operator display at http://127.0.0.1:{free_port}/" in out
+    assert "loading a truck: five buckets" in out
+    sent, received, accepted = _demo_counts(out)
+    # ~1 kHz for the 5 s after the display is up, less the twin's start (a model compile, up
+    # to a few seconds on a loaded machine); the last few ms in flight or queued at the stop
+    # are not processed
+    assert 1500 < sent < 5300 and 0.95 * sent <= accepted <= received <= sent, out
+    assert "Traceback" not in out
+    assert len(list((tmp_path / "cache" / "loadtwin").glob("demo-calibration-*.json"))) == 1
+
+    proc = _start([*argv, "--no-browser-wait", "--duration", "60"], env)
+    try:
+        lines = _wait_for(proc, r"loading a truck: five buckets", 60.0)
+        assert "calibrating" not in "".join(lines)  # the cache
+        time.sleep(2.0)
         proc.send_signal(signal.SIGINT)
         out = _communicate_after_stop(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, out
-    m = re.search(r"twin sent (\d+) packets; received (\d+), accepted (\d+)", out)
-    assert m, out
-    sent, received, accepted = (int(g) for g in m.groups())
-    # ~1 kHz for ~3 s; the last few ms in flight or queued at the stop are not processed
-    assert sent > 1500 and 0.95 * sent <= accepted <= received <= sent
-    assert "Traceback" not in out
-    assert len(list((tmp_path / "cache" / "loadtwin").glob("demo-calibration-*.json"))) == 1
+    assert "interrupted, stopping" in out and "Traceback" not in out
+    sent, received, accepted = _demo_counts(out)
+    assert sent > 1000 and 0.95 * sent <= accepted <= received <= sent, out
 
 
 def test_demo_calibration_is_cached(tmp_path: Path) -> None:

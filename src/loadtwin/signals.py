@@ -179,8 +179,11 @@ class DelayLine:
         """Delay a whole signal (the first value is held for the first ``d`` samples)."""
         if self.d <= 0 or x.size == 0:
             return x.copy()
-        idx = np.maximum(np.arange(x.size) - self.d, 0)
-        return x[idx]
+        y = np.empty_like(x)
+        d = min(self.d, x.size)
+        y[:d] = x[0]
+        y[d:] = x[: x.size - d]
+        return y
 
     def state(self, x0: object) -> list[object]:
         """Ring buffer pre-filled with the first value."""

@@ -335,7 +335,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         type=float,
         default=None,
         metavar="S",
-        help="stop by itself after S seconds (default: until Ctrl-C)",
+        help="stop by itself S seconds after the display is up; the set-up before it (the "
+        "first start's calibration, the weighing) is not counted (default: until Ctrl-C)",
     )
     p.add_argument(
         "--no-browser-wait",
@@ -368,7 +369,6 @@ def _say(msg: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    end = None if args.duration is None else time.monotonic() + args.duration
     try:
         machine = load_machine(args.machine)
         udp = parse_hostport(args.udp, allow_port_zero=True)
@@ -392,6 +392,8 @@ def run(args: argparse.Namespace) -> int:
     code = 0
     try:
         with serving, sigterm_as_interrupt():
+            # the duration is the service's: a first start's calibration must not eat it
+            end = None if args.duration is None else time.monotonic() + args.duration
             _say(f"{PROG}: operator display at {serving.url}")
             if not args.no_browser_wait:
                 _say(f"{PROG}: open it in a browser; the twin starts when the page is open")

@@ -272,7 +272,7 @@ class PayloadEstimator(abc.ABC):
         res = self._batch(cols)
         ws = WindowStats(self._window(), self.median).batch(res["payload_mass"], res["valid"])
         out: dict[str, Any] = {
-            "t": cols["t"],
+            "t": np.array(cols["t"], dtype=float),  # the log's own may be a view of its frame
             "payload_mass": res["payload_mass"],
             "payload_mass_mvrms": ws["rms"],
             "payload_sigma": res["payload_sigma"],
@@ -284,7 +284,15 @@ class PayloadEstimator(abc.ABC):
         out["window_count"] = ws["count"]
         for k in self._diag_names():
             out[k] = res[k]
-        return pd.DataFrame(out)
+        # every column is an array of its own, made here: the frame takes them as they are
+        # (``copy=False``: no consolidation into one block, the peak memory and time of a
+        # second copy of the whole result); one that is another's object is copied
+        seen: set[int] = set()
+        for k, v in out.items():
+            if id(v) in seen:
+                out[k] = np.array(v)
+            seen.add(id(out[k]))
+        return pd.DataFrame(out, copy=False)
 
     def update(self, sample: Mapping[str, float]) -> dict[str, Any]:
         """Stream one sample (``{'t': s, channel: SI value, ...}``); returns its row.

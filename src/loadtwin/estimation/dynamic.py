@@ -689,23 +689,8 @@ class DynamicEstimator(PayloadEstimator):
             shift, gs, accel = np.zeros(o.t2.size), np.ones(o.t2.size), np.zeros(o.t2.size)
         t2g = o.t2 - shift  # θ2 of the apparent gravity (θ2 = β − pitch)
         with np.errstate(all="ignore"):
-            M, den, d34, var34, v3, v4, tau4 = payload_kernel(
-                VECTOR,
-                P,
-                t2g,
-                o.t3,
-                o.t4,
-                o.w2,
-                o.w3,
-                o.w4,
-                o.e2,
-                o.e3,
-                o.e4,
-                o.fa,
-                o.fi,
-                o.pa,
-                o.pi,
-                gs,
+            M, den, d34, var34, v3, v4, tau4 = _kernel_blocks(
+                P, t2g, o.t3, o.t4, o.w2, o.w3, o.w4, o.e2, o.e3, o.e4, o.fa, o.fi, o.pa, o.pi, gs
             )
             e23, e234 = o.e2 + o.e3, o.e2 + o.e3 + o.e4
             valid, inr, dist = self._valid(VECTOR, o.ok, den, o.t2, o.t3, o.t4, e23, e234)
@@ -819,6 +804,19 @@ class _S:
             self.e4,
             self.gs,
         ) = v
+
+
+def _kernel_blocks(P: KernelParams, *a: F64) -> tuple[F64, ...]:
+    """:func:`payload_kernel` over whole arrays, in blocks of :data:`COG_CHUNK` samples: it is
+    element-wise and stateless, and its ~25 temporaries would otherwise all be whole-log
+    arrays at once (≈ 700 MB on a 1-hour 1 kHz log); a block's stay in the cache too."""
+    n = a[0].size
+    out = [np.empty(n) for _ in range(7)]
+    for b0 in range(0, n, COG_CHUNK):
+        b = slice(b0, min(n, b0 + COG_CHUNK))
+        for dst, v in zip(out, payload_kernel(VECTOR, P, *(x[b] for x in a)), strict=True):
+            dst[b] = v
+    return tuple(out)
 
 
 def _scalar_kernel(P: KernelParams, *a: float) -> tuple[float, ...]:

@@ -187,16 +187,17 @@ class Frontend:
         g_pitch, g_arm, g_imp = bad[0], bad[1], bad[2]
         g_p = bad[3] | bad[4] | bad[5] | bad[6]
         good = ~(g_pitch | g_arm | g_imp | g_p)
+        del bad
         i0 = int(np.argmax(good)) if good.any() else n
         if i0 == 0:  # the usual case: no copies
-            seg = self._batch_live([ffill(v, 0) for v in x], [g_pitch, g_arm, g_imp, g_p])
+            seg = self._batch_live(x, [g_pitch, g_arm, g_imp, g_p])
             return FrontendOut(**seg, live=np.ones(n, dtype=bool))
         out: dict[str, NDArray[Any]] = {k: np.full(n, np.nan) for k in OUTPUTS}
         out["ok"] = np.zeros(n, dtype=bool)
         live = np.zeros(n, dtype=bool)
         if i0 < n:
             seg = self._batch_live(
-                [ffill(v[i0:], 0) for v in x], [g_pitch[i0:], g_arm[i0:], g_imp[i0:], g_p[i0:]]
+                [v[i0:] for v in x], [g_pitch[i0:], g_arm[i0:], g_imp[i0:], g_p[i0:]]
             )
             for name in (*OUTPUTS, "ok"):
                 out[name][i0:] = seg[name]
@@ -204,44 +205,47 @@ class Frontend:
         return FrontendOut(**out, live=live)
 
     def _batch_live(self, x: list[F64], flags: list[NDArray[np.bool_]]) -> dict[str, NDArray[Any]]:
-        pitch, arm, imp, pac, par, pic, pir = x
+        """The front-end from a first sample where every channel is finite. ``x`` (the seven
+        raw channels) is consumed: each intermediate whole-log array is dropped as soon as
+        the next stage has it (memory: a 1-hour 1 kHz log's arrays are 29 MB each)."""
         d = self.cfg.delays
-        th2, th3, th4, fa, fi, pa, pim = self.convert(pitch, arm, imp, pac, par, pic, pir)
-        dl_p, dl_a, dl_i, dl_f = (
-            DelayLine(d.pitch),
-            DelayLine(d.arm),
-            DelayLine(d.implement),
-            DelayLine(d.pressure),
-        )
-        th2, th3, th4 = dl_p.batch(th2), dl_a.batch(th3), dl_i.batch(th4)
-        fa, fi = dl_f.batch(fa), dl_f.batch(fi)
-        pa, pim = dl_f.batch(pa), dl_f.batch(pim)
+        for k, v in enumerate(x):
+            if not np.isfinite(v).all():
+                x[k] = ffill(v, 0)
+        q = list(self.convert(*x))  # new arrays: nothing below writes into the log's own
+        x.clear()
+        # every channel group delayed to the most-lagging one (a zero delay: as it is)
+        dls = [DelayLine(v) for v in (d.pitch, d.arm, d.implement, *(d.pressure,) * 4)]
+        for k, dl in enumerate(dls):
+            if dl.d > 0:
+                q[k] = dl.batch(q[k])
         badd: NDArray[Any] = (
-            dl_p.batch(flags[0])
-            | dl_a.batch(flags[1])
-            | dl_i.batch(flags[2])
-            | dl_f.batch(flags[3])
+            dls[0].batch(flags[0])
+            | dls[1].batch(flags[1])
+            | dls[2].batch(flags[2])
+            | dls[3].batch(flags[3])
         )
         bp, bv, ba = self.bq
         res: dict[str, NDArray[Any]] = {}
-        # every section starts at steady state for the raw first value (as the stream does)
-        for name, v in (("2", th2), ("3", th3), ("4", th4)):
-            v0 = float(v[0])
-            for sec in self.pre:
-                v = sec.batch(v, v0)
-            res["t" + name] = bp.batch(v, v0)
-            res["w" + name] = bv.batch(v, v0)
-            res["e" + name] = ba.batch(v, v0)
-        chans: tuple[tuple[str, F64], ...] = (("fa", fa), ("fi", fi), ("pa", pa), ("pi", pim))
+        n = q[0].size
+        names = ["2", "3", "4", "fa", "fi", "pa", "pi"]
         if not self.cfg.pressures:
-            res["pa"] = res["pi"] = np.zeros(th2.size)
-            chans = chans[:2]
-        for name, v in chans:
+            res["pa"] = res["pi"] = np.zeros(n)
+            del q[5:], names[5:]
+        # every section starts at steady state for the raw first value (as the stream does)
+        for name in names:
+            v = q.pop(0)
             v0 = float(v[0])
             for sec in self.pre:
                 v = sec.batch(v, v0)
-            res[name] = bp.batch(v, v0)
-        idx = np.arange(th2.size)
+            if len(name) == 1:  # an angle: position, velocity, acceleration
+                res["t" + name] = bp.batch(v, v0)
+                res["w" + name] = bv.batch(v, v0)
+                res["e" + name] = ba.batch(v, v0)
+            else:
+                res[name] = bp.batch(v, v0)
+            del v
+        idx = np.arange(n)
         last_bad = np.maximum.accumulate(np.where(badd, idx, -1))
         res["ok"] = (idx - last_bad) > self.cfg.settle
         return res
@@ -539,10 +543,13 @@ class ApparentGravity:
         if not good.any():
             return None
         j = int(np.argmax(good))
+        del good
         dl = DelayLine(self.fe.cfg.delays.pitch)
         y = []
-        for v in x:
-            v = dl.batch(ffill(v, j)[j:])
+        for v in x:  # views of the log's own: no stage below writes into its input
+            v = v[j:] if np.isfinite(v[j:]).all() else ffill(v, j)[j:]
+            if dl.d > 0:
+                v = dl.batch(v)
             v0 = float(v[0])
             for sec in self.fe.pre:
                 v = sec.batch(v, v0)
