@@ -336,22 +336,22 @@ def test_a_full_disk_stops_the_study_naming_the_file_and_keeps_the_cells(
     spec_path = tmp_path / "small.toml"
     spec_path.write_text(SMALL.format(n=4, d=1.0))
     out = tmp_path / "out"
-    real = engine._write_atomic
+    real = engine.write_bytes_atomic
     writes = []
 
-    def full(path: Path, data: bytes) -> None:
+    def full(path: Path, data: bytes) -> Path:
         writes.append(path)
         if len(writes) == 3:
             raise OSError(errno.ENOSPC, "No space left on device", str(path))
-        real(path, data)
+        return real(path, data)
 
-    monkeypatch.setattr(engine, "_write_atomic", full)
+    monkeypatch.setattr(engine, "write_bytes_atomic", full)
     argv = ["study", str(spec_path), "--out", str(out), "--workers", "1", "--no-progress"]
     assert main(argv) == 1
     err = capsys.readouterr().err
     assert f"cannot write {writes[2]}: No space left on device" in err and "kept" in err
     assert len(list((out / "cells").glob("*.json"))) == 2
-    monkeypatch.setattr(engine, "_write_atomic", real)
+    monkeypatch.setattr(engine, "write_bytes_atomic", real)
     assert main(argv) == 0
     assert "2 computed, 2 from the cache" in capsys.readouterr().out
 

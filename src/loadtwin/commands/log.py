@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from loadtwin.errors import LoadtwinError
+from loadtwin.files import write_text_atomic
 from loadtwin.io import read_log, write_log
 from loadtwin.io.can import CAN_FILE_SUFFIXES, CanCodec, read_can_file, write_can_file
 from loadtwin.io.channelmap import load_map
@@ -130,7 +131,7 @@ def _rewrite(path: Path, block: str) -> None:
     pat = re.compile(re.escape(_BEGIN) + r".*?" + re.escape(_END), re.S)
     if not pat.search(text):
         raise ValueError(f"{path}: no {_BEGIN} ... {_END} block")
-    path.write_text(pat.sub(lambda _: f"{_BEGIN}\n{block}\n{_END}", text), encoding="utf-8")
+    write_text_atomic(path, pat.sub(lambda _: f"{_BEGIN}\n{block}\n{_END}", text))
 
 
 def run(args: argparse.Namespace) -> int:

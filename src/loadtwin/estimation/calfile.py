@@ -31,13 +31,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Mapping
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from loadtwin.errors import CalibrationFileError
+from loadtwin.files import write_text_atomic
 from loadtwin.io.jsonable import to_json
 from loadtwin.machine import Machine
 
@@ -166,18 +166,7 @@ def write_calibration(path: str | Path, doc: Mapping[str, Any]) -> Path:
         **to_json(dict(doc)),
     }
     text = json.dumps(body, indent=2, allow_nan=False) + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    return write_text_atomic(path, text)
 
 
 def read_calibration(path: str | Path, machine: Machine) -> dict[str, Any]:

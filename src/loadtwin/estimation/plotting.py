@@ -4,12 +4,12 @@ line."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from loadtwin.files import atomic_path
 from loadtwin.kinematics import arm_phi_from_reading, theta4_from_reading
 from loadtwin.machine import Machine
 
@@ -71,12 +71,9 @@ def plot_estimate(
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
     try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110)
     finally:
         plt.close(fig)
-        if tmp.exists():
-            tmp.unlink()
     return path

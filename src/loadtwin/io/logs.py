@@ -15,7 +15,6 @@ problems (NaN, a value outside its plausible range) do not reject the log: they 
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +27,7 @@ import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
 from loadtwin.errors import LogFormatError
+from loadtwin.files import atomic_path
 from loadtwin.io.schema import (
     CHANNELS_BY_NAME,
     PRESSURE_NAMES,
@@ -178,9 +178,7 @@ def write_log(
         csv = path.suffix.lower() == ".csv"
     validate_log(df, path)
     meta = _clean_meta(metadata)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
+    with atomic_path(path) as tmp:
         if csv:
             with open(tmp, "w", encoding="utf-8", newline="") as fh:
                 fh.write(CSV_META_PREFIX + json.dumps(meta) + "\n")
@@ -190,10 +188,6 @@ def write_log(
             md = dict(table.schema.metadata or {})
             md[META_KEY] = json.dumps(meta).encode()
             pq.write_table(table.replace_schema_metadata(md), tmp, compression="zstd")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path
 
 

@@ -16,6 +16,7 @@ import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from loadtwin.errors import FileFormatError
+from loadtwin.files import write_text_atomic
 from loadtwin.machine.tomlfile import read_toml, validate
 
 FORMAT = "loadtwin-weighing"
@@ -159,4 +160,4 @@ def write_weighing(record: WeighingRecord, path: str | Path) -> None:
         "# with its readings (pitch, roll, axle_roll, arm_angle, implement_angle [rad]).\n"
         "# Fit: loadtwin machine weigh THIS_FILE --machine MACHINE --out WEIGHED.toml\n"
     )
-    Path(path).write_text(head + tomli_w.dumps(data), "utf-8")
+    write_text_atomic(path, head + tomli_w.dumps(data))

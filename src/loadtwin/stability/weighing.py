@@ -50,6 +50,7 @@ import numpy as np
 import tomli_w
 
 from loadtwin.errors import LoadtwinError
+from loadtwin.files import write_text_atomic
 from loadtwin.machine import Machine
 from loadtwin.machine.weighing import Weighing, WeighingRecord
 from loadtwin.stability.compliance import static_wheel_loads
@@ -252,4 +253,4 @@ def write_machine(machine: Machine, path: str | Path, header: str = "") -> None:
     """Write a machine as a TOML machine file (readable by ``load_machine``); ``header``: comment
     lines put on top (each prefixed with ``# ``)."""
     head = "".join(f"# {ln}\n" for ln in header.splitlines())
-    Path(path).write_text(head + tomli_w.dumps(machine.to_dict()), "utf-8")
+    write_text_atomic(path, head + tomli_w.dumps(machine.to_dict()))

@@ -28,6 +28,7 @@ from scipy.signal import savgol_filter
 
 from loadtwin import __version__
 from loadtwin.dynamics import loader_regressor, payload_denominator, physical_parameters
+from loadtwin.files import write_text_atomic
 from loadtwin.hydraulics import torques_from_pressures
 from loadtwin.kinematics import model_angles
 from loadtwin.machine import Machine, load_machine
@@ -220,7 +221,7 @@ def write_breakdown(path: str | Path, **kwargs: object) -> str:
     p = Path(path)
     text = p.read_text("utf-8")
     a, b = text.index(BEGIN) + len(BEGIN), text.index(END)
-    p.write_text(text[:a] + "\n" + table + "\n" + text[b:], "utf-8")
+    write_text_atomic(p, text[:a] + "\n" + table + "\n" + text[b:])
     return table
 
 

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from loadtwin.files import write_text_atomic
 from loadtwin.io.schema import SENSOR_NAMES
 from loadtwin.realtime.pipeline import AssessmentPipeline
 from loadtwin.studies.stability_validation import (
@@ -579,7 +580,7 @@ def main(argv: list[str] | None = None) -> int:
         text = path.read_text("utf-8")
         for name, body in blocks.items():
             text = replace_block(text, name, body)
-        path.write_text(text, "utf-8")
+        write_text_atomic(path, text)
     else:
         for body in blocks.values():
             print(body)

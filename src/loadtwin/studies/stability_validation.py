@@ -28,6 +28,7 @@ import pandas as pd
 
 from loadtwin.dynamics.com import attitude_matrix, vehicle_com
 from loadtwin.estimation import make_estimator
+from loadtwin.files import write_text_atomic
 from loadtwin.kinematics.angles import arm_phi_from_reading, theta4_from_reading
 from loadtwin.kinematics.forward import loader_points
 from loadtwin.machine import Machine, load_machine
@@ -731,7 +732,7 @@ def main(argv: list[str] | None = None) -> int:
         text = replace_block(path.read_text("utf-8"), f"tip-table{sfx}", tips)
         text = replace_block(text, f"seed-table{sfx}", seeds)
         text = replace_block(text, f"cog-table{sfx}", cogs)
-        path.write_text(text, "utf-8")
+        write_text_atomic(path, text)
     else:
         print(tips)
         print(seeds)

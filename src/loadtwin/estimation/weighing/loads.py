@@ -21,8 +21,6 @@ import csv
 import io
 import json
 import math
-import os
-import tempfile
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -31,6 +29,7 @@ from typing import Any
 
 from loadtwin.errors import LogFormatError
 from loadtwin.estimation.weighing.events import BucketRecord
+from loadtwin.files import write_text_atomic
 
 __all__ = [
     "JOB_FIELDS",
@@ -255,20 +254,6 @@ _CSV_FIELDS = (
 )
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _csv_row(ticket: Mapping[str, Any]) -> dict[str, Any]:
     job = ticket.get("job", {})
     row = {k: ticket.get(k) for k in _CSV_FIELDS if k not in JOB_FIELDS}
@@ -289,7 +274,7 @@ def write_ticket(ticket: Mapping[str, Any], directory: str | Path) -> tuple[Path
     """
     d = Path(directory)
     jpath = d / f"ticket-{int(ticket['ticket']):04d}.json"
-    _atomic_write(jpath, json.dumps(ticket, indent=2, allow_nan=False) + "\n")
+    write_text_atomic(jpath, json.dumps(ticket, indent=2, allow_nan=False) + "\n", newline="")
     cpath = d / "tickets.csv"
     rows = read_tickets_csv(cpath) if cpath.exists() else []
     rows.append(_csv_row(ticket))
@@ -297,7 +282,7 @@ def write_ticket(ticket: Mapping[str, Any], directory: str | Path) -> tuple[Path
     w = csv.DictWriter(buf, fieldnames=list(_CSV_FIELDS), lineterminator="\n")
     w.writeheader()
     w.writerows(rows)
-    _atomic_write(cpath, buf.getvalue())
+    write_text_atomic(cpath, buf.getvalue(), newline="")
     return jpath, cpath
 
 

@@ -9,6 +9,7 @@ import re
 from pathlib import Path
 from typing import Any
 
+from loadtwin.files import write_text_atomic
 from loadtwin.studies.bench.machine import machine_line
 
 
@@ -434,5 +435,5 @@ def update_section(path: str | Path, body: str, marker: str = "bench") -> Path:
         new = pat.sub(lambda _m: block, text, count=1)
     else:
         new = text + ("" if text.endswith("\n") or not text else "\n") + "\n" + block + "\n"
-    p.write_text(new, encoding="utf-8")
+    write_text_atomic(p, new)
     return p

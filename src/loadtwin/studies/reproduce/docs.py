@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from loadtwin import __version__
+from loadtwin.files import write_text_atomic
 from loadtwin.machine import load_machine
 from loadtwin.studies.reproduce import tuerlinckx2025 as tu
 from loadtwin.studies.reproduce import yung2016 as yu
@@ -93,11 +94,7 @@ def write_results(page: Path, res: Mapping[str, Result], cache: LogCache | None 
     """Write the results page (module docstring)."""
     page = Path(page)
     figs = _copy_figures(res, page.parent / "img", page)
-    text = render(res, figs, cache)
-    tmp = page.with_name(f".{page.name}.tmp-{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, page)
-    return page
+    return write_text_atomic(page, render(res, figs, cache))
 
 
 def _img(figs: Mapping[str, str], key: str, alt: str) -> str:

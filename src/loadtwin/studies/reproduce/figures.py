@@ -14,7 +14,6 @@ Every axis has its unit, every panel a legend, the truth is drawn in black.
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -23,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from loadtwin.dynamics import loader_regressor, physical_parameters
+from loadtwin.files import atomic_path
 from loadtwin.io.logs import Log
 from loadtwin.machine import Machine
 from loadtwin.studies.reproduce.common import T0, lowpass, measured_torques
@@ -46,15 +46,11 @@ def _plt() -> Any:
 
 def _save(fig: Any, path: Path, plt: Any) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
     try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110)
     finally:
         plt.close(fig)
-        if tmp.exists():
-            tmp.unlink()
     return path
 
 

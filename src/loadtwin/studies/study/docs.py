@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from loadtwin import __version__
+from loadtwin.files import write_text_atomic
 from loadtwin.studies.study.engine import SCALING_GOAL, code_hash, run_study, scaling
 from loadtwin.studies.study.spec import StudySpec, load_spec
 from loadtwin.studies.study.summary import plot_study, summarize
@@ -238,7 +239,7 @@ def write_page(
         tyres_table=_by_machine(tyr, dy, ["error_pct", "drawing_error_pct", "est_error_pct"]),
         tyres_levels=_by_level(tyr, dy, "error_pct", "ground"),
     )
-    path.write_text(text, "utf-8")
+    write_text_atomic(path, text)
     return text
 
 

@@ -35,6 +35,7 @@ from tqdm import tqdm
 
 import loadtwin
 from loadtwin.errors import StudyError
+from loadtwin.files import write_bytes_atomic
 from loadtwin.machine import BUILTIN as BUILTIN_MACHINES
 from loadtwin.machine import load_machine
 from loadtwin.studies.study.cells import KINDS, Resources, execute_cell, execute_need
@@ -126,16 +127,6 @@ def load_resources(
         out.append(Resources(machines[m], sc))
         hashes.append(mh[m] + sh)
     return out, hashes
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that a kill leaves either the old file or the new one."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 @dataclass
@@ -325,13 +316,15 @@ def _compute(
                 continue
             value = f.result()
             if role == "need":
-                _write_atomic(out / "needs" / f"{key}.bin", value)
+                write_bytes_atomic(out / "needs" / f"{key}.bin", value)
                 continue
             if "error" in value:
                 res.failed += 1
                 res.errors.append(f"{key}: {value['error']}")
             results[key] = value
-            _write_atomic(out / "cells" / f"{key}.json", json.dumps(value, allow_nan=True).encode())
+            write_bytes_atomic(
+                out / "cells" / f"{key}.json", json.dumps(value, allow_nan=True).encode()
+            )
             res.computed += 1
             bar.update(1)
             if on_result is not None:
