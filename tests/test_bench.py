@@ -242,3 +242,10 @@ def test_markdown_explains_every_missed_goal(smoke: tuple[dict[str, Any], Path, 
     text = markdown(doc)
     for needle in ("**Twin", "**Batch `dynamic`", "**Peak memory", "**Streaming"):
         assert needle in text
+    # the streaming breakdown names each part, the dynamic stability measure too, and the
+    # parts add up to the whole (each difference is clamped at 0: a noisy part reads 0)
+    b = doc["sections"]["stream"]["breakdown_us"]
+    assert "the dynamic stability measure (`DynamicStream`" in text
+    parts = ("estimator_update", "stability_evaluate_one", "dynamic_stability", "pipeline_rest")
+    assert all(b[k] >= 0.0 for k in parts)
+    assert sum(b[k] for k in parts) >= doc["sections"]["stream"]["us_per_sample"] - 1e-9

@@ -1,7 +1,7 @@
-"""The chassis's translational acceleration in the dynamic estimator (issue 20, item 3): the
-apparent gravity against MuJoCo's inverse dynamics of the loader on an accelerating base,
-exactly nothing where it is not used, the stream equal to the batch, a log without the IMU's
-channels, and the σ of a pitched chassis."""
+"""The chassis's translational acceleration and roll in the dynamic estimator (issue 20, item
+3): the apparent gravity against MuJoCo's inverse dynamics of the loader on an accelerating
+base and on a rolled one, exactly nothing where it is not used, the stream equal to the batch,
+a log without the IMU's channels, and the σ of a pitched chassis."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 
 from loadtwin.dynamics import LoaderParameters, physical_parameters
 from loadtwin.estimation import DynamicEstimator
-from loadtwin.estimation.frontend import apparent_gravity
+from loadtwin.estimation.frontend import apparent_gravity, roll_gravity
 from loadtwin.estimation.model import VECTOR, Cyl, KernelParams, jacobian_cs, payload_kernel
 from loadtwin.estimation.synthetic import synthetic_log
 from loadtwin.kinematics import cylinder_geometry
@@ -128,16 +128,137 @@ def test_apparent_gravity_recovers_the_payload_on_an_accelerating_base_mujoco() 
     assert np.median(np.abs(m0[ok] / mp - 1.0)) > 0.02
 
 
+MJCF_ROLLED = """
+<mujoco>
+  <option gravity="0 0 -{g}"/>
+  <compiler angle="radian"/>
+  <worldbody>
+    <body name="chassis">
+      <joint name="pitch" type="hinge" axis="0 1 0"/>
+      <joint name="roll" type="hinge" axis="1 0 0"/>
+      <inertial pos="0 0 0" mass="1e-9" diaginertia="1e-9 1e-9 1e-9"/>
+      <body name="link2" euler="0 {mbeta} 0">
+        <inertial pos="0 0 0" mass="1e-9" diaginertia="1e-9 1e-9 1e-9"/>
+        <body name="arm" pos="{a2} 0 0">
+          <joint name="t3" type="hinge" axis="0 -1 0"/>
+          <inertial pos="{ax} 0 {az}" mass="{ma}" diaginertia="{ia} {ia} {ia}"/>
+          <body name="imp" pos="{a3} 0 0">
+            <joint name="t4" type="hinge" axis="0 -1 0"/>
+            <inertial pos="{ix} 0 {iz}" mass="{mi}" diaginertia="{ii} {ii} {ii}"/>
+            <body name="payload" pos="{px} 0 {pz}">
+              <inertial pos="0 0 0" mass="{mp}" diaginertia="1e-9 1e-9 1e-9"/>
+            </body>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_the_roll_recovers_the_payload_on_a_side_slope_mujoco() -> None:
+    """MuJoCo's mj_inverse of the loader on a chassis pitched then rolled (ISO 8855 order:
+    the chassis is ``R_y(pitch)·R_x(roll)``), standing, the arm and the implement moving: eq.
+    13 gives back the payload to 1e-6 with the plane's share of gravity
+    (:func:`roll_gravity`, what :func:`apparent_gravity` returns for the specific force such
+    a chassis's IMU reads at rest), and is off by percent with the whole ``g`` in the plane
+    (the roll ignored: a 15° side slope leaves 96.6 % of it)."""
+    mujoco = pytest.importorskip("mujoco")
+    machine = load_machine("reference")
+    p = LoaderParameters.from_machine(machine)
+    imp = machine.spec.loader.implement
+    px, pz = float(imp.payload_point[0]), float(imp.payload_point[1])
+    mp = 700.0
+    model = mujoco.MjModel.from_xml_string(
+        MJCF_ROLLED.format(
+            g=G,
+            mbeta=-machine.beta,
+            a2=machine.a2,
+            a3=p.a3,
+            ma=p.m_arm,
+            ia=p.i_arm,
+            mi=p.m_imp,
+            ii=p.i_imp,
+            ax=p.r3 * np.cos(p.alpha3),
+            az=p.r3 * np.sin(p.alpha3),
+            ix=p.r4 * np.cos(p.alpha4),
+            iz=p.r4 * np.sin(p.alpha4),
+            px=px,
+            pz=pz,
+            mp=mp,
+        )
+    )
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(20261218)
+    pitch = rng.uniform(-0.3, 0.3, N)
+    roll = rng.uniform(-0.26, 0.26, N)
+    t2 = machine.beta - pitch
+    t3 = rng.uniform(-1.2, -0.2, N)
+    t4 = rng.uniform(-0.6, 0.8, N)
+    w = rng.normal(0.0, 0.3, (N, 2))
+    e = rng.normal(0.0, 1.0, (N, 2))
+    tau = np.empty((N, 2))
+    for i in range(N):
+        data.qpos[:] = (pitch[i], roll[i], t3[i], t4[i])
+        data.qvel[:] = (0.0, 0.0, *w[i])
+        data.qacc[:] = (0.0, 0.0, *e[i])
+        mujoco.mj_inverse(model, data)
+        tau[i] = data.qfrc_inverse[2:4]  # (τ3, τ4)
+        # the chassis's z axis in the world: the IMU's specific force at rest is g along it
+        R = data.xmat[model.body("chassis").id].reshape(3, 3)
+        np.testing.assert_allclose(
+            G * R[2, [0, 2]], (-G * np.sin(pitch[i]), G * np.cos(pitch[i]) * np.cos(roll[i])),
+            atol=1e-9,
+        )  # fmt: skip
+    arm = Cyl.of(cylinder_geometry(machine, "arm"))
+    cyl_imp = Cyl.of(cylinder_geometry(machine, "implement"))
+    J3 = jacobian_cs(VECTOR, arm, np.cos(t3), np.sin(t3))
+    J4 = jacobian_cs(VECTOR, cyl_imp, np.cos(t4), np.sin(t4))
+    fa, fi = tau[:, 0] / J3, tau[:, 1] / J4
+    P = KernelParams(tuple(physical_parameters(machine)), machine.a2, p.a3, G, px, pz, arm, cyl_imp)
+    fx, fz = -G * np.sin(pitch), G * np.cos(pitch) * np.cos(roll)
+    shift, scale, used = apparent_gravity(fx, fz, roll, pitch, G, 0.8)
+    assert np.all(used == 0.0)  # at rest: the roll's part alone
+
+    def payload(t2m: np.ndarray, gs: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        z = np.zeros(N)
+        m, den, *_ = payload_kernel(
+            VECTOR, P, t2m, t3, t4, z, w[:, 0], w[:, 1], z, e[:, 0], e[:, 1], fa, fi,
+            0.0, 0.0, gs,
+        )  # fmt: skip
+        return m, den
+
+    m, den = payload(t2 - shift, scale)
+    ok = np.abs(den) > 1.0
+    assert ok.mean() > 0.9
+    np.testing.assert_allclose(m[ok], mp, rtol=1e-6)
+    m0, _ = payload(t2, 1.0)
+    steep = ok & (np.abs(roll) > 0.2)
+    assert np.median(np.abs(m0[steep] / mp - 1.0)) > 0.01
+
+
 def test_apparent_gravity_is_exactly_the_attitude_within_the_deadband() -> None:
     """At rest (the specific force the attitude gives) and within the deadband the correction
-    is exactly none: shift 0, scale 1 (so a standing machine's estimate is unchanged to the
-    bit); beyond it only the excess is used, continuously."""
+    is the roll's alone, and exactly none at zero roll: shift 0, scale 1 (so a level standing
+    machine's estimate is unchanged to the bit); beyond it only the excess is used,
+    continuously."""
     pitch, roll = np.array([0.0, 0.17, -0.1]), np.array([0.0, 0.05, -0.2])
     fx = -G * np.sin(pitch)
     fz = G * np.cos(pitch) * np.cos(roll)
+    r_sh, r_sc = roll_gravity(roll, pitch)
     for dx in (0.0, 0.79):
         sh, sc, a = apparent_gravity(fx + dx, fz, roll, pitch, G, 0.8)
-        assert np.all(sh == 0.0) and np.all(sc == 1.0) and np.all(a == 0.0)
+        assert np.all(sh == r_sh) and np.all(sc == r_sc) and np.all(a == 0.0)
+        level = apparent_gravity(-G * np.sin(0.17) + dx, G * np.cos(0.17), 0.0, 0.17, G, 0.8)
+        assert level[0] == 0.0 and level[1] == 1.0 and level[2] == 0.0
+    # the roll's part is the plane's share of gravity, g·(−sin p, cos p·cos r), against g
+    # turned by the pitch alone
+    np.testing.assert_allclose(
+        r_sh, np.arctan2(np.sin(pitch), np.cos(pitch) * np.cos(roll)) - pitch, atol=1e-15
+    )
+    np.testing.assert_allclose(r_sc, np.hypot(fx, fz) / G, rtol=1e-14)
+    assert r_sc[0] == 1.0 and r_sh[0] == 0.0 and np.all(r_sc[1:] < 1.0)
     sh, sc, a = apparent_gravity(fx - 1.8, fz, roll, pitch, G, 0.8)
     np.testing.assert_allclose(a, 1.0, rtol=1e-12)  # 1.8 m/s² read, 0.8 ignored
     # the IMU's own offset (the calibration's) comes off first
@@ -147,9 +268,8 @@ def test_apparent_gravity_is_exactly_the_attitude_within_the_deadband() -> None:
     assert np.all(sh > 0.0)  # a deceleration (f_x more negative) looks like more nose-down
     # the apparent pitch: atan2 of the specific force with the excess alone
     ex, ez = -G * np.sin(pitch), G * np.cos(pitch) * np.cos(roll)
-    np.testing.assert_allclose(
-        sh, np.arctan2(-(ex - 1.0), ez) - np.arctan2(-ex, ez), rtol=1e-12, atol=1e-15
-    )
+    np.testing.assert_allclose(sh, np.arctan2(-(ex - 1.0), ez) - pitch, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(sc, np.hypot(ex - 1.0, ez) / G, rtol=1e-12)
 
 
 @pytest.fixture(scope="module")
@@ -167,8 +287,9 @@ def _braking(payload: float = 600.0):
     ramp = np.clip(np.minimum(t - 10.0, 16.0 - t), 0.0, 1.0) * 2.0
     rng = np.random.default_rng(3)
     p = df["pitch"].to_numpy()
+    df["roll"] = 0.0  # level across (the roll's own part: test_a_rolled_log_*)
     df["acc_x"] = -G * np.sin(p) - ramp + rng.normal(0.0, 0.1, t.size)
-    df["acc_z"] = G * np.cos(p) * np.cos(df["roll"].to_numpy()) + rng.normal(0.0, 0.1, t.size)
+    df["acc_z"] = G * np.cos(p) + rng.normal(0.0, 0.1, t.size)
     return df, ramp
 
 
@@ -202,6 +323,36 @@ def test_the_stream_equals_the_batch_and_rest_is_untouched(calibrated: DynamicEs
     # a/g (0.17) times the load's height over its reach (the MuJoCo test checks by how much)
     rel = np.abs(np.median(m[braking] - m0[braking])) / 600.0
     assert 0.01 < rel < 0.17
+
+
+def test_a_rolled_log_streams_as_its_batch_and_reads_the_planes_gravity(
+    calibrated: DynamicEstimator,
+) -> None:
+    """Across a 10° side slope (the IMU reading it, no braking) the stream still gives the
+    batch (1e-9), and the estimate moves as the model's gravity does: the synthetic log's
+    torques were made with the whole ``g`` in the loader's plane, so the estimate that takes
+    only ``g·cos r`` in it reads them as a heavier payload."""
+    df, _ = _braking()  # its IMU channels replaced: no braking
+    r = np.deg2rad(10.0)
+    p = df["pitch"].to_numpy()
+    df["roll"] = r
+    df["acc_x"] = -G * np.sin(p)
+    df["acc_z"] = G * np.cos(p) * np.cos(r)
+    est = calibrated
+    out = est.estimate(df)
+    est.reset()
+    rows = [est.update(x) for x in df.to_dict("records")]
+    np.testing.assert_allclose(
+        [x["payload_mass"] for x in rows], out["payload_mass"].to_numpy(float), rtol=1e-9,
+        atol=1e-9, equal_nan=True,
+    )  # fmt: skip
+    assert np.all(out["chassis_accel"].to_numpy() == 0.0)  # the attitude alone
+    level = df.assign(roll=0.0, acc_z=G * np.cos(p))
+    m, m0 = out["payload_mass"].to_numpy(), est.estimate(level)["payload_mass"].to_numpy()
+    ok = np.isfinite(m) & np.isfinite(m0)
+    assert ok.mean() > 0.9
+    # 1/cos 10° − 1 = 1.5 % of the whole loader's gravity moment, read as payload
+    assert 0.01 < np.median(m[ok] - m0[ok]) / np.median(m0[ok]) < 0.1
 
 
 def test_a_log_without_the_imu_channels_is_estimated_without_the_correction(

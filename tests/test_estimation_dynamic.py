@@ -11,6 +11,7 @@ import pytest
 from loadtwin.errors import CalibrationError
 from loadtwin.estimation import DynamicEstimator, evaluate, preset_settings
 from loadtwin.estimation.synthetic import synthetic_log
+from loadtwin.io.schema import SENSOR_NAMES
 
 
 def paper_dynamic(machine="reference", **kw):
@@ -181,10 +182,12 @@ def test_sigma_grows_with_the_load_as_the_known_payload_log_shows(real, tmp_path
     v0 = e0["valid"].to_numpy(bool)
     m0, s0 = e0["payload_mass"].to_numpy()[v0], e0["payload_sigma"].to_numpy()[v0]
     assert float(np.median(both.s_load_ * m0**2 / s0**2)) < 0.01
-    # batch = stream with the load term
+    # batch = stream with the load term (the stream gets every sensor channel the batch read,
+    # as the service passes them: the IMU's optional ones too)
     both.reset()
+    chans = [k for k in SENSOR_NAMES if k in real["test"].df.columns]
     rows = [
-        both.update({"t": t, **{k: real["test"].df[k].iloc[i] for k in both.channels()}})
+        both.update({"t": t, **{k: real["test"].df[k].iloc[i] for k in chans}})
         for i, t in enumerate(real["test"].df["t"].to_numpy()[:3000])
     ]
     sg = np.array([r["payload_sigma"] for r in rows])

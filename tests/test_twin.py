@@ -731,3 +731,40 @@ def test_pressure_zero_offsets_belong_to_the_build_plus_a_small_run_drift():
     other = SensorSuite(m, 1e-3, 0, build_seed=6).pressure_offsets_built
     assert np.abs(np.array(other) - built[0]).min() > 0.0  # another tractor, other sensors
     assert SensorSuite(m, 1e-3, 3, noise=False).pressure_offsets == [0.0] * 4
+
+
+_CHATTER = pytest.mark.xfail(
+    strict=True,
+    reason="known twin defect, open: the cylinder seal friction F·tanh(v/v_s) is evaluated "
+    "with the previous step's rod speed (twin/hydraulics.py, CylinderHydraulics.step_force), an "
+    "explicit damper of slope F/v_s; on the compact machine's light implement it sits near the "
+    "explicit limit (c·dt/m ≈ 2) and the held implement chatters at half the step rate. The "
+    "twin's 100 Hz IMU samples single (even) steps and folds the chassis's share of it into a "
+    "constant acceleration offset. When the friction is made stable this test passes and the "
+    "marker must go (strict).",
+)
+
+
+@pytest.mark.parametrize("machine", [pytest.param("compact", marks=_CHATTER), "reference"])
+def test_a_held_implement_does_not_chatter_at_the_step_rate(machine: str) -> None:
+    """The held loader's implement rod force has no period-2 (500 Hz at the 1 ms step)
+    component: a real cylinder has none, and the chassis IMU must not alias one. The reference
+    machine passes (its amplitude is below 1 N); the compact does not (about 1.9 kN)."""
+    from loadtwin.twin.effects import Effects
+    from loadtwin.twin.variants import twin_machine
+
+    m = twin_machine(load_machine(machine), "fitted")
+    eff = Effects().with_(sensor_noise=False, sensor_timing=False)
+    d = Twin(m, "hold", payload=0.0, seed=1, effects=eff).run().df
+    alt = np.where(np.arange(len(d)) % 2 == 0, 1.0, -1.0)
+    worst = {}
+    for c in ("true_f_imp", "acc_z"):
+        v = d[c].to_numpy()
+        w = 500  # 0.5 s windows: the amplitude of the alternating component in each
+        worst[c] = max(
+            abs(float(np.mean((v[i : i + w] - v[i : i + w].mean()) * alt[i : i + w])))
+            for i in range(0, len(v) - w + 1, w)
+        )
+    # 50 N of rod force (the sensor noise is 2e4 Pa × the chamber area, some 100 N) and
+    # 0.02 m/s² (the IMU's own noise is 0.015 m/s²)
+    assert worst["true_f_imp"] < 50.0 and worst["acc_z"] < 0.02, worst

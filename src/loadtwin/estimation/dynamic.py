@@ -38,10 +38,11 @@ a sample is flagged ``extrapolated`` and its ``payload_sigma`` widened by the fa
 range; the chassis pitch turns only gravity's direction, which the model holds at any pitch);
 with ``extrapolate=False`` (the paper) such samples are invalid instead.
 
-Beyond the paper (options): ``chassis_accel=True`` (default) adds the chassis's translational
-acceleration from the IMU's specific force to the model's gravity
+Beyond the paper (options): ``chassis_accel=True`` (default) gives the model the gravity in the
+loader's plane from the chassis IMU: the roll's share of it (the planar model turns the whole
+``g`` by the pitch) and the chassis's translational acceleration from the IMU's specific force
 (:class:`~loadtwin.estimation.frontend.ApparentGravity`: θ2 turned and ``g`` scaled to the
-apparent gravity ``g − a``); ``latency="machine"|"identify"`` aligns the channels;
+apparent gravity ``e − a``); ``latency="machine"|"identify"`` aligns the channels;
 ``payload_point="nominal"`` puts the payload at the machine file's payload point instead of the
 implement's COG, ``"estimate"`` solves both rows for the payload and its COG along the implement;
 ``median=True`` adds a moving median next to the moving mean and RMS; ``payload_sigma`` comes
@@ -129,10 +130,11 @@ class DynamicEstimator(PayloadEstimator):
             or the implement [1/rad] (the chassis pitch turns only gravity's direction, which
             the rigid-body model holds at any pitch: it flags a sample ``extrapolated`` but
             does not widen σ).
-        chassis_accel: The chassis's translational acceleration from the IMU's specific force
-            enters the model's gravity (:class:`~loadtwin.estimation.frontend.ApparentGravity`,
-            optional channels ``acc_x``, ``acc_z``, ``roll``; diagnostic column
-            ``chassis_accel`` [m/s²]); ``False``: the attitude alone (the papers).
+        chassis_accel: The roll's share of gravity in the loader's plane and the chassis's
+            translational acceleration from the IMU's specific force enter the model's gravity
+            (:class:`~loadtwin.estimation.frontend.ApparentGravity`, optional channels
+            ``acc_x``, ``acc_z``, ``roll``; diagnostic column ``chassis_accel`` [m/s²]);
+            ``False``: the pitch alone (the papers).
         accel_deadband: The part of that acceleration ignored [m/s²]
             (:data:`~loadtwin.estimation.frontend.ACCEL_DEADBAND`, *assumed*).
         accel_gate: Invalidate samples where ``|θ̈23|`` or ``|θ̈234|`` exceed this [rad/s²].

@@ -383,15 +383,18 @@ def apparent_gravity(
     deadband: float,
     offset: tuple[float, float] = (0.0, 0.0),
 ) -> tuple[Any, Any, Any]:
-    """The gravity the loader feels, from the chassis IMU, relative to the attitude's.
+    """The gravity the loader feels in its plane, from the chassis IMU, relative to the
+    model's (``g`` along the pitch alone).
 
-    In the chassis x-z plane the specific force at rest is ``e = g·(−sin p, cos p·cos r)``
-    (ISO 8855 pitch ``p`` nose-down +, roll ``r``); what the accelerometer reads beyond it,
-    ``a = f − e``, is the chassis's translational acceleration, felt by the loader as gravity
-    ``g − a``, once the IMU's own ``offset`` (x, z) [m/s²] is taken off (what it reads beyond
-    the attitude on a machine that stands: its mounting and bias, from the calibration logs).
-    The part of ``|a|`` below ``deadband`` [m/s²] is dropped (shrunk towards 0, continuous).
-    For floats and arrays alike (NumPy).
+    In the chassis x-z plane, the loader's plane, the specific force at rest is
+    ``e = g·(−sin p, cos p·cos r)`` (ISO 8855 pitch ``p`` nose-down +, roll ``r``): on a side
+    slope the plane holds only part of gravity (the rest acts across it, on the pins), which
+    the model, turning ``g`` by the pitch alone, does not know (:func:`roll_gravity`). What the
+    accelerometer reads beyond ``e``, ``a = f − e``, is the chassis's translational
+    acceleration, felt by the loader as gravity ``e − a``, once the IMU's own ``offset`` (x, z)
+    [m/s²] is taken off (what it reads beyond the attitude on a machine that stands: its
+    mounting and bias, from the calibration logs). The part of ``|a|`` below ``deadband``
+    [m/s²] is dropped (shrunk towards 0, continuous). For floats and arrays alike (NumPy).
 
     Args:
         fx, fz: Low-passed specific force along chassis x and z [m/s²].
@@ -401,11 +404,12 @@ def apparent_gravity(
         offset: The IMU's own reading beyond the attitude at rest, chassis x and z [m/s²].
 
     Returns:
-        ``(shift, scale, accel)``: the apparent gravity's angle from the attitude's [rad]
-        (the model's θ2 becomes ``θ2 − shift``, since ``θ2 = β − pitch``), its magnitude over
-        the attitude's [-], and the acceleration used [m/s²]; exactly ``(0, 1, 0)`` within
-        the deadband.
+        ``(shift, scale, accel)``: the apparent gravity's angle from the model's [rad] (the
+        model's θ2 becomes ``θ2 − shift``, since ``θ2 = β − pitch``), its magnitude over ``g``
+        [-], and the acceleration used [m/s²]. Within the deadband, the roll's alone
+        (:func:`roll_gravity`, ``accel`` 0): exactly ``(0, 1, 0)`` at zero roll.
     """
+    r_shift, r_scale = roll_gravity(roll, pitch)
     ex = -g * np.sin(pitch)
     ez = g * np.cos(pitch) * np.cos(roll)
     ax, az = fx - ex - offset[0], fz - ez - offset[1]
@@ -414,7 +418,29 @@ def apparent_gravity(
     gx, gz = ex + k * ax, ez + k * az
     shift = np.arctan2(-gx, gz) - np.arctan2(-ex, ez)
     scale = np.hypot(gx, gz) / np.hypot(ex, ez)
-    return shift, scale, k * an
+    return r_shift + shift, r_scale * scale, k * an
+
+
+def roll_gravity(roll: Any, pitch: Any) -> tuple[Any, Any]:
+    """The attitude's gravity in the loader's plane (chassis x-z) relative to the model's.
+
+    The plane holds ``g·(−sin p, cos p·cos r)``: its magnitude over ``g`` is
+    ``sqrt(1 − cos²p·sin²r)`` and its angle from the model's (the pitch ``p`` alone)
+    ``atan2(sin p·cos p·(1 − cos r), cos²p·cos r + sin²p)`` [rad] (the difference of the
+    angles ``atan2(sin p, cos p·cos r)`` and ``p``, written so that both are exactly the
+    model's at zero roll). A 10° roll leaves 98.5 % of ``g`` in the plane: without it the
+    model reads the missing 1.5 % of the loader's own weight moment as a lighter payload.
+    For floats and arrays alike (NumPy).
+
+    Returns:
+        ``(shift, scale)`` [rad], [-].
+    """
+    sp, cp = np.sin(pitch), np.cos(pitch)
+    sr, cr = np.sin(roll), np.cos(roll)
+    return (
+        np.arctan2(sp * cp * (1.0 - cr), cp * cp * cr + sp * sp),
+        np.sqrt(1.0 - (cp * sr) ** 2),
+    )
 
 
 def at_pitch_joint(fx: Any, fz: Any, w2: Any, e2: Any, rx: float, rz: float) -> tuple[Any, Any]:
@@ -441,23 +467,28 @@ def _apparent_gravity_1(
     offset: tuple[float, float],
 ) -> tuple[float, float, float]:
     """:func:`apparent_gravity` for one sample (``math``: the stream's per-sample cost)."""
-    ex = -g * math.sin(pitch)
-    ez = g * math.cos(pitch) * math.cos(roll)
+    sp, cp = math.sin(pitch), math.cos(pitch)
+    sr, cr = math.sin(roll), math.cos(roll)
+    r_shift = math.atan2(sp * cp * (1.0 - cr), cp * cp * cr + sp * sp)
+    r_scale = math.sqrt(1.0 - (cp * sr) ** 2)
+    ex = -g * sp
+    ez = g * cp * cr
     ax, az = fx - ex - offset[0], fz - ez - offset[1]
     an = math.hypot(ax, az)
     if not an > deadband:
-        return 0.0, 1.0, 0.0
+        return r_shift, r_scale, 0.0
     k = 1.0 - deadband / an
     gx, gz = ex + k * ax, ez + k * az
     return (
-        math.atan2(-gx, gz) - math.atan2(-ex, ez),
-        math.hypot(gx, gz) / math.hypot(ex, ez),
+        r_shift + (math.atan2(-gx, gz) - math.atan2(-ex, ez)),
+        r_scale * (math.hypot(gx, gz) / math.hypot(ex, ez)),
         k * an,
     )
 
 
 class ApparentGravity:
-    """The chassis's translational acceleration for the loader model (optional channels).
+    """The chassis's roll and translational acceleration for the loader model (optional
+    channels).
 
     ``acc_x``, ``acc_z`` and ``roll`` (:data:`ACC_INPUTS`) get the pitch channel's alignment
     delay and the front-end's low-pass (the position output of the same state filter, so they
@@ -499,8 +530,7 @@ class ApparentGravity:
             return shift, scale, accel
         a, fx, fz, roll = f
         # in blocks (memory: a few block-sized temporaries, not whole-log ones), and the
-        # apparent gravity only where the acceleration passes the deadband (elsewhere it is
-        # exactly (0, 1, 0), already in place)
+        # acceleration's part only where it passes the deadband (elsewhere the roll's alone)
         g, off = self.g, self.offset
         for b0 in range(0, fx.size, GRAVITY_CHUNK):
             b = slice(b0, min(fx.size, b0 + GRAVITY_CHUNK))
@@ -508,6 +538,9 @@ class ApparentGravity:
             jx, jz = at_pitch_joint(fx[b], fz[b], o.w2[ob], o.e2[ob], self.rx, self.rz)
             p = self.fe.beta - o.t2[ob]
             with np.errstate(invalid="ignore"):
+                # the roll's part everywhere (exactly none at zero roll), the acceleration's
+                # where it passes the deadband
+                shift[ob], scale[ob] = roll_gravity(roll[b], p)
                 ax = jx + g * np.sin(p) - off[0]
                 az = jz - g * np.cos(p) * np.cos(roll[b]) - off[1]
                 idx = np.flatnonzero(np.hypot(ax, az) > self.deadband)

@@ -100,8 +100,8 @@ class DriveRun:
     payload_rms: float = math.nan
     """[kg] the per-sample payload estimate's RMS error over the maneuver (up to a lift-off)."""
     payload_rms_attitude: float = math.nan
-    """[kg] the same with the estimator's gravity from the attitude alone
-    (``chassis_accel=False``: the IMU's translational acceleration left out)."""
+    """[kg] the same with the estimator's gravity from the pitch alone (``chassis_accel=False``:
+    the IMU's roll and translational acceleration left out, the papers' model)."""
 
     @property
     def lead(self) -> float | None:
@@ -455,9 +455,9 @@ def summary(results: dict[str, dict[int, tuple[tuple[float, float], list[DriveRu
             lines.append(
                 f"- **{sc}**, the payload estimate over the maneuver (per-sample RMS error, up "
                 f"to a lift-off), median over the runs: {np.median(rms):.0f} kg (runs "
-                f"{min(rms):.0f} … {max(rms):.0f}) with the chassis acceleration from the IMU, "
-                f"{np.median(att):.0f} kg ({min(att):.0f} … {max(att):.0f}) with the "
-                "attitude alone."
+                f"{min(rms):.0f} … {max(rms):.0f}) with the IMU's roll and acceleration in the "
+                f"model's gravity, {np.median(att):.0f} kg ({min(att):.0f} … {max(att):.0f}) "
+                "with the pitch alone."
             )
     return "\n".join(lines) + "\n"
 
@@ -512,7 +512,7 @@ def accuracy_table(rows: dict[tuple[int, float], dict[str, dict[str, float]]]) -
     head = (
         "| build | payload [kg] | phase | per-sample error: mean / RMS / largest [kg] "
         "| operator's figure (10 s RMS): mean / RMS / largest [kg] | valid "
-        "| per-sample RMS, the attitude alone [kg] |\n"
+        "| per-sample RMS, the pitch alone [kg] |\n"
         "|---:|---:|---|---|---|---:|---:|\n"
     )
     lines = []

@@ -349,9 +349,16 @@ def limit_lines(doc: dict[str, Any]) -> list[str]:
             f"{b['estimator_update']:.0f} µs (alone, cache-warm: {_num(alone_e, '.0f')} µs), "
             f"the stability helper {b['stability_evaluate_one']:.0f} µs (alone: "
             f"{_num(alone_s, '.0f')} µs; plain floats, its support polygon rebuilt at every "
-            "attitude change, 100 Hz on twin data), the pipeline's own work (result object, "
-            f"dicts, status) {b['pipeline_rest']:.0f} µs; CPython without a compiled kernel "
-            "does not reach 20 µs."
+            "attitude change, 100 Hz on twin data), "
+            + (
+                f"the dynamic stability measure (`DynamicStream`: filters, Force-Angle, "
+                f"time to tip) {b['dynamic_stability']:.0f} µs, "
+                if "dynamic_stability" in b
+                else ""
+            )
+            + "the pipeline's own work (result object, dicts, bucket weighing, status) "
+            f"{b['pipeline_rest']:.0f} µs; CPython without a compiled kernel does not reach "
+            "20 µs."
         )
     la = sec.get("latency") or {}
     if (g.get("latency_p99") or {}).get("met") is False and la:

@@ -9,10 +9,12 @@ other processes held the core; wall-clock figures are kept as ``*_wall``).
 The breakdown replays the pipeline by substitution: with the estimator
 answering rows recorded beforehand (the difference is the estimator's cost *inside* the
 pipeline), then also with the stability helper answering a fixed result (the difference is the
-stability's cost; what remains is the pipeline's own work: result object, dicts, hold logic,
-status monitor). ``*_alone`` are the estimator's ``update`` and the helper's ``evaluate_one``
-each in a loop of its own, cache-warm: lower than inside the pipeline, where the two alternate
-sample by sample.
+stability's cost), then also with the dynamic stability measure (``DynamicStream``: its
+filters every sample, its Force-Angle every ``dynamic_every``) answering a fixed result (the
+difference is its cost; what remains is the pipeline's own work: result object, dicts, hold
+logic, bucket weighing, status monitor). ``*_alone`` are the estimator's ``update`` and the
+helper's ``evaluate_one`` each in a loop of its own, cache-warm: lower than inside the
+pipeline, where the two alternate sample by sample.
 
 :class:`~loadtwin.studies.bench.baseline.BaselinePipeline` runs the first ``baseline_samples``
 of the same samples; its numbers are compared with the pipeline's (``max_rel_diff`` per quantity).
@@ -92,6 +94,22 @@ class _Replay:
         self.i = 0
 
 
+class _FixedDynamic:
+    """A dynamic stability stream that answers a fixed result (the breakdown's substitute)."""
+
+    def __init__(self, out: dict[str, Any]) -> None:
+        self.out = out
+
+    def stream(self, *a: Any, **k: Any) -> _FixedDynamic:
+        return self
+
+    def update(self, sample: Any) -> None:
+        pass
+
+    def evaluate(self, sample: Any, payload_mass: float) -> dict[str, Any]:
+        return dict(self.out)
+
+
 def _timed(fn: Any, rows: Sequence[dict[str, float]]) -> tuple[float, float]:
     """Wall and CPU seconds of ``fn`` over ``rows``, outputs dropped (as the service does: a
     list of kept results would make the cyclic GC walk them)."""
@@ -141,15 +159,28 @@ def bench_stream(fx: Any, size: Size) -> dict[str, Any]:
         stab.evaluate_one(*args)
     c_stab = time.process_time() - c0
     fixed = stab.evaluate_one(*calls[-1]) if calls else None
-    c_replay, c_glue = [], []
+    dyn = pipe._dyn  # the dynamic measure's last answer, as it answers (before the compliance)
+    fixed_dyn = (
+        None
+        if dyn is None or not results
+        else dyn.evaluate(rows[-1], float(results[-1].extra.get("payload_used", 0.0)))
+    )
+    c_replay, c_glue, c_rest = [], [], []
     for _ in range(max(1, size.stream_repeat)):
         c_replay.append(_timed(AssessmentPipeline(machine, _Replay(erows)).process, rows)[1])
         if fixed is not None:
             p = AssessmentPipeline(machine, _Replay(erows))
             p.stability.evaluate_one = lambda *a, **k: fixed  # type: ignore[method-assign]
             c_glue.append(_timed(p.process, rows)[1])
+            if fixed_dyn is not None:
+                p = AssessmentPipeline(machine, _Replay(erows))
+                p.stability.evaluate_one = lambda *a, **k: fixed  # type: ignore[method-assign]
+                p._dynamic = _FixedDynamic(fixed_dyn)  # type: ignore[assignment]
+                p._dyn_reset()
+                c_rest.append(_timed(p.process, rows)[1])
     us_replay = min(c_replay) / n * 1e6
     us_glue = min(c_glue) / n * 1e6 if c_glue else 0.0
+    us_rest = min(c_rest) / n * 1e6 if c_rest else us_glue
 
     # the baseline on the first samples, and the comparison
     nb = min(size.baseline_samples, n)
@@ -172,7 +203,8 @@ def bench_stream(fx: Any, size: Size) -> dict[str, Any]:
         "breakdown_us": {
             "estimator_update": max(us - us_replay, 0.0),
             "stability_evaluate_one": max(us_replay - us_glue, 0.0),
-            "pipeline_rest": us_glue,
+            "dynamic_stability": max(us_glue - us_rest, 0.0),
+            "pipeline_rest": us_rest,
             "estimator_update_alone": c_est / n * 1e6,
             "stability_evaluate_one_alone": c_stab / len(calls) * 1e6 if calls else None,
         },
