@@ -39,3 +39,15 @@ def test_default_calibration_on_work_cycles_quick(machine: str, payloads: tuple[
         assert r["valid"] >= 0.95, r
         assert r["in_2sigma"] >= 0.9, r  # σ honest: the coverage counts
         assert r["coverage"] == r["valid"]
+
+
+@pytest.mark.parametrize("tag", ["accuracy", "accuracy-stress", "accuracy-tyres"])
+def test_every_generated_accuracy_table_is_there(tag: str) -> None:
+    """Each of the three generated tables of docs/estimators.md holds its rows: 3 builds × 4
+    payloads × both machines, and a summary line per machine (one was once left empty)."""
+    doc = (Path(__file__).resolve().parents[1] / "docs/estimators.md").read_text("utf-8")
+    block = doc.split(f"<!-- {tag}:begin", 1)[1].split(f"<!-- {tag}:end -->", 1)[0]
+    rows = [ln for ln in block.splitlines() if ln.startswith(("| reference |", "| compact |"))]
+    assert len(rows) == 2 * 3 * 4, block
+    for machine in ("reference", "compact"):
+        assert f"{machine}: mean over builds and payloads" in block

@@ -435,11 +435,41 @@ def roll_gravity(roll: Any, pitch: Any) -> tuple[Any, Any]:
     Returns:
         ``(shift, scale)`` [rad], [-].
     """
-    sp, cp = np.sin(pitch), np.cos(pitch)
-    sr, cr = np.sin(roll), np.cos(roll)
+    return _roll_gravity(np.sin(pitch), np.cos(pitch), np.cos(roll))
+
+
+_ATAN_SERIES = 0.1
+"""Below this ``|u|`` :func:`_atan` sums the series to ``u⁹`` (error below ``u¹¹/11``, 1e-12
+rad), above it calls ``arctan`` (an attitude of some 50° and more)."""
+
+
+def _atan(u: Any) -> Any:
+    """``arctan(u)`` for the small ``u`` of :func:`roll_gravity` (a tenth of the cost of
+    ``arctan2`` on a whole log; exactly 0 at 0), floats and arrays alike."""
+    if isinstance(u, float):
+        return _atan_1(u)
+    u2 = u * u
+    y = u * (1.0 - u2 * (1.0 / 3.0 - u2 * (0.2 - u2 * (1.0 / 7.0 - u2 / 9.0))))
+    big = np.flatnonzero(np.abs(u) >= _ATAN_SERIES)
+    if big.size:
+        y[big] = np.arctan(u[big])
+    return y
+
+
+def _atan_1(u: float) -> float:
+    """:func:`_atan` for one float (the same series, the same operations)."""
+    if not abs(u) < _ATAN_SERIES:
+        return math.atan(u)
+    u2 = u * u
+    return u * (1.0 - u2 * (1.0 / 3.0 - u2 * (0.2 - u2 * (1.0 / 7.0 - u2 / 9.0))))
+
+
+def _roll_gravity(sp: Any, cp: Any, cr: Any) -> tuple[Any, Any]:
+    """:func:`roll_gravity` from the sine and cosine of the pitch and the cosine of the roll
+    (``sin²r = 1 − cos²r``: exactly 0 at zero roll)."""
     return (
-        np.arctan2(sp * cp * (1.0 - cr), cp * cp * cr + sp * sp),
-        np.sqrt(1.0 - (cp * sr) ** 2),
+        _atan(sp * cp * (1.0 - cr) / (cp * cp * cr + sp * sp)),
+        np.sqrt(1.0 - cp * cp * (1.0 - cr * cr)),
     )
 
 
@@ -467,10 +497,9 @@ def _apparent_gravity_1(
     offset: tuple[float, float],
 ) -> tuple[float, float, float]:
     """:func:`apparent_gravity` for one sample (``math``: the stream's per-sample cost)."""
-    sp, cp = math.sin(pitch), math.cos(pitch)
-    sr, cr = math.sin(roll), math.cos(roll)
-    r_shift = math.atan2(sp * cp * (1.0 - cr), cp * cp * cr + sp * sp)
-    r_scale = math.sqrt(1.0 - (cp * sr) ** 2)
+    sp, cp, cr = math.sin(pitch), math.cos(pitch), math.cos(roll)
+    r_shift = _atan_1(sp * cp * (1.0 - cr) / (cp * cp * cr + sp * sp))
+    r_scale = math.sqrt(1.0 - cp * cp * (1.0 - cr * cr))
     ex = -g * sp
     ez = g * cp * cr
     ax, az = fx - ex - offset[0], fz - ez - offset[1]
@@ -539,11 +568,13 @@ class ApparentGravity:
             p = self.fe.beta - o.t2[ob]
             with np.errstate(invalid="ignore"):
                 # the roll's part everywhere (exactly none at zero roll), the acceleration's
-                # where it passes the deadband
-                shift[ob], scale[ob] = roll_gravity(roll[b], p)
-                ax = jx + g * np.sin(p) - off[0]
-                az = jz - g * np.cos(p) * np.cos(roll[b]) - off[1]
-                idx = np.flatnonzero(np.hypot(ax, az) > self.deadband)
+                # where it passes the deadband (a sample at its very edge gets the roll's
+                # part either way: apparent_gravity adds exactly nothing there)
+                sp, cp, cr = np.sin(p), np.cos(p), np.cos(roll[b])
+                shift[ob], scale[ob] = _roll_gravity(sp, cp, cr)
+                ax = jx + g * sp - off[0]
+                az = jz - g * cp * cr - off[1]
+                idx = np.flatnonzero(ax * ax + az * az > self.deadband * self.deadband)
                 if idx.size:
                     sh, sc, ac = apparent_gravity(
                         jx[idx], jz[idx], roll[b][idx], p[idx], g, self.deadband, off
