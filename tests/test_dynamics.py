@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from loader_helpers import loader_xml
 from loadtwin.dynamics import (
     LoaderParameters,
     loader_regressor,
@@ -104,20 +105,7 @@ def test_regressor_matches_mujoco_inverse(machine, states):
     """The same against MuJoCo's mj_inverse; the plane is world x-z, angles about −y."""
     mujoco = pytest.importorskip("mujoco")
     p = LoaderParameters.from_machine(machine)
-    xml = MJCF_CHAIN.format(
-        g=G,
-        a2=machine.a2,
-        a3=p.a3,
-        ma=p.m_arm,
-        ia=p.i_arm,
-        mi=p.m_imp,
-        ii=p.i_imp,
-        ax=p.r3 * np.cos(p.alpha3),
-        az=p.r3 * np.sin(p.alpha3),
-        ix=p.r4 * np.cos(p.alpha4),
-        iz=p.r4 * np.sin(p.alpha4),
-    )
-    model = mujoco.MjModel.from_xml_string(xml)
+    model = mujoco.MjModel.from_xml_string(loader_xml(MJCF_CHAIN, machine, G))
     data = mujoco.MjData(model)
     q, qd, qdd = states
     tau = loader_regressor(q, qd, qdd, machine.a2, machine.a3, G) @ p.pi()

@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from loader_helpers import loader_xml
 from loadtwin.dynamics import LoaderParameters, physical_parameters
 from loadtwin.estimation import DynamicEstimator
 from loadtwin.estimation.frontend import apparent_gravity, roll_gravity
@@ -51,6 +52,22 @@ MJCF = """
 """
 
 
+MP = 700.0  # [kg] the point payload of the MuJoCo tests
+
+
+def _forces_and_params(machine, t3, t4, tau):
+    """The cylinder rod forces that give the joint torques ``tau`` (τ3, τ4) and the kernel's
+    parameters (the machine's, the payload at the payload point)."""
+    p = LoaderParameters.from_machine(machine)
+    px, pz = (float(v) for v in machine.spec.loader.implement.payload_point)
+    arm = Cyl.of(cylinder_geometry(machine, "arm"))
+    cyl_imp = Cyl.of(cylinder_geometry(machine, "implement"))
+    J3 = jacobian_cs(VECTOR, arm, np.cos(t3), np.sin(t3))
+    J4 = jacobian_cs(VECTOR, cyl_imp, np.cos(t4), np.sin(t4))
+    P = KernelParams(tuple(physical_parameters(machine)), machine.a2, p.a3, G, px, pz, arm, cyl_imp)
+    return tau[:, 0] / J3, tau[:, 1] / J4, P
+
+
 def test_apparent_gravity_recovers_the_payload_on_an_accelerating_base_mujoco() -> None:
     """MuJoCo's mj_inverse of the loader (arm, implement, a point payload at the payload
     point) on a base that translates with an acceleration ``a`` while link 2 turns: the
@@ -61,28 +78,7 @@ def test_apparent_gravity_recovers_the_payload_on_an_accelerating_base_mujoco() 
     fifth of g)."""
     mujoco = pytest.importorskip("mujoco")
     machine = load_machine("reference")
-    p = LoaderParameters.from_machine(machine)
-    imp = machine.spec.loader.implement
-    px, pz = float(imp.payload_point[0]), float(imp.payload_point[1])
-    mp = 700.0
-    model = mujoco.MjModel.from_xml_string(
-        MJCF.format(
-            g=G,
-            a2=machine.a2,
-            a3=p.a3,
-            ma=p.m_arm,
-            ia=p.i_arm,
-            mi=p.m_imp,
-            ii=p.i_imp,
-            ax=p.r3 * np.cos(p.alpha3),
-            az=p.r3 * np.sin(p.alpha3),
-            ix=p.r4 * np.cos(p.alpha4),
-            iz=p.r4 * np.sin(p.alpha4),
-            px=px,
-            pz=pz,
-            mp=mp,
-        )
-    )
+    model = mujoco.MjModel.from_xml_string(loader_xml(MJCF, machine, G, mp=MP))
     data = mujoco.MjData(model)
     rng = np.random.default_rng(20261218)
     beta = machine.beta
@@ -100,12 +96,7 @@ def test_apparent_gravity_recovers_the_payload_on_an_accelerating_base_mujoco() 
         data.qacc[:] = (*acc[i], *e[i])
         mujoco.mj_inverse(model, data)
         tau[i] = data.qfrc_inverse[3:5]  # (τ3, τ4)
-    arm = Cyl.of(cylinder_geometry(machine, "arm"))
-    cyl_imp = Cyl.of(cylinder_geometry(machine, "implement"))
-    J3 = jacobian_cs(VECTOR, arm, np.cos(t3), np.sin(t3))
-    J4 = jacobian_cs(VECTOR, cyl_imp, np.cos(t4), np.sin(t4))
-    fa, fi = tau[:, 0] / J3, tau[:, 1] / J4
-    P = KernelParams(tuple(physical_parameters(machine)), machine.a2, p.a3, G, px, pz, arm, cyl_imp)
+    fa, fi, P = _forces_and_params(machine, t3, t4, tau)
     # the specific force at the base in the chassis frame (x forward, z up; pitch nose-down +)
     c, s = np.cos(pitch), np.sin(pitch)
     fx = acc[:, 0] * c - (acc[:, 1] + G) * s
@@ -123,9 +114,9 @@ def test_apparent_gravity_recovers_the_payload_on_an_accelerating_base_mujoco() 
     m, den = payload(t2 - shift, scale)
     ok = np.abs(den) > 1.0
     assert ok.mean() > 0.9
-    np.testing.assert_allclose(m[ok], mp, rtol=1e-6)
+    np.testing.assert_allclose(m[ok], MP, rtol=1e-6)
     m0, _ = payload(t2, 1.0)
-    assert np.median(np.abs(m0[ok] / mp - 1.0)) > 0.02
+    assert np.median(np.abs(m0[ok] / MP - 1.0)) > 0.02
 
 
 MJCF_ROLLED = """
@@ -166,28 +157,8 @@ def test_the_roll_recovers_the_payload_on_a_side_slope_mujoco() -> None:
     (the roll ignored: a 15° side slope leaves 96.6 % of it)."""
     mujoco = pytest.importorskip("mujoco")
     machine = load_machine("reference")
-    p = LoaderParameters.from_machine(machine)
-    imp = machine.spec.loader.implement
-    px, pz = float(imp.payload_point[0]), float(imp.payload_point[1])
-    mp = 700.0
     model = mujoco.MjModel.from_xml_string(
-        MJCF_ROLLED.format(
-            g=G,
-            mbeta=-machine.beta,
-            a2=machine.a2,
-            a3=p.a3,
-            ma=p.m_arm,
-            ia=p.i_arm,
-            mi=p.m_imp,
-            ii=p.i_imp,
-            ax=p.r3 * np.cos(p.alpha3),
-            az=p.r3 * np.sin(p.alpha3),
-            ix=p.r4 * np.cos(p.alpha4),
-            iz=p.r4 * np.sin(p.alpha4),
-            px=px,
-            pz=pz,
-            mp=mp,
-        )
+        loader_xml(MJCF_ROLLED, machine, G, mp=MP, mbeta=-machine.beta)
     )
     data = mujoco.MjData(model)
     rng = np.random.default_rng(20261218)
@@ -211,12 +182,7 @@ def test_the_roll_recovers_the_payload_on_a_side_slope_mujoco() -> None:
             G * R[2, [0, 2]], (-G * np.sin(pitch[i]), G * np.cos(pitch[i]) * np.cos(roll[i])),
             atol=1e-9,
         )  # fmt: skip
-    arm = Cyl.of(cylinder_geometry(machine, "arm"))
-    cyl_imp = Cyl.of(cylinder_geometry(machine, "implement"))
-    J3 = jacobian_cs(VECTOR, arm, np.cos(t3), np.sin(t3))
-    J4 = jacobian_cs(VECTOR, cyl_imp, np.cos(t4), np.sin(t4))
-    fa, fi = tau[:, 0] / J3, tau[:, 1] / J4
-    P = KernelParams(tuple(physical_parameters(machine)), machine.a2, p.a3, G, px, pz, arm, cyl_imp)
+    fa, fi, P = _forces_and_params(machine, t3, t4, tau)
     fx, fz = -G * np.sin(pitch), G * np.cos(pitch) * np.cos(roll)
     shift, scale, used = apparent_gravity(fx, fz, roll, pitch, G, 0.8)
     assert np.all(used == 0.0)  # at rest: the roll's part alone
@@ -232,10 +198,10 @@ def test_the_roll_recovers_the_payload_on_a_side_slope_mujoco() -> None:
     m, den = payload(t2 - shift, scale)
     ok = np.abs(den) > 1.0
     assert ok.mean() > 0.9
-    np.testing.assert_allclose(m[ok], mp, rtol=1e-6)
+    np.testing.assert_allclose(m[ok], MP, rtol=1e-6)
     m0, _ = payload(t2, 1.0)
     steep = ok & (np.abs(roll) > 0.2)
-    assert np.median(np.abs(m0[steep] / mp - 1.0)) > 0.01
+    assert np.median(np.abs(m0[steep] / MP - 1.0)) > 0.01
 
 
 def test_apparent_gravity_is_exactly_the_attitude_within_the_deadband() -> None:

@@ -409,9 +409,10 @@ def apparent_gravity(
         [-], and the acceleration used [m/s²]. Within the deadband, the roll's alone
         (:func:`roll_gravity`, ``accel`` 0): exactly ``(0, 1, 0)`` at zero roll.
     """
-    r_shift, r_scale = roll_gravity(roll, pitch)
-    ex = -g * np.sin(pitch)
-    ez = g * np.cos(pitch) * np.cos(roll)
+    sp, cp, cr = np.sin(pitch), np.cos(pitch), np.cos(roll)
+    r_shift, r_scale = _roll_gravity(sp, cp, cr)
+    ex = -g * sp
+    ez = g * cp * cr
     ax, az = fx - ex - offset[0], fz - ez - offset[1]
     an = np.hypot(ax, az)
     k = np.where(an > deadband, 1.0 - deadband / np.where(an > 0.0, an, 1.0), 0.0)
@@ -635,6 +636,7 @@ class ApparentGravityStream:
         self.rings: list[list[float]] = []
         self.z: list[list[list[float]]] = []
         self.n = 0
+        self.secs = [*ag.fe.pre, ag.fe.bq[0]]  # the low-pass: the front-end's position output
 
     def step(
         self, fx: float, fz: float, roll: float, t2: float, w2: float, e2: float
@@ -651,8 +653,7 @@ class ApparentGravityStream:
         for k in range(3):
             if fin[k]:
                 self.hold[k] = x[k]
-        fe = self.ag.fe
-        secs = [*fe.pre, fe.bq[0]]
+        secs = self.secs
         y = []
         for k in range(3):
             ring = self.rings[k]
@@ -665,10 +666,10 @@ class ApparentGravityStream:
         self.n += 1
         ag = self.ag
         jx, jz = at_pitch_joint(y[0], y[1], w2, e2, ag.rx, ag.rz)
-        return _apparent_gravity_1(jx, jz, y[2], fe.beta - t2, ag.g, ag.deadband, ag.offset)
+        return _apparent_gravity_1(jx, jz, y[2], ag.fe.beta - t2, ag.g, ag.deadband, ag.offset)
 
     def _start(self, x: list[float]) -> None:
-        fe = self.ag.fe
         self.hold = list(x)
-        self.rings = [DelayLine(fe.cfg.delays.pitch).state(v) for v in x]  # type: ignore[misc]
-        self.z = [[sec.state(v) for sec in (*fe.pre, fe.bq[0])] for v in x]
+        d = self.ag.fe.cfg.delays.pitch
+        self.rings = [DelayLine(d).state(v) for v in x]  # type: ignore[misc]
+        self.z = [[sec.state(v) for sec in self.secs] for v in x]

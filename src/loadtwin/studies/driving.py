@@ -190,22 +190,35 @@ def measure_ratio(df: pd.DataFrame, machine: Any) -> np.ndarray:
 def payload_errors(estimator: Any, df: pd.DataFrame, sel: np.ndarray) -> tuple[float, float]:
     """[kg] the per-sample estimate's RMS error over ``sel`` with the estimator as it is and
     with ``chassis_accel=False`` (NaN for both if the estimator has no such setting)."""
-    if not hasattr(estimator, "chassis_accel"):
+    plain = pitch_alone(estimator, df)
+    if plain is None:
         return math.nan, math.nan
     true = df["true_payload_mass"].to_numpy(float)
-    keep = estimator.chassis_accel
-    out = []
+
+    def err(e: pd.DataFrame) -> float:
+        ok = sel & e["valid"].to_numpy(bool)
+        return _rms(e["payload_mass"].to_numpy(float)[ok] - true[ok])
+
+    return err(estimator.estimate(df)), err(plain)
+
+
+def pitch_alone(estimator: Any, df: pd.DataFrame) -> pd.DataFrame | None:
+    """``estimator.estimate(df)`` with ``chassis_accel=False`` (the model's gravity from the
+    pitch alone; the setting restored after), None if the estimator has no such setting."""
+    if not hasattr(estimator, "chassis_accel"):
+        return None
+    keep, estimator.chassis_accel = estimator.chassis_accel, False
     try:
-        for on in (keep, False):
-            estimator.chassis_accel = on
-            e = estimator.estimate(df)
-            ok = sel & e["valid"].to_numpy(bool)
-            d = e["payload_mass"].to_numpy(float)[ok] - true[ok]
-            d = d[np.isfinite(d)]
-            out.append(float(np.sqrt(np.mean(d * d))) if d.size else math.nan)
+        out: pd.DataFrame = estimator.estimate(df)
     finally:
         estimator.chassis_accel = keep
-    return out[0], out[1]
+    return out
+
+
+def _rms(d: np.ndarray) -> float:
+    """[same unit] the RMS of the finite values of ``d``; NaN without any."""
+    d = d[np.isfinite(d)]
+    return float(np.sqrt(np.mean(d * d))) if d.size else math.nan
 
 
 def maneuver_start(meta: dict[str, Any]) -> float:
@@ -364,6 +377,7 @@ def driving_accuracy(
     e = est.estimate(df)
     t = df["t"].to_numpy(float)
     true = df["true_payload_mass"].to_numpy(float)
+    plain = pitch_alone(est, df)
     out: dict[str, dict[str, float]] = {}
     for ph in res.metadata["phases"]:
         if ph["name"] == "raise":
@@ -374,24 +388,14 @@ def driving_accuracy(
             d = e[col].to_numpy(float)[sel] - true[sel]
             d = d[np.isfinite(d)]
             row[f"{key}_mean"] = float(d.mean()) if d.size else math.nan
-            row[f"{key}_rms"] = float(np.sqrt(np.mean(d * d))) if d.size else math.nan
+            row[f"{key}_rms"] = _rms(d)
             row[f"{key}_max"] = float(np.abs(d).max()) if d.size else math.nan
+        row["attitude_rms"] = (
+            math.nan
+            if plain is None
+            else _rms(plain["payload_mass"].to_numpy(float)[sel] - true[sel])
+        )
         out[ph["name"]] = row
-    plain = None
-    if hasattr(est, "chassis_accel"):
-        keep, est.chassis_accel = est.chassis_accel, False
-        try:
-            plain = est.estimate(df)
-        finally:
-            est.chassis_accel = keep
-    for ph in res.metadata["phases"]:
-        if ph["name"] in out:
-            sel = (t >= ph["t_start"]) & (t < ph["t_end"])
-            d = math.nan * true[sel]
-            if plain is not None:
-                d = plain["payload_mass"].to_numpy(float)[sel] - true[sel]
-            d = d[np.isfinite(d)]
-            out[ph["name"]]["attitude_rms"] = float(np.sqrt(np.mean(d * d))) if d.size else math.nan
     return out
 
 
