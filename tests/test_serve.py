@@ -253,6 +253,11 @@ def test_serve_ctrl_c_stops_cleanly(runs: dict[str, Path], free_port: int) -> No
     assert "Traceback" not in out
 
 
+TAIL = 300
+"""Packets the demo's service may leave unprocessed at its stop: 0.3 s at 1 kHz (in flight,
+queued; the loaded CI run that set this left 106)."""
+
+
 def _demo_counts(out: str) -> tuple[int, int, int]:
     m = re.search(r"twin sent (\d+) packets; received (\d+), accepted (\d+)", out)
     assert m, out
@@ -278,9 +283,9 @@ def test_demo_runs_by_itself_and_stops_on_ctrl_c(tmp_path: Path, free_port: int)
     assert "loading a truck: five buckets" in out
     sent, received, accepted = _demo_counts(out)
     # ~1 kHz for the 5 s after the display is up, less the twin's start (a model compile, up
-    # to a few seconds on a loaded machine); the last few ms in flight or queued at the stop
-    # are not processed
-    assert 1500 < sent < 5300 and 0.95 * sent <= accepted <= received <= sent, out
+    # to a few seconds on a loaded machine); the packets in flight or queued at the stop are
+    # not processed: a time's worth, not a share (106 = 0.1 s seen in a loaded CI run)
+    assert 1500 < sent < 5300 and sent - TAIL <= accepted <= received <= sent, out
     assert "Traceback" not in out
     assert len(list((tmp_path / "cache" / "loadtwin").glob("demo-calibration-*.json"))) == 1
 
@@ -288,7 +293,7 @@ def test_demo_runs_by_itself_and_stops_on_ctrl_c(tmp_path: Path, free_port: int)
     try:
         lines = _wait_for(proc, r"loading a truck: five buckets", 60.0)
         assert "calibrating" not in "".join(lines)  # the cache
-        time.sleep(2.0)
+        time.sleep(3.0)
         proc.send_signal(signal.SIGINT)
         out = _communicate_after_stop(proc)
     finally:
@@ -297,7 +302,7 @@ def test_demo_runs_by_itself_and_stops_on_ctrl_c(tmp_path: Path, free_port: int)
     assert proc.returncode == 0, out
     assert "interrupted, stopping" in out and "Traceback" not in out
     sent, received, accepted = _demo_counts(out)
-    assert sent > 1000 and 0.95 * sent <= accepted <= received <= sent, out
+    assert sent > 1500 and sent - TAIL <= accepted <= received <= sent, out
 
 
 def test_demo_calibration_is_cached(tmp_path: Path) -> None:
