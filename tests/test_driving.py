@@ -305,17 +305,16 @@ def test_generated_driving_table_is_complete_and_its_summary_counts_it() -> None
     margin over an unbiased estimate), no run below 75 % does. The braking: every tipping run warned at
     least 0.4 s ahead (the least measured is 0.46 s); no 50 % run showed danger; the 75 % runs
     that did are those the continued braking (the reach table) lifts a tyre of within 0.5 s
-    more braking, which a warning 0.5 s ahead on the trend must cover; a 60 % run may (one
-    did: the prediction's overshoot at the top of the braking ramp).
+    more braking, which a warning 0.5 s ahead on the trend must cover, and no other (a 60 %
+    run did while the chassis acceleration's deadband was 0.8 m/s²).
 
     The measure alone (the dynamic ratio with the twin's true payload, the last column): in
     every run that did not tip it peaks within 0.05 of the run's fraction of the tipping
-    load (the largest deviation measured is 0.04), and in the tipping runs it reached at
-    least 0.8 by the lift-off (measured 0.84 … 0.96: the filter's delay).
+    load, and in the tipping runs it reached at least 0.8 by the lift-off (below 1: the
+    filter's delay; the table gives each).
 
     The payload over the maneuvers: the IMU's roll and acceleration lower the median RMS
-    error in both (the generated summary: in the turn 20 against 29 kg, in the braking 28
-    against 31 kg)."""
+    error in both (the generated summary gives both figures)."""
     rows = _rows("driving-runs")
     assert len(rows) == 2 * 3 * 7
     summary = _block("driving-summary")
@@ -340,11 +339,10 @@ def test_generated_driving_table_is_complete_and_its_summary_counts_it() -> None
         else:
             assert all(r[7] != "—" and float(r[7]) >= 0.4 for r in tipping)
             assert all(r[6] == "—" for r in mine if r[3] == "50")
-            for r in false:
-                assert r[3] in ("60", "75"), r
-                if r[3] == "75":  # within 0.5 s more braking of lifting a tyre
-                    gap = reach[(r[1], r[3])][5]
-                    assert gap != "—" and float(gap) < 0.5, r
+            for r in false:  # only runs within 0.5 s more braking of lifting a tyre
+                assert r[3] == "75", r
+                gap = reach[(r[1], r[3])][5]
+                assert gap != "—" and float(gap) < 0.5, r
     for sc in ("brake-downhill", "turn-side-slope"):
         m = re.search(rf"\*\*{sc}\*\*, the payload estimate .*?: (\d+) kg .*?, (\d+) kg", summary)
         assert m and int(m.group(1)) < int(m.group(2)), sc

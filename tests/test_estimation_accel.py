@@ -13,7 +13,7 @@ import pytest
 from loader_helpers import loader_xml
 from loadtwin.dynamics import LoaderParameters, physical_parameters
 from loadtwin.estimation import DynamicEstimator
-from loadtwin.estimation.frontend import apparent_gravity, roll_gravity
+from loadtwin.estimation.frontend import ACCEL_DEADBAND, apparent_gravity, roll_gravity
 from loadtwin.estimation.model import VECTOR, Cyl, KernelParams, jacobian_cs, payload_kernel
 from loadtwin.estimation.synthetic import synthetic_log
 from loadtwin.kinematics import cylinder_geometry
@@ -284,9 +284,9 @@ def test_the_stream_equals_the_batch_and_rest_is_untouched(calibrated: DynamicEs
     np.testing.assert_array_equal(m[rest], m0[rest])
     t = df["t"].to_numpy()
     braking = (t >= 12.0) & (t <= 15.0) & np.isfinite(m)  # the plateau, past the filter's delay
-    assert np.all(np.abs(a[braking] - 1.2) < 0.1)  # 2 m/s² read, 0.8 ignored
+    assert np.all(np.abs(a[braking] - (2.0 - ACCEL_DEADBAND)) < 0.1)  # 2 m/s² read
     # the standing loader did not brake, so the estimate moves by what a braking would need:
-    # a/g (0.17) times the load's height over its reach (the MuJoCo test checks by how much)
+    # a/g (0.17 with the deadband's 0.3 taken off) times the load's height over its reach (the MuJoCo test checks by how much)
     rel = np.abs(np.median(m[braking] - m0[braking])) / 600.0
     assert 0.01 < rel < 0.17
 

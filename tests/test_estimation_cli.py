@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -124,6 +125,16 @@ def test_log_without_truth(files, capsys, tmp_path):
     r = _json(capsys)
     assert r["E_percent"] is None and r["abs_error_kg"] is None
     assert r["payload_mean"] is not None
+    # a log whose IMU's specific force was not recorded (the columns empty): estimated, and
+    # the command says so on stderr
+    cut = write_log(df.assign(acc_x=np.nan, acc_z=np.nan), tmp_path / "no_imu.parquet")
+    assert main(["estimate", "--calibration", str(cal), str(cut), "--json"]) == 0
+    io = capsys.readouterr()
+    assert json.loads(io.out)["payload_mean"] is not None
+    assert io.err.strip() == (
+        f"loadtwin estimate: warning: {cut}: no channel acc_x, acc_z: estimated without what "
+        "they add (DynamicEstimator.optional_channels())"
+    )
 
 
 def test_errors_exit_nonzero(files, capsys, tmp_path):

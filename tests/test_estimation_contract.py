@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 
 import numpy as np
 import pandas as pd
@@ -240,3 +241,34 @@ def test_base_classes_are_abstract() -> None:
     for base in (PayloadEstimator, LiftEstimator):
         with pytest.raises(TypeError, match="abstract"):
             base("reference")
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_a_log_without_the_optional_channels_is_named(case, logs, tmp_path):
+    """``optional_channels()`` lists what the configuration reads when a log has it; a log
+    without some of it is estimated all the same, and calibrate and estimate warn with the
+    log and the missing channels named. The dynamic method reads the IMU's three by default,
+    the lift methods nothing."""
+    from loadtwin.errors import MissingChannelsWarning
+
+    est = _make(case)
+    opt = est.optional_channels()
+    assert opt == (("acc_x", "acc_z", "roll") if case.startswith("dynamic") else ())
+    cal, payloads = _cal(case, logs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MissingChannelsWarning)  # the whole logs: no warning
+        est.calibrate(cal, payloads)
+        full = est.estimate(logs["test"])
+    if not opt:
+        return
+    cut = tmp_path / "cut.parquet"
+    logs["test"].df.drop(columns=["acc_z"]).to_parquet(cut)
+    with pytest.warns(MissingChannelsWarning, match=r"cut\.parquet: no channel acc_z: "):
+        out = est.estimate(str(cut))
+    assert np.isfinite(out["payload_mass"]).any()
+    _same(full, est.estimate(logs["test"]))  # nothing of the estimator changed
+    frames = [x.df.drop(columns=["acc_z", "roll"]) for x in cal]
+    with pytest.warns(MissingChannelsWarning, match=r"log: no channel acc_z, roll: "):
+        make_estimator(case.split("-")[0], "reference", **CASES[case][0]).calibrate(
+            frames, payloads
+        )

@@ -8,6 +8,7 @@ loop error) is marked ``slow`` but still runs by default.
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 from pathlib import Path
 
@@ -738,11 +739,60 @@ _CHATTER = pytest.mark.xfail(
     reason="known twin defect, open: the cylinder seal friction F·tanh(v/v_s) is evaluated "
     "with the previous step's rod speed (twin/hydraulics.py, CylinderHydraulics.step_force), an "
     "explicit damper of slope F/v_s; on the compact machine's light implement it sits near the "
-    "explicit limit (c·dt/m ≈ 2) and the held implement chatters at half the step rate. The "
-    "twin's 100 Hz IMU samples single (even) steps and folds the chassis's share of it into a "
-    "constant acceleration offset. When the friction is made stable this test passes and the "
-    "marker must go (strict).",
+    "explicit limit (c·dt/m ≈ 2) and the held implement chatters at half the step rate (the "
+    "IMU's reading, a mean over its sample interval, no longer folds it into an offset: the "
+    "test above). When the friction is made stable this test passes and the marker must go "
+    "(strict).",
 )
+
+
+def test_interval_mean_is_the_causal_boxcar_whatever_the_blocks() -> None:
+    """``IntervalMean``: step k reads the mean of steps k−n+1 … k (the first step's value
+    before the run), identical to the bit however the run is cut into blocks (shorter than
+    ``n`` too), and a period-2 oscillation averages out over an even ``n``."""
+    from loadtwin.twin.sensors import IntervalMean
+
+    x = np.random.default_rng(3).normal(size=(700, 6))
+    full = np.concatenate((np.repeat(x[:1], 9, axis=0), x))
+    ref = np.array([full[i : i + 10].mean(axis=0) for i in range(len(x))])
+    whole = IntervalMean(6, 10).process(0, x)
+    np.testing.assert_allclose(whole, ref, rtol=0, atol=1e-14)
+    im = IntervalMean(6, 10)
+    cut = [0, 3, 4, 260, 699, 700]
+    parts = np.concatenate([im.process(a, x[a:b]) for a, b in itertools.pairwise(cut)])
+    np.testing.assert_array_equal(parts, whole)
+    alt = np.where(np.arange(100) % 2 == 0, 1.0, -1.0)[:, None] * np.ones((1, 6))
+    assert np.abs(IntervalMean(6, 10).process(0, 5.0 + alt)[10:] - 5.0).max() < 1e-12
+    assert IntervalMean(6, 1).process(0, x) is x
+    with pytest.raises(ValueError, match="n must be >= 1"):
+        IntervalMean(6, 0)
+
+
+@pytest.mark.parametrize("machine", ["compact", "reference"])
+def test_the_imu_reads_the_mean_over_its_interval_and_folds_no_chatter(machine: str) -> None:
+    """The chassis IMU at 100 Hz reads, over any half second of a held loader, the mean
+    specific force the simulation had (its decimation mean, ``sensors.IntervalMean``): the
+    compact machine's step-rate chatter (the test below) is not folded into an offset. The
+    IMU that sampled single steps failed this on the compact by more than an order of
+    magnitude (checked once against the previous sensors.py)."""
+    from loadtwin.twin.effects import Effects
+    from loadtwin.twin.variants import twin_machine
+
+    m = twin_machine(load_machine(machine), "fitted")
+    quiet = Effects().with_(sensor_noise=False)
+    read = Twin(m, "hold", payload=0.0, seed=1, effects=quiet).run().df
+    true = Twin(m, "hold", payload=0.0, seed=1, effects=quiet.with_(sensor_timing=False))
+    truth = true.run().df
+    w = 500
+    worst = 0.0
+    for c in ("acc_x", "acc_z"):
+        a, b = read[c].to_numpy(), truth[c].to_numpy()
+        for i in range(w, len(a) - w + 1, w):  # past the first window: the latency's start
+            worst = max(worst, abs(float(a[i : i + w].mean() - b[i : i + w].mean())))
+    # 0.01 m/s²: the 5 ms latency and 10 ms mean shift a window by 1.5 % of its samples (the
+    # held loader's specific force changes by far less than 0.6 m/s² within one), the IMU's
+    # quantization is none
+    assert worst < 0.01, worst
 
 
 @pytest.mark.parametrize("machine", [pytest.param("compact", marks=_CHATTER), "reference"])

@@ -10,9 +10,12 @@ for ``--help``), so ``loadtwin --help`` loads no numerical library.
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import sys
+import warnings
 from collections.abc import Sequence
+from typing import Any
 
 from loadtwin import __version__
 from loadtwin.errors import LoadtwinError
@@ -76,7 +79,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        code: int = args.run(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = functools.partial(_show_warning, args.command)
+            code: int = args.run(args)
         return code
     except LoadtwinError as exc:
         print(f"loadtwin {args.command}: error: {exc}", file=sys.stderr)
@@ -84,6 +89,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"loadtwin {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def _show_warning(
+    command: str, message: Warning | str, category: type[Warning], *_: Any, **__: Any
+) -> None:
+    """A warning on stderr as the command's own line (not Python's file:line form)."""
+    print(f"loadtwin {command}: warning: {message}", file=sys.stderr)
 
 
 def _listing_parser() -> argparse.ArgumentParser:

@@ -127,3 +127,8 @@ class PacketError(LoadtwinError):
     def __init__(self, reason: str, detail: str = "") -> None:
         self.reason = reason
         super().__init__(f"bad packet ({reason}){': ' + detail if detail else ''}")
+
+
+class MissingChannelsWarning(UserWarning):
+    """A log lacks channels the estimator reads when they are there (its
+    ``optional_channels()``): it is estimated without what they add."""

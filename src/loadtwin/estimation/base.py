@@ -35,6 +35,7 @@ from loadtwin.errors import (
     CalibrationError,
     CalibrationFileError,
     LogFormatError,
+    MissingChannelsWarning,
     NotCalibratedError,
 )
 from loadtwin.estimation.calfile import read_calibration, write_calibration
@@ -228,6 +229,8 @@ class PayloadEstimator(abc.ABC):
         if not seq:
             raise CalibrationError("no calibration log given")
         loaded = [as_log(x, self.channels()) for x in seq]
+        for lg in loaded:
+            self._warn_missing(lg)
         payloads = _payload_list(known_payloads, len(loaded))
         dts = [self._period(sensor_frame(lg)["t"].to_numpy(float)) for lg in loaded]
         if max(dts) > min(dts) * (1 + 1e-3):
@@ -264,10 +267,39 @@ class PayloadEstimator(abc.ABC):
         """The log channels this method reads (a log needs only these, besides ``t``)."""
         return INPUTS
 
+    def optional_channels(self) -> tuple[str, ...]:
+        """The channels this configuration also reads when a log or a sample has them (the
+        dynamic method with ``chassis_accel``: the chassis IMU's ``acc_x``, ``acc_z`` and
+        ``roll``). A log without them is estimated without what they add, and
+        :meth:`estimate` and :meth:`calibrate` say so
+        (:class:`~loadtwin.errors.MissingChannelsWarning`, naming the log and the channels);
+        a stream (:meth:`update`) should send them with every sample."""
+        return self._optional_inputs()
+
+    def _warn_missing(self, lg: Log) -> None:
+        """Warn if ``lg`` lacks some of :meth:`optional_channels` (a reader fills a channel a
+        file does not have with NaN: absent or never finite is the same)."""
+        df = lg.df
+        missing = [
+            k
+            for k in self._optional_inputs()
+            if k not in df.columns or not np.isfinite(df[k].to_numpy(dtype=float)).any()
+        ]
+        if missing:
+            warnings.warn(
+                MissingChannelsWarning(
+                    f"{lg.path or 'log'}: no channel {', '.join(missing)}: estimated without "
+                    f"what {'they add' if len(missing) > 1 else 'it adds'} "
+                    f"({type(self).__name__}.optional_channels())"
+                ),
+                stacklevel=3,
+            )
+
     def estimate(self, log: LogLike) -> pd.DataFrame:
         """Estimate the payload at every sample of a log (``true_*`` columns are ignored)."""
         self._check()
         lg = as_log(log, self.channels())
+        self._warn_missing(lg)
         cols = self._columns(lg, self.dt_)
         res = self._batch(cols)
         ws = WindowStats(self._window(), self.median).batch(res["payload_mass"], res["valid"])

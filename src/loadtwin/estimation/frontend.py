@@ -60,13 +60,13 @@ ACC_INPUTS = ("acc_x", "acc_z", "roll")
 """Optional log channels of the chassis IMU (specific force x, z [m/s²], roll [rad]) that
 :class:`ApparentGravity` reads; a log without them is estimated without the correction."""
 
-ACCEL_DEADBAND = 0.8
+ACCEL_DEADBAND = 0.3
 """[m/s²] the part of the low-passed translational acceleration :class:`ApparentGravity`
-ignores (*assumed*). The correction is for a machine that brakes or starts (1 to 3 m/s²), not
-for what the IMU of a standing machine reads off its attitude: an IMU tilted 4.7° against the
-chassis (its mounting, a cab on rubber mounts as the loader moves) reads this much; the
-calibration takes off only the constant part (``acc_offset_``). Below it a standing
-machine's estimate is the attitude's alone."""
+ignores (*assumed*). The correction is for a machine that brakes, starts or bounces (0.5 to
+3 m/s²), not for what the IMU of a standing machine reads off its attitude: the calibration
+takes off the constant part (``acc_offset_``); what is left changes with the loader's pose, an
+IMU whose tilt against the chassis changes by 1.7° (a cab on rubber mounts as the loader
+moves) reads this much. Below it a standing machine's estimate is the attitude's alone."""
 
 GRAVITY_CHUNK = 1 << 16
 """Samples per block of :meth:`ApparentGravity.batch` (memory: its temporaries per block)."""

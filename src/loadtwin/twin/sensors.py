@@ -15,7 +15,9 @@ and ``[twin.sensors]`` (noise, offset bound, resolution; documented there and in
   relative to the chassis x axis and the implement's θ4;
 * chassis IMU: ``pitch``, ``roll`` (ISO 8855 Tait-Bryan of the chassis, pitch positive
   nose-down), specific force ``acc_x/y/z`` and angular rate ``gyro_x/y/z`` in the chassis frame
-  at the IMU's position (MuJoCo ``accelerometer``/``gyro`` sensors), 100 Hz, 5 ms;
+  at the IMU's position (MuJoCo ``accelerometer``/``gyro`` sensors), 100 Hz, 5 ms; the specific
+  force and the rate are the **mean over the sample interval** (:class:`IntervalMean`: a MEMS
+  IMU's decimation filter, *assumed* a boxcar of one output period), not one step's value;
 * front-axle IMU: ``axle_roll`` (world roll of the axle), 100 Hz, 5 ms.
 
 Sample ``j`` of a group is taken at step ``s_j = round(j·rate⁻¹/dt)`` (``j ≥ 1``) and is
@@ -64,6 +66,45 @@ def zero_drift_max(span: float) -> float:
 
 
 F64 = NDArray[np.float64]
+
+
+class IntervalMean:
+    """The causal mean of the last ``n`` steps, per channel, carried across blocks.
+
+    A MEMS IMU does not hand out one instant of its sensing element at its output rate: it
+    low-passes and decimates (*assumed* here, no datasheet opened: a boxcar over one output
+    period, the simplest such filter). Sampling single steps instead folds whatever the
+    simulation does at the step rate into the output: a period-2 oscillation of the rod forces
+    (``tests/test_twin.py``, the held implement's chatter) becomes a constant offset at 100 Hz,
+    since every sample lands on a step of the same parity. The boxcar's response is zero at
+    multiples of the output rate, where such aliases fold to DC.
+
+    Args:
+        channels: Number of channels.
+        n: Steps averaged (≥ 1; 1 passes the values through).
+    """
+
+    def __init__(self, channels: int, n: int) -> None:
+        if n < 1:
+            raise ValueError(f"n must be >= 1, got {n}")
+        self.n = int(n)
+        self.channels = int(channels)
+        self.hist = np.zeros((0, self.channels))
+
+    def process(self, k0: int, x: F64) -> F64:
+        """The means at steps ``k0 …`` of the values ``x`` (rows = steps); before step
+        ``n − 1`` the first step's value stands in for the steps before the run."""
+        n = self.n
+        if n == 1:
+            return x
+        hist = np.repeat(x[:1], n - 1, axis=0) if k0 == 0 else self.hist
+        full = np.concatenate((hist, x))
+        m = len(x)
+        out = full[0:m].copy()
+        for i in range(1, n):  # the same order of additions for every step: a run's readings
+            out += full[i : i + m]  # do not depend on how it is cut into blocks
+        self.hist = full[len(full) - (n - 1) :]
+        return out / n
 
 
 class SensorGroup:
@@ -315,6 +356,8 @@ class SensorSuite:
             self.axle = SensorGroup(
                 self.AXLE, *rl(x.rate, x.latency), [k * xn.angle_noise], [0.0], 0.0, dt, r_axle
             )
+        self.imu_mean = IntervalMean(6, max(1, round(1.0 / (c.rate * dt))) if timing else 1)
+        """The chassis IMU's specific force and rate over its sample interval."""
         self.arm_sign, self.arm_zero = a.sign, a.zero_offset
         self.imp_sign, self.imp_zero = i.sign, i.zero_offset
         self._ang_sign = np.array([a.sign, i.sign], dtype=float)
@@ -342,6 +385,9 @@ class SensorSuite:
         else:
             out[:, 9:10] = self.cam_a.process(k0, ang[:, :1])
             out[:, 10:11] = self.cam_i.process(k0, ang[:, 1:])
+        if self.imu_mean.n > 1:
+            imu = imu.copy()
+            imu[:, 2:8] = self.imu_mean.process(k0, imu[:, 2:8])
         if self.axle is None:
             im = self.imu.process(k0, imu)
             out[:, 2] = im[:, 8]
