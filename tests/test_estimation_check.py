@@ -4,11 +4,12 @@ reads (issue 14 items 3, 4, 7)."""
 from __future__ import annotations
 
 import json
+import warnings
 
 import numpy as np
 import pytest
 
-from loadtwin.errors import CalibrationError
+from loadtwin.errors import CalibrationError, MissingChannelsWarning
 from loadtwin.estimation import make_estimator
 from loadtwin.estimation.check import check_logs, rated_payload
 from loadtwin.io import read_log
@@ -216,8 +217,16 @@ def test_a_log_with_only_the_channels_a_method_reads_is_accepted(logs, tmp_path)
             write_log_only = logs[name].df.loc[:, keep]
             write_log_only.to_csv(p, index=False)
             paths.append(p)
-        est = make_estimator(method, latency="none").calibrate(paths, known)
-        out = est.estimate(paths[1])
+        est = make_estimator(method, latency="none")
+        opt = est.optional_channels()  # the dynamic method's IMU channels: named, not needed
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            est.calibrate(paths, known)
+            out = est.estimate(paths[1])
+        named = [str(w.message) for w in seen if issubclass(w.category, MissingChannelsWarning)]
+        assert len(named) == (3 if opt else 0), named  # two calibration logs, one estimated
+        assert all(f"no channel {', '.join(opt)}: " in m for m in named)
+        assert all(w.filename == __file__ for w in seen), [w.filename for w in seen]
         assert out["valid"].any()
         with pytest.raises(Exception, match="missing column"):
             read_log(paths[0])  # a reader that needs every channel still says which is absent

@@ -230,7 +230,7 @@ class PayloadEstimator(abc.ABC):
             raise CalibrationError("no calibration log given")
         loaded = [as_log(x, self.channels()) for x in seq]
         for lg in loaded:
-            self._warn_missing(lg)
+            self._warn_missing(lg, stacklevel=4)  # the caller of calibrate
         payloads = _payload_list(known_payloads, len(loaded))
         dts = [self._period(sensor_frame(lg)["t"].to_numpy(float)) for lg in loaded]
         if max(dts) > min(dts) * (1 + 1e-3):
@@ -276,9 +276,10 @@ class PayloadEstimator(abc.ABC):
         a stream (:meth:`update`) should send them with every sample."""
         return self._optional_inputs()
 
-    def _warn_missing(self, lg: Log) -> None:
+    def _warn_missing(self, lg: Log, stacklevel: int = 3) -> None:
         """Warn if ``lg`` lacks some of :meth:`optional_channels` (a reader fills a channel a
-        file does not have with NaN: absent or never finite is the same)."""
+        file does not have with NaN: absent or never finite is the same); ``stacklevel``
+        points the warning at the caller's line."""
         df = lg.df
         missing = [
             k
@@ -292,7 +293,7 @@ class PayloadEstimator(abc.ABC):
                     f"what {'they add' if len(missing) > 1 else 'it adds'} "
                     f"({type(self).__name__}.optional_channels())"
                 ),
-                stacklevel=3,
+                stacklevel=stacklevel,
             )
 
     def estimate(self, log: LogLike) -> pd.DataFrame:
