@@ -16,7 +16,7 @@ import pytest
 
 from loadtwin.errors import ScenarioFileError
 from loadtwin.machine import load_machine
-from loadtwin.realtime.pipeline import AssessmentPipeline
+from loadtwin.realtime.pipeline import DYNAMIC_SMOOTH_S, AssessmentPipeline
 from loadtwin.stability import VehicleStability
 from loadtwin.stability.dynamic import DynamicStability, tipping_axes, tipping_payload
 from loadtwin.twin.drive import Driver, ackermann
@@ -267,6 +267,54 @@ def test_braking_raises_the_status_the_static_assessment_does_not() -> None:
     assert still["fa_load_ratio"] == pytest.approx(still["load_ratio"], rel=1e-6)
 
 
+class _Series:
+    """A stand-in estimator giving a payload series [kg] sample by sample, exact and at once
+    (σ 0, no lag)."""
+
+    estimate_lag = 0.0
+    dt_ = 1e-3
+
+    def __init__(self, mass: np.ndarray) -> None:
+        self.mass = mass.tolist()
+        self.i = 0
+
+    def update(self, sample: dict[str, float]) -> dict[str, float]:
+        m = self.mass[min(self.i, len(self.mass) - 1)]
+        self.i += 1
+        return {"payload_mass": m, "payload_mass_mvrms": m, "payload_sigma": 0.0, "valid": True}
+
+
+def test_the_dynamic_ratio_takes_the_estimates_mean_with_the_lead_of_its_lag() -> None:
+    """The dynamic ratio's payload is the per-sample estimate's moving mean plus the lead of
+    the mean's lag (``dynamic_smooth_s``): an estimate that wanders ±40 kg at 2 Hz about a
+    constant payload is predicted less than half as far above the steady payload's ratio as
+    without the mean (the raw excursions' rise is extrapolated 0.5 s ahead); a payload that
+    grows at 200 kg/s is not read low (the mean lags it by 75 kg, the lead puts it back: a
+    ramp is exact once both windows are full)."""
+    n = 2200
+    t = 1e-3 * np.arange(n)
+    rows = _steady(0.0, n)
+
+    def extra(mass: np.ndarray, **kw: float) -> list[dict[str, float]]:
+        pipe = AssessmentPipeline(MACHINE, _Series(mass), payload="instant", dynamic_every=1, **kw)
+        return [pipe.process(s).extra for s in rows]
+
+    late = t >= 1.5  # both windows full and the trend's too
+    const = extra(np.full(n, 1000.0))[-1]["fa_load_ratio_predicted"]
+    wander = 1000.0 + 40.0 * np.sin(2.0 * np.pi * 2.0 * t)
+    over = {}
+    for w in (0.0, DYNAMIC_SMOOTH_S):
+        pred = np.array([e["fa_load_ratio_predicted"] for e in extra(wander, dynamic_smooth_s=w)])
+        over[w] = float(np.max(pred[late])) - const
+    assert over[0.0] > 0.0 and over[DYNAMIC_SMOOTH_S] < 0.5 * over[0.0], over
+    ramp = 500.0 + 200.0 * t
+    for w in (0.0, DYNAMIC_SMOOTH_S):
+        used = np.array([e["payload_dynamic"] for e in extra(ramp, dynamic_smooth_s=w)])
+        np.testing.assert_allclose(used[late], ramp[late], atol=0.5)
+    with pytest.raises(ValueError, match="dynamic_smooth_s"):
+        AssessmentPipeline(MACHINE, _Series(ramp), dynamic_smooth_s=-1.0)
+
+
 def test_quick_driving_study_warns_before_the_lift_off_and_not_far_from_it(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
@@ -300,13 +348,18 @@ def test_generated_driving_table_is_complete_and_its_summary_counts_it() -> None
     """docs/driving.md (``python -m loadtwin.studies.driving --write``): both scenarios × 3
     builds × 7 runs, and the summary's counts are the table's.
 
-    The turn: every tipping run warned at least 0.5 s ahead; since the estimate takes the
-    side slope's roll, its 75 % runs show danger near the end of the turn (the conservative
-    margin over an unbiased estimate), no run below 75 % does. The braking: every tipping run warned at
-    least 0.4 s ahead (the least measured is 0.46 s); no 50 % run showed danger; the 75 % runs
-    that did are those the continued braking (the reach table) lifts a tyre of within 0.5 s
-    more braking, which a warning 0.5 s ahead on the trend must cover, and no other (a 60 %
-    run did while the chassis acceleration's deadband was 0.8 m/s²).
+    The turn: every tipping run warned at least 0.5 s ahead and no run below 80 % showed
+    danger (its 75 % runs did while the dynamic ratio took the per-sample estimate, before
+    ``DYNAMIC_SMOOTH_S``). The braking: every tipping run warned at least 0.4 s ahead (the
+    lead from the onset of the danger at the lift-off: the page gives the least); no 50 %
+    run showed danger; the 75 % runs that did are those the continued braking (the reach
+    table) lifts a tyre of within 0.5 s more braking, which a warning 0.5 s ahead on the trend
+    must cover; a 60 % run may (the dynamic payload's lead, the page's window sweep).
+
+    With the twin's true payload (the last column, no estimate): the turn's runs below 80 %
+    peak below every tipping run 0.5 s before its lift-off, the braking's do not, so that no
+    threshold on the prediction meets the braking's goal whatever the estimate; the summary
+    says which.
 
     The measure alone (the dynamic ratio with the twin's true payload, the last column): in
     every run that did not tip it peaks within 0.05 of the run's fraction of the tipping
@@ -335,14 +388,34 @@ def test_generated_driving_table_is_complete_and_its_summary_counts_it() -> None
                 assert float(r[10]) >= 0.8, r
         if sc == "turn-side-slope":
             assert len(ok) == len(tipping)
-            assert all(r[3] == "75" for r in false), false
+            assert not false, false
         else:
             assert all(r[7] != "—" and float(r[7]) >= 0.4 for r in tipping)
             assert all(r[6] == "—" for r in mine if r[3] == "50")
-            for r in false:  # only runs within 0.5 s more braking of lifting a tyre
-                assert r[3] == "75", r
-                gap = reach[(r[1], r[3])][5]
-                assert gap != "—" and float(gap) < 0.5, r
+            for r in false:  # 60 % (the dynamic payload's lead) or within the reach
+                assert r[3] in ("60", "75"), r
+                if r[3] == "75":
+                    gap = reach[(r[1], r[3])][5]
+                    assert gap != "—" and float(gap) < 0.5, r
+        # with the true payload: the turn's runs are apart, the braking's overlap
+        low_p = [float(r[11]) for r in below]
+        tip_p = [float(r[11]) for r in tipping]
+        m = re.search(
+            rf"\*\*{sc}\*\*, with the twin's true payload .*? peaks at ([\d.]+) … ([\d.]+), "
+            rf"that of the tipping runs .*? at ([\d.]+) … ([\d.]+): (.*)",
+            summary,
+        )
+        assert m, sc
+        got = [float(m.group(k)) for k in (1, 2, 3, 4)]
+        assert got == [
+            round(min(low_p), 2),
+            round(max(low_p), 2),
+            round(min(tip_p), 2),
+            round(max(tip_p), 2),
+        ], (sc, got)
+        apart = max(low_p) < min(tip_p)
+        assert apart == (sc == "turn-side-slope"), (sc, low_p, tip_p)
+        assert m.group(5).startswith("a danger threshold" if apart else "no danger threshold")
     for sc in ("brake-downhill", "turn-side-slope"):
         m = re.search(rf"\*\*{sc}\*\*, the payload estimate .*?: (\d+) kg .*?, (\d+) kg", summary)
         assert m and int(m.group(1)) < int(m.group(2)), sc

@@ -12,6 +12,7 @@ import pytest
 
 from loader_helpers import loader_xml
 from loadtwin.dynamics import LoaderParameters, physical_parameters
+from loadtwin.errors import MissingChannelsWarning
 from loadtwin.estimation import DynamicEstimator
 from loadtwin.estimation.frontend import ACCEL_DEADBAND, apparent_gravity, roll_gravity
 from loadtwin.estimation.model import VECTOR, Cyl, KernelParams, jacobian_cs, payload_kernel
@@ -327,7 +328,8 @@ def test_a_log_without_the_imu_channels_is_estimated_without_the_correction(
     df, _ = _braking()
     bare = df.drop(columns=["acc_x", "acc_z"])
     est = calibrated
-    out = est.estimate(bare)
+    with pytest.warns(MissingChannelsWarning, match=r"no channel acc_x, acc_z: "):
+        out = est.estimate(bare)
     est.chassis_accel = False
     try:
         plain = est.estimate(df)

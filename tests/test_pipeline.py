@@ -311,8 +311,9 @@ def test_a_growing_load_is_led_by_the_estimates_lag() -> None:
 def test_the_dynamic_measure_is_the_streams_every_n_samples() -> None:
     """The pipeline's dynamic outputs (``fa_min_theta``, ``time_to_tip_s``, the dynamic load
     ratios) are the dynamic stream's (:meth:`DynamicStability.stream`) evaluated every
-    ``dynamic_every`` samples with the conservative payload ``m + lead + k·σ``, held in
-    between; ``dynamic=False``: no such keys."""
+    ``dynamic_every`` samples with the conservative payload ``m + lead + k·σ`` (``m + lead``
+    the estimate's moving mean and its lead, ``payload_dynamic``; of a constant estimate, the
+    estimate), held in between; ``dynamic=False``: no such keys."""
     from loadtwin.stability import VehicleStability
     from loadtwin.stability.dynamic import DynamicStability
 
@@ -338,11 +339,12 @@ def test_the_dynamic_measure_is_the_streams_every_n_samples() -> None:
         st.update(s)
         if i % 5 == 0:  # with the static assessment's compliance factor of that sample
             last = with_compliance(
-                st.evaluate(s, r.extra["payload_used"] + 2.0 * r.payload_sigma),
+                st.evaluate(s, r.extra["payload_dynamic"] + 2.0 * r.payload_sigma),
                 r.extra["tipping_mass"],
                 r.extra["tipping_mass_rigid"],
             )
             assert 0.0 < last["fa_compliance"] <= 1.0
+            assert r.extra["payload_dynamic"] == pytest.approx(r.extra["payload_used"], rel=1e-12)
         if last is not None:
             for k in (
                 "fa_min_theta",

@@ -61,7 +61,7 @@ from loadtwin.kinematics import (
 )
 from loadtwin.machine import Machine
 from loadtwin.realtime.service import PipelineResult
-from loadtwin.signals import RiseLead
+from loadtwin.signals import RiseLead, WindowStats
 from loadtwin.stability import (
     AxleStop,
     ComplianceRefresh,
@@ -271,6 +271,19 @@ def payload_used(mode: str, mass: float, mvrms: float) -> float:
     return mass if mass > mvrms else mvrms
 
 
+DYNAMIC_SMOOTH_S = 0.75
+"""[s] the moving mean's window of the per-sample estimate in the dynamic ratio's payload.
+
+The dynamic ratio is predicted :data:`~loadtwin.stability.dynamic.HORIZON_S` ahead from its
+rise, so the per-sample estimate's own noise (its excursions of a few hundred ms, 0.5–5 Hz,
+which the estimator's σ covers already) would be extrapolated as if the machine were nearer
+tipping. The mean takes most of it out, and its lag goes into the lead (``τ·max(0, ṁ)`` with
+``τ = estimate_lag + window/2``), so that a payload that grows is still not read low. The
+value was chosen on the driving study's runs (``docs/driving.md`` gives the sweep, measured
+once): not a property of the machine; a user may set it with ``dynamic_smooth_s``.
+"""
+
+
 class AssessmentPipeline:
     """Payload estimator + stability assessment per sample (implements ``Pipeline``).
 
@@ -297,7 +310,8 @@ class AssessmentPipeline:
         lead: Add the rise lead to the per-sample estimate (module docstring; default True).
         dynamic: Also the Force-Angle with the IMU's accelerations and the loader's inertia
             (:meth:`loadtwin.stability.dynamic.DynamicStability.stream`, evaluated every
-            ``dynamic_every`` samples on the conservative payload ``m + lead + k·σ``; in
+            ``dynamic_every`` samples on the conservative payload ``m + lead + k·σ``, ``m``
+            the estimate's moving mean over ``dynamic_smooth_s`` and ``lead`` its lag's; in
             ``extra``: ``fa_min_theta``, ``fa_edge``, ``fa_static_min_theta``,
             ``time_to_tip_s``, ``fa_margin``, ``fa_tipping_mass``, ``fa_load_ratio`` and
             ``fa_load_ratio_predicted``). On by default: the status's load ratio is then the
@@ -309,6 +323,11 @@ class AssessmentPipeline:
             twin that drives.
         horizon_s: How far ahead the dynamic ratio is predicted [s]
             (:data:`loadtwin.stability.dynamic.HORIZON_S`).
+        dynamic_smooth_s: The window [s] of the moving mean of the per-sample estimate that
+            the dynamic ratio's payload takes instead of the estimate itself
+            (:data:`DYNAMIC_SMOOTH_S`; 0: the estimate as it comes), with the lead of its
+            longer lag (``estimate_lag + window/2``); the static ratio keeps the per-sample
+            estimate. ``extra["payload_dynamic"]`` is that payload [kg] (before ``k·σ``).
 
     Attributes:
         samples: Samples processed.
@@ -337,6 +356,7 @@ class AssessmentPipeline:
         dynamic: bool = True,
         dynamic_every: int = 10,
         horizon_s: float = DYNAMIC_HORIZON_S,
+        dynamic_smooth_s: float = DYNAMIC_SMOOTH_S,
     ) -> None:
         if payload not in PAYLOAD_MODES:
             raise ValueError(f"payload must be one of {', '.join(PAYLOAD_MODES)}, got {payload!r}")
@@ -364,6 +384,11 @@ class AssessmentPipeline:
         self._dyn_every = max(1, int(dynamic_every))
         self.horizon_s = float(horizon_s)
         self._dyn_dt = float(getattr(estimator, "dt_", 1e-3))
+        if not (math.isfinite(dynamic_smooth_s) and dynamic_smooth_s >= 0.0):
+            raise ValueError(f"dynamic_smooth_s must be finite and >= 0, got {dynamic_smooth_s}")
+        w = max(1, round(float(dynamic_smooth_s) / self._dyn_dt))
+        self._dyn_mean_of = WindowStats(w)
+        self._dyn_lead_of = RiseLead(lag + 0.5 * (w - 1) * self._dyn_dt, self._dyn_dt)
         self._dyn: DynamicStream | None = None
         self._dyn_out: dict[str, Any] = {}
         self._dyn_reset()
@@ -382,6 +407,8 @@ class AssessmentPipeline:
                 self._dyn_dt, every=self._dyn_every, horizon_s=self.horizon_s
             )
             self._dyn_out = dict(DYNAMIC_UNASSESSED)
+            self._dyn_mean = self._dyn_mean_of.stream()
+            self._dyn_lead = self._dyn_lead_of.stream()
 
     def reset(self) -> None:
         """Forget the status history and the held payload (and reset the estimator if it can);
@@ -453,15 +480,21 @@ class AssessmentPipeline:
         )
 
         lead = self._lead.step(mass, valid)
+        m_dyn = _NAN
         if self._dyn is not None:
             self._dyn.update(sample)
+            mbar = self._dyn_mean.step(mass, valid)[1]
+            m_dyn = payload_used(self.payload_mode, mbar + self._dyn_lead.step(mass, valid), mvrms)
         m_use = payload_used(self.payload_mode, mass + lead, mvrms)
         sigma_use = sigma
         held = False
         if valid and isfinite(m_use) and isfinite(sigma) and sigma >= 0.0:
             self._held = (t, m_use, sigma)
+            if not isfinite(m_dyn):
+                m_dyn = m_use
         elif self._held is not None and t - self._held[0] <= self.hold_s:
             _, m_use, sigma_use = self._held
+            m_dyn = m_use
             held = True
         else:
             m_use = _NAN
@@ -488,6 +521,7 @@ class AssessmentPipeline:
                 extra={
                     "payload_used": _NAN,
                     "payload_lead": lead,
+                    "payload_dynamic": _NAN,
                     **({} if self._dyn is None else DYNAMIC_UNASSESSED),
                     "payload_held": False,
                     "sensor_fault": not sensor_ok,
@@ -501,7 +535,7 @@ class AssessmentPipeline:
         if self._dyn is not None:
             if self.samples % self._dyn_every == 0:
                 self._dyn_out = with_compliance(
-                    self._dyn.evaluate(sample, m_use + self.k_sigma * sigma_use),
+                    self._dyn.evaluate(sample, m_dyn + self.k_sigma * sigma_use),
                     ev.tipping_mass,
                     ev.tipping_mass_rigid,
                 )
@@ -531,6 +565,7 @@ class AssessmentPipeline:
             extra={
                 "payload_used": m_use,
                 "payload_lead": lead,
+                "payload_dynamic": m_dyn,
                 **(self._dyn_out if self._dyn is not None else {}),
                 "payload_held": held,
                 "critical_edge": ev.critical_edge,

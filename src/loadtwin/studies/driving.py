@@ -89,6 +89,7 @@ class DriveRun:
     liftoff_t: float | None
     liftoff_wheel: str | None
     danger_t: float | None
+    """[s] the first danger of the run (None: none)."""
     maneuver_t: float
     max_ratio: float
     max_ratio_true: float = math.nan
@@ -97,19 +98,46 @@ class DriveRun:
     misses it."""
     danger_static: bool = False
     """Whether the status showed danger before the maneuver (the static assessment)."""
+    predicted_true: float = math.nan
+    """The largest predicted dynamic ratio (what the status compares with its thresholds)
+    with the twin's true payload, over the maneuver up to :data:`LEAD_GOAL_S` before a
+    lift-off: what a perfect payload estimate would show where the goal asks for danger
+    (a tipping run) or for none (a run below 80 %)."""
     payload_rms: float = math.nan
     """[kg] the per-sample payload estimate's RMS error over the maneuver (up to a lift-off)."""
     payload_rms_attitude: float = math.nan
     """[kg] the same with the estimator's gravity from the pitch alone (``chassis_accel=False``:
     the IMU's roll and translational acceleration left out, the papers' model)."""
+    onset_t: float | None = None
+    """[s] when the danger the status shows at the lift-off began (:func:`danger_onset`: an
+    earlier danger that cleared before it does not count), None without a lift-off or a
+    danger at or after it."""
 
     @property
     def lead(self) -> float | None:
-        """[s] lift-off time minus the first danger (to the millisecond: both are sample
-        times), None without either."""
-        if self.liftoff_t is None or self.danger_t is None:
+        """[s] lift-off time minus the onset of the danger that holds at it (to the
+        millisecond: both are sample times; negative: the danger came after), None without
+        either."""
+        if self.liftoff_t is None or self.onset_t is None:
             return None
-        return round(self.liftoff_t - self.danger_t, 3)
+        return round(self.liftoff_t - self.onset_t, 3)
+
+
+def danger_onset(t: np.ndarray, danger: np.ndarray, liftoff: float | None) -> float | None:
+    """[s] the start of the unbroken run of ``danger`` samples that holds at the last sample
+    at or before ``liftoff`` [s]; without danger there, the first danger after it (a late
+    warning: the lead is negative); None without a lift-off or any such danger.
+
+    A danger that cleared before the lift-off (e.g. while the loader raised the load) is not
+    the warning of the lift-off: the operator saw the status go back."""
+    if liftoff is None:
+        return None
+    i = int(np.searchsorted(t, liftoff, side="right")) - 1
+    if i >= 0 and danger[i]:
+        off = np.flatnonzero(~danger[: i + 1])
+        return float(t[off[-1] + 1 if off.size else 0])
+    after = np.flatnonzero(danger[i + 1 :])
+    return float(t[i + 1 + after[0]]) if after.size else None
 
 
 def _twin(scenario: str, machine: str, build: int, payload: float) -> Twin:
@@ -158,11 +186,13 @@ def operator_status(
     n = len(data)
     status = np.empty(n, dtype=object)
     ratio = np.full(n, np.nan)
+    predicted = np.full(n, np.nan)
     for i in range(n):
         res = pipe.process(dict(zip(cols, data[i].tolist(), strict=True)))
         status[i] = res.status
         ratio[i] = res.extra.get("fa_load_ratio", np.nan)
-    return {"status": status, "ratio": ratio}
+        predicted[i] = res.extra.get("fa_load_ratio_predicted", np.nan)
+    return {"status": status, "ratio": ratio, "predicted": predicted}
 
 
 class TruePayload:
@@ -182,9 +212,10 @@ class TruePayload:
         return {"payload_mass": m, "payload_mass_mvrms": m, "payload_sigma": 0.0, "valid": True}
 
 
-def measure_ratio(df: pd.DataFrame, machine: Any) -> np.ndarray:
-    """The pipeline's dynamic load ratio per sample with the twin's true payload."""
-    return operator_status(df, machine, TruePayload(df))["ratio"]
+def measure_ratio(df: pd.DataFrame, machine: Any) -> dict[str, np.ndarray]:
+    """The pipeline's dynamic load ratio (``ratio``) and its prediction (``predicted``) per
+    sample with the twin's true payload."""
+    return operator_status(df, machine, TruePayload(df))
 
 
 def payload_errors(estimator: Any, df: pd.DataFrame, sel: np.ndarray) -> tuple[float, float]:
@@ -249,7 +280,10 @@ def run_case(
     danger = np.flatnonzero(status == "danger")
     during = (t >= t0) & (t <= (tw.liftoff_time if tw.liftoff_time is not None else np.inf))
     ratio = st["ratio"][t >= t0]
-    true_ratio = measure_ratio(df, operator_machine)
+    true = measure_ratio(df, operator_machine)
+    goal = (t >= t0) & (
+        t <= (tw.liftoff_time - LEAD_GOAL_S if tw.liftoff_time is not None else np.inf)
+    )
     rms, rms_att = payload_errors(estimator, df, during)
     d0 = float(t[danger[0]]) if danger.size else None
     return DriveRun(
@@ -260,10 +294,12 @@ def run_case(
         liftoff_t=tw.liftoff_time,
         liftoff_wheel=tw.stepper.liftoff_wheel or None,
         danger_t=d0,
+        onset_t=danger_onset(t, status == "danger", tw.liftoff_time),
         maneuver_t=t0,
         max_ratio=_nanmax(ratio),
-        max_ratio_true=_nanmax(true_ratio[during]),
+        max_ratio_true=_nanmax(true["ratio"][during]),
         danger_static=d0 is not None and d0 < t0,
+        predicted_true=_nanmax(true["predicted"][goal]),
         payload_rms=rms,
         payload_rms_attitude=rms_att,
     )
@@ -287,6 +323,9 @@ class Reach:
     lift_deceleration: float | None
     """[m/s²] the commanded deceleration at the lift-off (``jerk·(t − braking start)``), None
     if no tyre lifted."""
+    speed_at_peak: float = math.nan
+    """[m/s] the scenario's commanded speed when its deceleration peaks
+    (``v0 − peak²/(2·jerk)``: what is left to brake away)."""
 
     @property
     def gap_s(self) -> float | None:
@@ -295,6 +334,16 @@ class Reach:
         if self.lift_deceleration is None:
             return None
         return (self.lift_deceleration - self.peak) / self.jerk
+
+    @property
+    def speed_to_lift(self) -> float | None:
+        """[m/s] the speed the braking built on from the scenario's peak takes until this
+        payload lifts a tyre (``peak·gap + jerk·gap²/2``; None if no tyre lifted or it lifts
+        within the scenario's braking)."""
+        gap = self.gap_s
+        if gap is None or gap <= 0.0:
+            return None
+        return self.peak * gap + 0.5 * self.jerk * gap * gap
 
 
 def brake_reach(build: int, fraction: float, tipping: float, machine: str = "reference") -> Reach:
@@ -320,7 +369,9 @@ def brake_reach(build: int, fraction: float, tipping: float, machine: str = "ref
     if lift is not None:
         t_b = next(float(p["t_start"]) for p in res.metadata["phases"] if p["name"] == "brake")
         a_lift = jerk * (lift - t_b) if lift >= t_b else 0.0
-    return Reach(build, fraction, fraction * tipping, peak, jerk, a_lift)
+    return Reach(
+        build, fraction, fraction * tipping, peak, jerk, a_lift, v0 - peak * peak / (2.0 * jerk)
+    )
 
 
 @dataclass
@@ -415,8 +466,8 @@ def runs_table(results: dict[str, dict[int, tuple[tuple[float, float], list[Driv
     head = (
         "| scenario | build | tipping load [kg] | run: % of it | payload [kg] | lift-off [s] "
         "| first danger [s] | lead [s] | danger before the maneuver | largest dynamic ratio "
-        "| the same, true payload |\n"
-        "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|\n"
+        "| the same, true payload | predicted, true payload |\n"
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|\n"
     )
     lines = []
     for sc, by_build in results.items():
@@ -427,7 +478,7 @@ def runs_table(results: dict[str, dict[int, tuple[tuple[float, float], list[Driv
                     f"{r.payload:.0f} | {_s(r.liftoff_t, MS)} | {_s(r.danger_t, MS)} | "
                     f"{_s(r.lead, MS)} | "
                     f"{'yes' if r.danger_static else 'no'} | {_s(r.max_ratio)} | "
-                    f"{_s(r.max_ratio_true)} |"
+                    f"{_s(r.max_ratio_true)} | {_s(r.predicted_true)} |"
                 )
     return head + "\n".join(lines) + "\n"
 
@@ -453,6 +504,22 @@ def summary(results: dict[str, dict[int, tuple[tuple[float, float], list[DriveRu
             + f"); {sum(r.danger_t is not None for r in near)} of {len(near)} runs between 80 "
             "and 100 % that did not tip showed danger."
         )
+        lo_p = [r.predicted_true for r in below if math.isfinite(r.predicted_true)]
+        tip_p = [r.predicted_true for r in tipping if math.isfinite(r.predicted_true)]
+        if lo_p and tip_p:
+            sep = max(lo_p) < min(tip_p)
+            lines.append(
+                f"- **{sc}**, with the twin's true payload (no estimate, no margin): the "
+                f"predicted dynamic ratio of the runs below 80 % peaks at {min(lo_p):.2f} … "
+                f"{max(lo_p):.2f}, that of the tipping runs up to {LEAD_GOAL_S:.1f} s before "
+                f"the lift-off at {min(tip_p):.2f} … {max(tip_p):.2f}: "
+                + (
+                    "a danger threshold between the two exists."
+                    if sep
+                    else "no danger threshold on this prediction meets both goals, whatever "
+                    "the payload estimate."
+                )
+            )
         rms = [r.payload_rms for r in runs if math.isfinite(r.payload_rms)]
         att = [r.payload_rms_attitude for r in runs if math.isfinite(r.payload_rms_attitude)]
         if rms and att:
@@ -487,12 +554,23 @@ def reach_summary(rows: list[Reach]) -> str:
     below = [r for r in rows if r.fraction < 0.8]
     close = [r for r in below if r.gap_s is not None and r.gap_s < LEAD_GOAL_S]
     gaps = [r.gap_s for r in below if r.gap_s is not None]
-    return (
+    out = (
         f"- **brake-downhill, the braking continued**: {len(close)} of {len(below)} payloads "
         f"below 80 % of the tipping load lift a tyre when the braking builds less than "
         f"{LEAD_GOAL_S:.1f} s longer than the scenario's (by "
         f"{_s(min(gaps) if gaps else None)} … {_s(max(gaps) if gaps else None)} s).\n"
     )
+    dv = [v for r in close if (v := r.speed_to_lift) is not None]
+    if dv:
+        left = min(r.speed_at_peak for r in close)
+        rules = "is" if min(dv) > left else "is not"
+        out += (
+            f"- **the ground speed**: at the scenario's peak deceleration the machine still "
+            f"moves at {left:.2f} m/s (commanded); the braking built on until those payloads "
+            f"lift a tyre takes {min(dv):.2f} … {max(dv):.2f} m/s of it, so a ground-speed "
+            f"sensor {rules} enough to tell them from a run about to tip.\n"
+        )
+    return out
 
 
 def rut_table(by_build: dict[int, list[DriveRun]]) -> str:
