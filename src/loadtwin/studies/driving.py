@@ -277,7 +277,8 @@ def run_case(
     t = df["t"].to_numpy(float)
     t0 = maneuver_start(res.metadata)
     status = st["status"]
-    danger = np.flatnonzero(status == "danger")
+    is_danger = status == "danger"
+    danger = np.flatnonzero(is_danger)
     during = (t >= t0) & (t <= (tw.liftoff_time if tw.liftoff_time is not None else np.inf))
     ratio = st["ratio"][t >= t0]
     true = measure_ratio(df, operator_machine)
@@ -294,7 +295,7 @@ def run_case(
         liftoff_t=tw.liftoff_time,
         liftoff_wheel=tw.stepper.liftoff_wheel or None,
         danger_t=d0,
-        onset_t=danger_onset(t, status == "danger", tw.liftoff_time),
+        onset_t=danger_onset(t, is_danger, tw.liftoff_time),
         maneuver_t=t0,
         max_ratio=_nanmax(ratio),
         max_ratio_true=_nanmax(true["ratio"][during]),
