@@ -275,12 +275,13 @@ DYNAMIC_SMOOTH_S = 0.75
 """[s] the moving mean's window of the per-sample estimate in the dynamic ratio's payload.
 
 The dynamic ratio is predicted :data:`~loadtwin.stability.dynamic.HORIZON_S` ahead from its
-rise, so the per-sample estimate's own noise (its excursions of a few hundred ms, 0.5–5 Hz,
-which the estimator's σ covers already) would be extrapolated as if the machine were nearer
-tipping. The mean takes most of it out, and its lag goes into the lead (``τ·max(0, ṁ)`` with
-``τ = estimate_lag + window/2``), so that a payload that grows is still not read low. The
-value was chosen on the driving study's runs (``docs/driving.md`` gives the sweep, measured
-once): not a property of the machine; a user may set it with ``dynamic_smooth_s``.
+rise, so the per-sample estimate's own noise (its excursions of a few hundred ms, which the
+estimator's σ covers already; ``docs/driving.md`` measures them) would be extrapolated as if
+the machine were nearer tipping. The mean takes most of it out, and its lag goes into the
+lead (``τ·max(0, ṁ)`` with ``τ = estimate_lag + window/2``), so that a payload that grows is
+still not read low. The value was chosen on the driving study's runs (``docs/driving.md``
+gives the sweep, measured once): not a property of the machine; a user may set it with
+``dynamic_smooth_s``.
 """
 
 
