@@ -18,7 +18,12 @@ from loadtwin.errors import ScenarioFileError
 from loadtwin.machine import load_machine
 from loadtwin.realtime.pipeline import DYNAMIC_SMOOTH_S, AssessmentPipeline
 from loadtwin.stability import VehicleStability
-from loadtwin.stability.dynamic import DynamicStability, tipping_axes, tipping_payload
+from loadtwin.stability.dynamic import (
+    ACC_CUTOFF_HZ,
+    DynamicStability,
+    tipping_axes,
+    tipping_payload,
+)
 from loadtwin.twin.drive import Driver, ackermann
 from loadtwin.twin.scenario import builtin_text, load_scenario, parse_scenario, parse_scenario_dict
 from loadtwin.twin.simulate import Twin
@@ -168,12 +173,16 @@ def test_the_dynamic_tipping_payload_zeroes_the_restoring_moment() -> None:
 
 def test_the_specific_force_reaches_the_measure_sooner_than_the_loader_angles() -> None:
     """The specific force is not differentiated, so it goes through the state filter's
-    second-order section alone (``acc_order = 2``): half the angles' delay. A braking step
-    (specific force −3 m/s² from rest) moves the dynamic tipping payload half-way to its new
-    value about that much sooner than with the angles' fourth-order filter."""
+    second-order section alone (``acc_order = 2``) at its own cut-off (``ACC_CUTOFF_HZ``). A
+    braking step (specific force −3 m/s² from rest) moves the dynamic tipping payload half-way
+    to its new value within that filter's delay, sooner than with the angles' filter (fourth
+    order at their cut-off)."""
     vs = VehicleStability(MACHINE, compliance=False)
-    fast, slow = DynamicStability(vs), DynamicStability(vs, acc_order=4)
-    assert fast.acc_delay == pytest.approx(0.5 * slow.acc_delay, rel=1e-12)
+    fast = DynamicStability(vs)
+    slow = DynamicStability(vs, acc_order=4, acc_cutoff_hz=None)  # the angles' filter
+    assert fast.acc_cutoff_hz == ACC_CUTOFF_HZ and slow.acc_cutoff_hz == slow.cutoff_hz
+    assert fast.acc_delay == pytest.approx(2.0 * fast.zeta / (2.0 * math.pi * ACC_CUTOFF_HZ))
+    assert slow.acc_delay == pytest.approx(4.0 * slow.zeta / (2.0 * math.pi * slow.cutoff_hz))
     rows = _steady(0.0, 500) + [dict(r, t=r["t"] + 0.5) for r in _steady(-3.0, 1500)]
 
     def half_time(ds: DynamicStability) -> float:
@@ -184,14 +193,21 @@ def test_the_specific_force_reaches_the_measure_sooner_than_the_loader_angles() 
 
     t_fast, t_slow = half_time(fast), half_time(slow)
     # a critically damped cascade's own 50 % point is 0.84·n·ζ/ω (n = 2) and 0.92·n·ζ/ω
-    # (n = 4); the tipping payload, hyperbolic in the specific force, passes half-way before
-    # it (measured 0.71 and 0.82 of the delays): under each delay, the fast one less than half
-    # as late as the slow one
-    assert 0.6 * fast.acc_delay < t_fast < fast.acc_delay
-    assert 0.6 * slow.acc_delay < t_slow < slow.acc_delay
-    assert t_fast < 0.5 * t_slow
+    # (n = 4); the tipping payload, hyperbolic in the specific force, passes half-way about
+    # there (measured 0.83 and 0.91 of the delays): the default about a seventh as late
+    assert 0.78 * fast.acc_delay < t_fast < 0.88 * fast.acc_delay
+    assert 0.86 * slow.acc_delay < t_slow < 0.96 * slow.acc_delay
+    assert t_fast < 0.2 * t_slow
     with pytest.raises(ValueError, match="order"):
         DynamicStability(vs, acc_order=3)
+    with pytest.raises(ValueError, match="acc_cutoff_hz"):
+        DynamicStability(vs, acc_cutoff_hz=0.0)
+    # a 20 Hz log: the cut-off is taken as a fifth of the sample rate (4 Hz), not refused
+    assert fast.acc_filter(0.05).cutoff_hz == pytest.approx(4.0)
+    assert fast.acc_filter(1e-3).cutoff_hz == ACC_CUTOFF_HZ
+    slow_rows = [dict(r, t=0.05 * i) for i, r in enumerate(rows[::50])]
+    st = fast.stream(0.05)
+    assert math.isfinite(st.step(slow_rows[-1], 800.0)["fa_tipping_mass"])
 
 
 def test_the_roll_over_axes_run_through_the_pin_and_the_front_wheels_roll() -> None:
@@ -348,23 +364,25 @@ def test_generated_driving_table_is_complete_and_its_summary_counts_it() -> None
     """docs/driving.md (``python -m loadtwin.studies.driving --write``): both scenarios × 3
     builds × 7 runs, and the summary's counts are the table's.
 
-    The turn: every tipping run warned at least 0.5 s ahead and no run below 80 % showed
-    danger (its 75 % runs did while the dynamic ratio took the per-sample estimate, before
-    ``DYNAMIC_SMOOTH_S``). The braking: every tipping run warned at least 0.4 s ahead (the
-    lead from the onset of the danger at the lift-off: the page gives the least); no 50 %
-    run showed danger; the 75 % runs that did are those the continued braking (the reach
-    table) lifts a tyre of within 0.5 s more braking, which a warning 0.5 s ahead on the trend
-    must cover; a 60 % run may (the dynamic payload's lead, the page's window sweep).
+    Both scenarios: every tipping run warned at least 0.5 s ahead (the lead from the onset of
+    the danger at the lift-off; the braking's since the specific force's own cut-off,
+    ``ACC_CUTOFF_HZ``). The turn: no run below 80 % showed danger (its 75 % runs did while
+    the dynamic ratio took the per-sample estimate, before ``DYNAMIC_SMOOTH_S``). The
+    braking: no 50 % run showed danger; the 75 % runs that did are those the continued
+    braking (the reach table) lifts a tyre of within 0.5 s more braking, which a warning
+    0.5 s ahead on the trend must cover; a 60 % run may (the dynamic payload's lead, the
+    page's window sweep).
 
     With the twin's true payload (the last column, no estimate): the turn's runs below 80 %
     peak below every tipping run 0.5 s before its lift-off, the braking's do not, so that no
     threshold on the prediction meets the braking's goal whatever the estimate; the summary
     says which.
 
-    The measure alone (the dynamic ratio with the twin's true payload, the last column): in
-    every run that did not tip it peaks within 0.05 of the run's fraction of the tipping
-    load, and in the tipping runs it reached at least 0.8 by the lift-off (below 1: the
-    filter's delay; the table gives each).
+    The measure alone (the dynamic ratio with the twin's true payload, "the same, true
+    payload"): in every run that did not tip it peaks from 0.05 below to 0.07 above the
+    run's fraction of the tipping load (above it by up to 0.06 in the braking, measured: the
+    safe side), and in the tipping runs it reached at least 0.9 by the lift-off (below 1:
+    the filters' delay; the table gives each).
 
     The payload over the maneuvers: the IMU's roll and acceleration lower the median RMS
     error in both (the generated summary gives both figures)."""
@@ -383,14 +401,13 @@ def test_generated_driving_table_is_complete_and_its_summary_counts_it() -> None
         assert f"{len(false)} of {len(below)} runs below 80 %" in summary
         for r in mine:
             if r[5] == "—":
-                assert abs(float(r[10]) - float(r[3]) / 100.0) <= 0.05, r
+                assert -0.05 <= float(r[10]) - float(r[3]) / 100.0 <= 0.07, r
             else:
-                assert float(r[10]) >= 0.8, r
+                assert float(r[10]) >= 0.9, r
+        assert len(ok) == len(tipping), (sc, tipping)
         if sc == "turn-side-slope":
-            assert len(ok) == len(tipping)
             assert not false, false
         else:
-            assert all(r[7] != "—" and float(r[7]) >= 0.4 for r in tipping)
             assert all(r[6] == "—" for r in mine if r[3] == "50")
             for r in false:  # 60 % (the dynamic payload's lead) or within the reach
                 assert r[3] in ("60", "75"), r

@@ -27,10 +27,11 @@ Coriolis and centripetal terms of the chassis rotation and the IMU's offset from
 chassis turns by a few mrad/s while it stands), the payload's own rotational inertia about its
 COG unless given. The angles go through the state filter, whose extra low-pass section exists
 so that their *derivatives* roll off; the specific force is not differentiated, so it goes
-through the state section's position output alone (``acc_order = 2``, the same cut-off and
-damping): the loader's inertial terms are delayed by the filter's ``order·ζ/ω``, the chassis
-term (gravity and the chassis acceleration, what a braking or a turn changes) by ``2·ζ/ω``,
-half as long (:attr:`DynamicStability.acc_delay`). ``acc_order = order`` delays both alike.
+through the state section's position output alone (``acc_order = 2``, the same damping) at
+its own cut-off (:data:`ACC_CUTOFF_HZ`): the loader's inertial terms are delayed by the
+angles' filter's ``order·ζ/ω``, the chassis term (gravity and the chassis acceleration, what
+a braking or a turn changes) by ``2·ζ/ω_acc`` (:attr:`DynamicStability.acc_delay`): by
+default 0.064 s against the angles' 0.42 s (ζ = 1; 1.5 Hz and 4th order for the angles).
 
 With the machine at rest (``f = R_Cᵀ·(0, 0, g)``, no loader motion) the result is the static
 Force-Angle: ``θ_i = 0`` exactly where the static margin of edge ``i`` is 0.
@@ -62,6 +63,14 @@ HORIZON_S = 0.5
 the last half second extrapolated): the warning time the operator's status must give before
 a wheel lifts (the goal of the driving validation, ``docs/driving.md``; *assumed* as the
 time an operator needs to react, not taken from a standard)."""
+ACC_CUTOFF_HZ = 5.0
+"""[Hz] the cut-off of the IMU specific force's filter in the dynamic measure (at most a
+fifth of the sample rate). The specific force is not differentiated, so it needs no more
+low-pass than the engine's and the ground's vibration calls for, and its delay is what a
+braking's warning loses: ``2·ζ/ω`` is 0.21 s at the angles' 1.5 Hz and 0.064 s here. The twin
+has no engine vibration, so the value is not fitted to it: *assumed*, a 2nd-order critically
+damped section that passes a 25 Hz vibration at 1/26 of its amplitude. ``docs/driving.md``
+gives the braking's leads with each cut-off (measured once)."""
 RATE_FLOOR = 1e-9
 """[1/s] a restoring moment falling by less than this fraction of itself per second holds (the
 round-off of a machine at rest)."""
@@ -260,9 +269,12 @@ class DynamicStability:
             force (:class:`~loadtwin.signals.StateFilter`).
         payload_inertia: Payload principal moment about the y axis per kg [m²] (a heap in a
             bucket ≈ 0.04); 0 treats the payload as a point mass.
-        acc_order: Order of the specific force's filter (2, 4 or 6; the same cut-off and
-            damping as the angles'): 2 by default, the position output of the state section
-            alone, since the specific force is not differentiated (module docstring).
+        acc_order: Order of the specific force's filter (2, 4 or 6; the same damping as the
+            angles'): 2 by default, the position output of the state section alone, since the
+            specific force is not differentiated (module docstring).
+        acc_cutoff_hz: The specific force filter's cut-off [Hz] (:data:`ACC_CUTOFF_HZ`; None:
+            the angles' ``cutoff_hz``), at most a fifth of the sample rate (lower it is taken
+            as that).
     """
 
     def __init__(
@@ -274,6 +286,7 @@ class DynamicStability:
         order: int = 4,
         payload_inertia: float = 0.0,
         acc_order: int = 2,
+        acc_cutoff_hz: float | None = ACC_CUTOFF_HZ,
     ) -> None:
         if acc_order not in (2, 4, 6):
             raise ValueError(f"filter order must be 2, 4 or 6, not {acc_order}")
@@ -283,12 +296,21 @@ class DynamicStability:
         self.order = order
         self.payload_inertia = payload_inertia
         self.acc_order = int(acc_order)
+        self.acc_cutoff_hz = float(cutoff_hz if acc_cutoff_hz is None else acc_cutoff_hz)
+        if not (math.isfinite(self.acc_cutoff_hz) and self.acc_cutoff_hz > 0.0):
+            raise ValueError(f"acc_cutoff_hz must be finite and > 0, got {acc_cutoff_hz}")
         self.mass_no_payload = vehicle_com(stability.machine, 0.0, 0.0).mass_no_payload  # [kg]
 
     @property
     def acc_delay(self) -> float:
-        """[s] the specific force's low-frequency delay ``acc_order·ζ/ω``."""
-        return self.acc_order * self.zeta / (2.0 * math.pi * self.cutoff_hz)
+        """[s] the specific force's low-frequency delay ``acc_order·ζ/ω_acc`` (at a sample
+        rate of at least five times :attr:`acc_cutoff_hz`)."""
+        return self.acc_order * self.zeta / (2.0 * math.pi * self.acc_cutoff_hz)
+
+    def acc_filter(self, dt: float) -> StateFilter:
+        """The specific force's filter for samples every ``dt`` [s]: :attr:`acc_cutoff_hz`,
+        at most a fifth of the sample rate."""
+        return StateFilter(min(self.acc_cutoff_hz, 0.2 / dt), self.zeta, dt, self.acc_order)
 
     def loads(
         self, df: Any, payload_mass: ArrayLike, cog_chassis: F64, dt: float
@@ -317,7 +339,7 @@ class DynamicStability:
             zeta=self.zeta,
             order=self.order,
         )
-        filt = StateFilter(self.cutoff_hz, self.zeta, dt, self.acc_order)
+        filt = self.acc_filter(dt)
         spec = np.stack([_states(filt, df[c].to_numpy(float))[0] for c in ACC_COLUMNS], axis=-1)
         force, moment = self._net(pm, mot, spec, cog_chassis)
         return force, moment, spec
@@ -470,7 +492,7 @@ class DynamicStream:
         self.ds = ds
         self._sections = {
             "angle": StateFilter(ds.cutoff_hz, ds.zeta, dt, ds.order).sections(),
-            "acc": StateFilter(ds.cutoff_hz, ds.zeta, dt, ds.acc_order).sections(),
+            "acc": ds.acc_filter(dt).sections(),
         }
         self._z: dict[str, list[list[float]]] = {}
         self._last: dict[str, float] = {}
