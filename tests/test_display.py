@@ -23,6 +23,7 @@ from loadtwin.display import (
     readout_lines,
     status_color,
 )
+from loadtwin.display.frame import WeighView
 from loadtwin.display.readout import numbers_html, status_html
 from loadtwin.display.sample_frames import demo_frame
 
@@ -230,6 +231,20 @@ def test_readout_text_and_parse_round_trip() -> None:
     margins = v["margins_m"]
     assert isinstance(margins, dict)
     assert set(margins) == {"front", "rear", "left", "right"}
+
+
+def test_the_scales_payload_is_unknown_not_the_10_s_window() -> None:
+    """With a scale (a bucket detector) the Payload line is the scale's: while it has no
+    valid estimate (NaN) it reads ``n/a``, not the estimator's 10 s window, which after a dump
+    may still hold the load before it; without a scale the window is the payload."""
+    base = _fields(demo_frame(payload_kg=440.0))
+    scale = DisplayFrame(**{**base, "payload_shown": math.nan, "weighing": WeighView("dumping")})
+    assert "Payload: n/a" in readout_lines(scale)
+    assert "Payload: 440 kg ± 12 kg" in readout_lines(DisplayFrame(**{**base, "weighing": None}))
+    shown = DisplayFrame(
+        **{**base, "payload_shown": 3.0, "payload_shown_sigma": 9.0, "weighing": WeighView()}
+    )
+    assert "Payload: 3 kg ± 9 kg" in readout_lines(shown)
 
 
 def test_readout_not_finite_and_fault() -> None:

@@ -8,6 +8,9 @@ its DOM (a MutationObserver logs every change of the payload, bucket and load li
 * each bucket weight on the page within 1 % of full scale of its truth;
 * the load total within 1 % of the true total, the remaining = target − total;
 * after every dump the payload shown under 2 % of full scale from 1 s on, until the next fill;
+* if the service shed packets (a stall of the shared CPU past the lag budget, counted), a
+  bucket whose window lost too many samples may be flagged ``invalid`` and held as pending
+  (not in the total), and the payload may read ``n/a`` after a dump: never the load before it;
 * the page's buckets are those of ``loadtwin buckets`` on the same log and calibration;
 * "New load" on the page closes the load: its ticket is written (``serve --tickets``).
 
@@ -18,6 +21,7 @@ goes to tmp (to ``docs/img/weighing.png`` with ``LOADTWIN_SAVE_SCREENSHOT``).
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -165,19 +169,30 @@ def test_truck_loading_on_the_page(
         print(f"\n[weigh] service buckets {served}; shed {c.shed}, lost {c.lost}")
         assert isinstance(page_buckets, list) and len(page_buckets) == 5, final
         errs = [kg - m for (_, kg, _), m in zip(page_buckets, masses, strict=True)]
-        total, true_total = float(final["load_total_kg"]), sum(masses)  # type: ignore[arg-type]
+        # a service that shed packets (the shared CPU stalled past the lag budget) weighed a
+        # stream with gaps: a bucket whose window lost too many samples is flagged `invalid`
+        # and held as pending, out of the total (the safe behaviour); nothing else may differ
+        gaps = c.shed > 0 or c.lost > 0
+        flagged = [i for i, _, flags in page_buckets if flags]
+        assert all(flags == ("invalid",) for _, _, flags in page_buckets if flags), page_buckets
+        assert gaps or not flagged, page_buckets
+        clean = [m for (i, _, _), m in zip(page_buckets, masses, strict=True) if i not in flagged]
+        pending = sum(kg for i, kg, _ in page_buckets if i in flagged)
+        assert abs(float(final["pending_kg"]) - pending) <= 1.0, final  # type: ignore[arg-type]
+        total, true_total = float(final["load_total_kg"]), sum(clean)  # type: ignore[arg-type]
         print(
             f"\n[weigh] page buckets {[(i, kg) for i, kg, _ in page_buckets]} vs truth {masses}"
             f"; errors {errs} kg (1 % FS = {0.01 * FS:.0f} kg); total {total:.0f} of "
             f"{TARGET:.0f} kg, remaining {final['remaining_kg']}; true total {true_total:.0f}"
         )
-        assert all(not flags for _, _, flags in page_buckets), page_buckets
         assert all(abs(e) <= 0.01 * FS for e in errs), errs
         assert abs(total - true_total) <= 0.01 * true_total
         assert abs(float(final["remaining_kg"]) - (TARGET - total)) <= 1.0  # type: ignore[arg-type]
         assert final["target_kg"] == TARGET
 
         # --- after every dump: the payload shown falls to the empty reading within 1 s ---
+        # (or reads n/a while a gap in the stream leaves the scale without a valid estimate:
+        # never the load before the dump)
         per_dump = []
         for td, tn in windows:
             seen = [
@@ -187,9 +202,11 @@ def test_truck_loading_on_the_page(
                 if isinstance(v.get("payload_kg"), float)
             ]
             assert seen, f"no page update between {td + 1:.1f} and {tn:.1f} s"
-            per_dump.append((len(seen), max(abs(x) for x in seen)))
-        print(f"[weigh] after each dump (updates, max |payload| kg): {per_dump}")
-        assert all(mx < 0.02 * FS for _, mx in per_dump), per_dump
+            known = [abs(x) for x in seen if math.isfinite(x)]
+            per_dump.append((len(seen), len(seen) - len(known), max(known, default=math.nan)))
+        print(f"[weigh] after each dump (updates, n/a, max |payload| kg): {per_dump}")
+        assert all(not (mx >= 0.02 * FS) for _, _, mx in per_dump), per_dump
+        assert gaps or all(na == 0 for _, na, _ in per_dump), per_dump
 
         # --- the same buckets as loadtwin buckets on the same log --------------------------
         cli = subprocess.run(
@@ -241,5 +258,6 @@ def test_truck_loading_on_the_page(
         context.close()
         serving.close()
     ticket = json.loads((tickets / "ticket-0001.json").read_text())
-    assert ticket["buckets"] == [1, 2, 3, 4, 5]
+    assert ticket["buckets"] == [i for i in (1, 2, 3, 4, 5) if i not in flagged]
+    assert ticket["pending"] == flagged
     assert abs(ticket["total_kg"] - total) <= 1.0

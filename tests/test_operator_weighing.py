@@ -217,6 +217,37 @@ def test_a_jerk_mid_lift_is_flagged_never_a_silent_total(jerk_s: float) -> None:
     assert ld.pending_kg > 0.0
 
 
+def test_a_gap_in_the_estimate_over_a_dump_shows_no_old_load() -> None:
+    """The estimate is not valid from the end of the carry to after the dump (a stream cut,
+    or an estimator settling after it): ``stale_s`` after its last valid sample the payload
+    shown is unknown (NaN, ``n/a`` on the page), not the load before the dump; it comes back
+    with the estimate, empty, and the bucket keeps its weight. A blip shorter than
+    ``stale_s`` changes nothing."""
+    cfg = WeighingConfig(full_scale=FS)
+    d = cycle(600.0)
+    t = d["t"]
+    t_tip = 3.0 + 2.0 + 1.0 + 0.8 / 0.15 + 3.0  # the tip segment's start in ``cycle``
+    gap = (t >= t_tip - 0.5) & (t < t_tip + 2.0)
+    blip = (t >= 1.0) & (t < 1.0 + 0.5 * cfg.stale_s)
+    valid = ~(gap | blip)
+    res = weigh_log(t, d["mass"], d["sigma"], valid, d["arm"], d["imp"], cfg)
+    held = (t > t_tip - 1.0) & (t < t_tip - 0.5 + cfg.stale_s)
+    assert np.all(np.abs(res.shown[held] - 600.0) < 15.0), res.shown[held]
+    unknown = (t > t_tip - 0.5 + cfg.stale_s + 0.01) & (t < t_tip + 2.0)
+    assert np.all(np.isnan(res.shown[unknown])), np.nanmax(res.shown[unknown])
+    tipped = (t > t_tip + 0.5) & (t < t_tip + 2.0)  # dumping, then empty, without an estimate
+    after = t > t_tip + 2.5
+    assert np.all(np.abs(res.shown[after]) < 30.0)
+    assert np.all(np.isfinite(res.shown[(t > 0.5) & (t < 5.0)]))  # the blip: still shown
+    (b,) = res.buckets
+    assert abs(b.weight_kg - 600.0) < 10.0
+    # the same stream with the old rule (never stale) showed the load after the dump
+    old = weigh_log(
+        t, d["mass"], d["sigma"], valid, d["arm"], d["imp"], WeighingConfig(FS, stale_s=1e9)
+    )
+    assert np.nanmin(old.shown[tipped]) > 500.0
+
+
 def test_a_bucket_that_never_settles_is_flagged() -> None:
     res = run_stream(cycle(600.0, slosh=200.0))
     (b,) = res.buckets

@@ -72,16 +72,22 @@ def fault_line(frame: DisplayFrame) -> str:
 
 
 def payload_line(frame: DisplayFrame) -> str:
-    """The operator's payload: the scale's (restarted at every fill and dump) when there is
-    one, else the estimator's 10 s window."""
-    if math.isfinite(frame.payload_shown):
-        m, sd = frame.payload_shown, frame.payload_shown_sigma
-    else:
-        m, sd = frame.payload_mvrms, frame.payload_sigma
+    """The operator's payload: the scale's (restarted at every fill and dump; ``n/a`` while
+    it has no valid estimate) when there is one, else the estimator's 10 s window."""
+    m, sd = shown_payload(frame)
     line = f"Payload: {_kg(m)}"
     if math.isfinite(m) and math.isfinite(sd):
         line += f" ± {sd:.0f} kg"
     return line
+
+
+def shown_payload(frame: DisplayFrame) -> tuple[float, float]:
+    """The payload the operator reads and its sigma [kg]: the scale's when the frame has one
+    (NaN, shown ``n/a``, while the scale has no valid estimate: not the 10 s window, which
+    may still hold the load before a dump), else ``payload_mvrms``."""
+    if frame.weighing is not None or math.isfinite(frame.payload_shown):
+        return frame.payload_shown, frame.payload_shown_sigma
+    return frame.payload_mvrms, frame.payload_sigma
 
 
 def weigh_lines(frame: DisplayFrame) -> list[str]:

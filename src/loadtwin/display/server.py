@@ -26,7 +26,7 @@ import viser.transforms as vtf
 
 from . import guard
 from .frame import WHEEL_NAMES, DisplayFrame, DisplayGeometry, FloatArray, status_color
-from .readout import numbers_html, status_html
+from .readout import numbers_html, shown_payload, status_html
 
 log = logging.getLogger(__name__)
 
@@ -626,7 +626,7 @@ class OperatorDisplay:
         tr = self._trend
         if tr and f.t < tr[-1][0]:  # a new recording: a new trend
             tr.clear()
-        shown = f.payload_shown if math.isfinite(f.payload_shown) else f.payload_mvrms
+        shown = shown_payload(f)[0]
         if not tr or f.t - tr[-1][0] >= _TREND_DT:
             tr.append((f.t, shown, f.payload_mass))
         while tr and tr[0][0] < f.t - _TREND_S:

@@ -35,6 +35,11 @@ sigma, each divided by the square root of the number of independent samples
 The **payload shown** never mixes two loads: after every event its average restarts. Until the
 restarted window spans ``min_show_s``, it is an exponential average (time constant
 ``show_tau_s``) of the per-sample estimate, started at the event; then the window's mean.
+Nor does it show an old load as the present one: once the estimate has not been valid for
+``stale_s`` (a gap in the stream, a channel out of range) the payload shown is unknown (NaN)
+until it is valid again, since a bucket may have been dumped or filled in the meantime. The
+bucket's record keeps its weighing (and its ``invalid`` flag if the gap took too much of its
+window).
 
 Flags of a bucket record: ``short`` (window shorter than ``min_weigh_s``), ``unsettled`` (the
 window's spread exceeds ``max_spread_sigma`` times the estimator's sigma: the bucket never
@@ -108,6 +113,10 @@ class WeighingConfig:
         min_show_s: Window length after which the shown payload is the window mean [s].
         min_empty_s: Still, empty time that makes an empty reading, shown just after the next
             dump until a new one is taken [s].
+        stale_s: How long after the last valid estimate the payload is still shown [s]; then
+            it is unknown (NaN) until the estimate is valid again. Not valid: a gap in the
+            stream, a channel out of range; the bucket may have been dumped or filled in the
+            meantime (in a gap of the stream the angles do not show it either).
     """
 
     full_scale: float
@@ -128,6 +137,7 @@ class WeighingConfig:
     show_tau_s: float = 0.15
     min_show_s: float = 1.0
     min_empty_s: float = 0.5
+    stale_s: float = 0.3
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.full_scale) and self.full_scale > 0):
@@ -136,7 +146,14 @@ class WeighingConfig:
             raise ValueError(f"fill_kg must be in (0, full_scale), got {self.fill_kg}")
         if not 0 < self.dump_fraction < 1:
             raise ValueError(f"dump_fraction must be in (0, 1), got {self.dump_fraction}")
-        for name in ("fill_dwell_s", "dump_dwell_s", "settle_s", "min_weigh_s", "corr_s"):
+        for name in (
+            "fill_dwell_s",
+            "dump_dwell_s",
+            "settle_s",
+            "min_weigh_s",
+            "corr_s",
+            "stale_s",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be >= 0 [s], got {v}")
@@ -323,6 +340,7 @@ class BucketTracker:
         self._show = _Window()  # the shown payload's window (restarts at every event)
         self._ema = math.nan
         self._ema_sigma = math.nan
+        self._t_good = math.nan  # the last valid estimate [s]
         self._armed = True
         self._interrupted = self._tipped = self._lifted = False
         self._imp_weigh = math.nan
@@ -438,6 +456,7 @@ class BucketTracker:
         if event in ("fill", "weigh", "dump"):
             self._restart_show(armed=event != "dump")
         if good:
+            self._t_good = t
             if not self._armed and mass < fill:
                 self._armed = True  # after a dump: the empty reading starts here
             a = 1.0 - math.exp(-dt / cfg.show_tau_s) if dt > 0 else 1.0
@@ -447,7 +466,9 @@ class BucketTracker:
             if self._armed and still and self.state in ("empty", "filling"):
                 self._show.add(t, mass, sigma, dt)  # an empty reading is taken standing still
         snap = self._snapshot() if self._open is not None else None
-        if self.state == "loaded" and snap is not None and snap.window_s >= cfg.min_show_s:
+        if not t - self._t_good <= cfg.stale_s:  # no valid estimate lately: unknown
+            shown, shown_sigma = math.nan, math.nan
+        elif self.state == "loaded" and snap is not None and snap.window_s >= cfg.min_show_s:
             shown, shown_sigma = snap.weight_kg, snap.sigma_kg
         elif self.state == "empty" and self._show.dt >= cfg.min_show_s:
             shown, shown_sigma = self._show.mean, self._show.sigma(cfg.corr_s)
