@@ -303,7 +303,8 @@ class AssessmentPipeline:
         compliance: Tipping payload with the machine's compliance (default True); False: rigid.
         refresh: Decimation rule of the compliance correction (default ``ComplianceRefresh()``).
         weighing: Bucket detector settings (default ``WeighingConfig`` with the machine's
-            ``rated_payload`` as full scale); its output is in ``extra``: ``shown_payload``,
+            ``rated_payload`` as full scale and ``stale_s = hold_s``: the payload shown goes
+            unknown when the held payload ends); its output is in ``extra``: ``shown_payload``,
             ``shown_sigma`` (the operator's payload, restarted at every event),
             ``bucket_state``, ``bucket`` (the open bucket), ``bucket_closed`` and
             ``weigh_event``.
@@ -398,7 +399,9 @@ class AssessmentPipeline:
         self._held: tuple[float, float, float] | None = None  # (t, mass, sigma)
         self._polygon: Any = None
         self._polygon_2d: F64 | None = None
-        wcfg = weighing or WeighingConfig(full_scale=machine.spec.loader.rated_payload)
+        wcfg = weighing or WeighingConfig(
+            full_scale=machine.spec.loader.rated_payload, stale_s=self.hold_s
+        )
         self.buckets = BucketTracker(wcfg)
         self.loads = LoadBook(target_kg, close_within_kg=wcfg.fill_threshold)
 

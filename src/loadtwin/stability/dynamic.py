@@ -67,10 +67,12 @@ ACC_CUTOFF_HZ = 5.0
 """[Hz] the cut-off of the IMU specific force's filter in the dynamic measure (at most a
 fifth of the sample rate). The specific force is not differentiated, so it needs no more
 low-pass than the engine's and the ground's vibration calls for, and its delay is what a
-braking's warning loses: ``2·ζ/ω`` is 0.21 s at the angles' 1.5 Hz and 0.064 s here. The twin
-has no engine vibration, so the value is not fitted to it: *assumed*, a 2nd-order critically
-damped section that passes a 25 Hz vibration at 1/26 of its amplitude. ``docs/driving.md``
-gives the braking's leads with each cut-off (measured once)."""
+braking's warning loses: ``2·ζ/ω`` is 0.21 s at the angles' 1.5 Hz and 0.064 s here. Chosen
+on ``docs/driving.md``'s runs (its table of cut-offs, measured once) as the lowest cut-off
+tried that warns every braking tipping run 0.5 s ahead, and no higher, since the twin has no
+engine vibration or rough ground to weigh the noise against: *assumed*. A 2nd-order critically
+damped section passes a 25 Hz vibration at 1/26 of its amplitude, but a chassis bouncing on
+its tyres at a few Hz nearly whole (3 Hz at 0.74, against 0.2 at 1.5 Hz)."""
 RATE_FLOOR = 1e-9
 """[1/s] a restoring moment falling by less than this fraction of itself per second holds (the
 round-off of a machine at rest)."""

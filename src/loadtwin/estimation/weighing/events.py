@@ -116,7 +116,10 @@ class WeighingConfig:
         stale_s: How long after the last valid estimate the payload is still shown [s]; then
             it is unknown (NaN) until the estimate is valid again. Not valid: a gap in the
             stream, a channel out of range; the bucket may have been dumped or filled in the
-            meantime (in a gap of the stream the angles do not show it either).
+            meantime (in a gap of the stream the angles do not show it either). The
+            :class:`~loadtwin.realtime.pipeline.AssessmentPipeline` sets it to its ``hold_s``
+            (the stability numbers use the last valid payload as long), so that the payload
+            and the status go unknown together.
     """
 
     full_scale: float
@@ -137,7 +140,7 @@ class WeighingConfig:
     show_tau_s: float = 0.15
     min_show_s: float = 1.0
     min_empty_s: float = 0.5
-    stale_s: float = 0.3
+    stale_s: float = 1.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.full_scale) and self.full_scale > 0):
