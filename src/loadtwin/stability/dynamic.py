@@ -30,8 +30,8 @@ so that their *derivatives* roll off; the specific force is not differentiated, 
 through the state section's position output alone (``acc_order = 2``, the same damping) at
 its own cut-off (:data:`ACC_CUTOFF_HZ`): the loader's inertial terms are delayed by the
 angles' filter's ``order·ζ/ω``, the chassis term (gravity and the chassis acceleration, what
-a braking or a turn changes) by ``2·ζ/ω_acc`` (:attr:`DynamicStability.acc_delay`): by
-default 0.064 s against the angles' 0.42 s (ζ = 1; 1.5 Hz and 4th order for the angles).
+a braking or a turn changes) by ``2·ζ/ω_acc`` (:attr:`DynamicStability.acc_delay`), a small
+part of the angles' delay at the default cut-offs.
 
 With the machine at rest (``f = R_Cᵀ·(0, 0, g)``, no loader motion) the result is the static
 Force-Angle: ``θ_i = 0`` exactly where the static margin of edge ``i`` is 0.
@@ -66,13 +66,13 @@ time an operator needs to react, not taken from a standard)."""
 ACC_CUTOFF_HZ = 5.0
 """[Hz] the cut-off of the IMU specific force's filter in the dynamic measure (at most a
 fifth of the sample rate). The specific force is not differentiated, so it needs no more
-low-pass than the engine's and the ground's vibration calls for, and its delay is what a
-braking's warning loses: ``2·ζ/ω`` is 0.21 s at the angles' 1.5 Hz and 0.064 s here. Chosen
-on ``docs/driving.md``'s runs (its table of cut-offs, measured once) as the lowest cut-off
-tried that warns every braking tipping run 0.5 s ahead, and no higher, since the twin has no
-engine vibration or rough ground to weigh the noise against: *assumed*. A 2nd-order critically
-damped section passes a 25 Hz vibration at 1/26 of its amplitude, but a chassis bouncing on
-its tyres at a few Hz nearly whole (3 Hz at 0.74, against 0.2 at 1.5 Hz)."""
+low-pass than the engine's and the ground's vibration calls for, and its delay ``2·ζ/ω`` is
+what a braking's warning loses. Chosen on ``docs/driving.md``'s runs (its table of cut-offs
+and their delays, measured once) as the lowest cut-off tried that warns every braking tipping
+run 0.5 s ahead, and no higher, since the twin has no engine vibration or rough ground to
+weigh the noise against: *assumed*. A second-order critically damped section passes a
+vibration at ``f`` with the gain ``1/(1 + (f/f_c)²)``: an engine's tens of Hz are damped, a
+chassis bouncing on its tyres at a few Hz passes nearly whole (driving.md)."""
 RATE_FLOOR = 1e-9
 """[1/s] a restoring moment falling by less than this fraction of itself per second holds (the
 round-off of a machine at rest)."""
