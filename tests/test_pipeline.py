@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from loadtwin.display import DisplayFrame, DisplayGeometry
+from loadtwin.display import DisplayFrame, DisplayGeometry, readout_lines
 from loadtwin.display.adapter import (
     DisplayBridge,
     frame_from,
@@ -482,6 +482,21 @@ def test_frame_without_numbers() -> None:
     r = AssessmentPipeline(MACHINE, FakeEstimator(valid_from=10), hold_s=0).process(sample())
     f = frame_from(MACHINE, None, r)  # angles taken from the result
     assert f.status == "unknown" and np.isnan(f.cog).all() and f.support_polygon.shape[0] == 0
+
+
+def test_frame_instant_payload_only_while_valid() -> None:
+    """The per-sample estimate ("Payload (instant)") is ``n/a`` while the estimator reports
+    not valid (settling, or a stretch it flags), though it still carries a figure; the same
+    estimator's valid sample shows it."""
+    pipe = AssessmentPipeline(MACHINE, FakeEstimator(valid_from=1), hold_s=0)
+    r = pipe.process(sample(0.0))
+    assert not r.valid and math.isfinite(r.payload_mass)
+    f = frame_from(MACHINE, None, r)
+    assert math.isnan(f.payload_mass) and "Payload (instant): n/a" in readout_lines(f)
+    r = pipe.process(sample(0.001))
+    assert r.valid
+    f = frame_from(MACHINE, None, r)
+    assert f.payload_mass == r.payload_mass and "Payload (instant): 503 kg" in readout_lines(f)
 
 
 class FakeDisplay:

@@ -119,7 +119,9 @@ def frame_from(
         machine: The machine.
         sample: Sensor readings (``roll``, ``pitch``, ``axle_roll``, ``arm_angle``,
             ``implement_angle`` [rad], ``t`` [s]); None: the angles the result carries.
-        result: The pipeline's output for that sample.
+        result: The pipeline's output for that sample (its ``payload_mass``, the "Payload
+            (instant)" line, is shown only while its ``valid`` is true; NaN, ``n/a``,
+            otherwise).
         status: Status to show (default the result's); ``loadtwin serve`` passes the published
             one, which is ``unknown`` on a sensor fault.
         sensor_fault, fault_text: The fault banner.
@@ -195,7 +197,9 @@ def frame_from(
         margins=dict(result.margins),
         min_margin=result.min_margin,
         payload_mvrms=result.payload_mvrms,
-        payload_mass=result.payload_mass,
+        # the per-sample estimate only while the estimator says it is valid: an estimate that
+        # is settling or flagged reads n/a, not a figure that looks like any other
+        payload_mass=result.payload_mass if bool(getattr(result, "valid", True)) else math.nan,
         payload_sigma=result.payload_sigma,
         allowable_kg=result.allowable_kg,
         status=st,  # type: ignore[arg-type]
