@@ -218,6 +218,20 @@ def test_results_page_has_the_quick_runs_structure(quick: dict, tmp_path: Path) 
         assert (RESULTS_MD.parent / "img" / f"reproduce_{name}.png").exists()
 
 
+def test_results_page_is_of_the_current_machine_and_twin() -> None:
+    """The page's header names the hashes it was made with: the nominal machine file's and
+    the twin's sources' (the log cache's key). A change to either (a scenario, the twin's
+    code, the machine file) makes the page stale until it is regenerated."""
+    from loadtwin import __version__
+    from loadtwin.studies.reproduce.data import twin_code_hash
+
+    head = RESULTS_MD.read_text(encoding="utf-8").split("\n\n", 2)[1]
+    regen = "regenerate: loadtwin reproduce all --out DIR --docs docs/results.md"
+    assert f"machine `reference` hash `{load_machine('reference').hash}`" in head, regen
+    assert f"twin sources `{twin_code_hash()}`" in head, regen
+    assert f"(loadtwin {__version__}," in head, regen
+
+
 def test_results_page_states_every_ordering_holds() -> None:
     text = RESULTS_MD.read_text(encoding="utf-8")
     block = text.split("## The papers' orderings on the twin", 1)[1].split("\n## ", 1)[0]
