@@ -97,6 +97,29 @@ def test_the_twin_drives_at_its_target_speed() -> None:
     assert abs(y[-1]) < 0.05  # no steer: it keeps its heading
 
 
+def test_the_braked_machine_stands_on_the_slope() -> None:
+    """``brake-downhill`` with a payload that does not tip: facing down the 10° slope it stands
+    while it raises the load, and after braking to a stop it stands again, on the parking brake
+    (``PARK_SOLREF``, ``PARK_SOLIMP``; the parking brake taking over from the service brake
+    once every wheel spins below ``BRAKE_SLIP``). Before, it rolled down at 0.11–0.13 m/s in both
+    (MuJoCo's default soft friction loss, and a service brake that, as a damper below
+    ``BRAKE_SLIP``, held the machine at a crawl). 20 mm/s: about twice the 9 mm/s measured
+    once (MuJoCo's soft friction)."""
+    tw = Twin("reference", "brake-downhill", seed=1, payload=500.0)
+    df = tw.run().df
+    assert tw.liftoff_time is None
+    t = df["t"].to_numpy()
+    p = df[["true_chassis_x", "true_chassis_y", "true_chassis_z"]].to_numpy()
+
+    def speed(a: float, b: float) -> float:
+        i, j = np.searchsorted(t, [a, b])
+        return float(np.linalg.norm(p[j] - p[i]) / (t[j] - t[i]))
+
+    assert speed(1.5, 4.9) < 0.02  # the raise, parked
+    assert speed(14.0, 15.9) < 0.02  # after the stop
+    assert speed(9.0, 10.0) == pytest.approx(2.8, rel=0.01)  # it did drive in between
+
+
 def test_a_rut_lane_carries_its_wheel_like_the_ground_then_drops_it() -> None:
     """Before the rut, the front-right tyre on its lane (a height field) carries what it
     carries on the ground plane (within 2 %); past the rut's start the wheel drops by about
@@ -380,8 +403,8 @@ def test_generated_driving_table_is_complete_and_its_summary_counts_it() -> None
 
     The measure alone (the dynamic ratio with the twin's true payload, "the same, true
     payload"): in every run that did not tip it peaks from 0.05 below to 0.07 above the
-    run's fraction of the tipping load (above it by up to 0.06 in the braking, measured: the
-    safe side), and in the tipping runs it reached at least 0.9 by the lift-off (below 1:
+    run's fraction of the tipping load, the payload over the tipping load's bracket (above it
+    by up to 0.06 in the braking, measured: the safe side), and in the tipping runs it reached at least 0.9 by the lift-off (below 1:
     the filters' delay; the table gives each).
 
     The payload over the maneuvers: the IMU's roll and acceleration lower the median RMS
@@ -401,7 +424,10 @@ def test_generated_driving_table_is_complete_and_its_summary_counts_it() -> None
         assert f"{len(false)} of {len(below)} runs below 80 %" in summary
         for r in mine:
             if r[5] == "—":
-                assert -0.05 <= float(r[10]) - float(r[3]) / 100.0 <= 0.07, r
+                # the run's fraction of the tipping load, within the bisection's bracket
+                lo, hi = (float(v) for v in r[2].split("–"))
+                m = float(r[4])
+                assert m / hi - 0.05 <= float(r[10]) <= m / lo + 0.07, r
             else:
                 assert float(r[10]) >= 0.9, r
         assert len(ok) == len(tipping), (sc, tipping)

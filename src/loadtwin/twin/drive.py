@@ -73,6 +73,17 @@ unstable, as an explicit torque did), its spin floored at this value (below it t
 as a damper; the machine then holds on the parking brake). MuJoCo's friction-loss
 constraint held the wheels far below its bound while they rolled (measured on the downhill:
 the machine decelerated much less than demanded), so it is only the parking brake."""
+PARK_SOLREF = (0.005, 1.0)
+PARK_SOLIMP = (0.999, 0.999, 0.001, 0.5, 2.0)
+"""The spin hinge's friction-loss constraint (the parking brake): 5 ms, critically damped,
+impedance 0.999. MuJoCo's soft constraint gives way at a speed proportional to the torque it
+holds (about ``(1 − d)/d`` of the hinge's inverse inertia times the torque, over
+``2/time constant``); with MuJoCo's defaults (20 ms, 0.9–0.95) the machine parked facing down
+a 10° slope rolled down it at 0.11–0.13 m/s, with these at 9 mm/s (measured once on
+``brake-downhill``'s first phase; ``tests/test_driving.py`` holds it below 20 mm/s). What is
+left is MuJoCo's soft friction of the contacts and the friction loss; its ``noslip``
+iterations took it to 1.4 mm/s (tried once) but would stiffen the tyre's friction that
+:data:`loadtwin.twin.mjcf.DRIVE_IMPRATIO` keeps soft for the turn."""
 BRAKE_MIN = 50.0
 """[N·m] friction loss of a released brake (bearings and seals)."""
 STANDSTILL = 0.05
@@ -97,6 +108,8 @@ def add_drive_joints(b: mujoco.MjsBody, n: str) -> None:
         joint(b, f"steer_{n}", HINGE, (0, 0, 1), range_=[-STEER_MAX, STEER_MAX])
     sp = joint(b, f"spin_{n}", HINGE, (0, 1, 0), damping=SPIN_DAMPING)
     sp.frictionloss = PARK_TORQUE
+    sp.solref_friction = list(PARK_SOLREF)
+    sp.solimp_friction = list(PARK_SOLIMP)
 
 
 def add_drive_actuators(spec: mujoco.MjSpec) -> None:
@@ -208,7 +221,10 @@ class Driver:
         # the grade's pull along the heading, fed forward (the driver feels the slope)
         x_z = float(d.xmat[self.body][6])  # world z of the chassis x axis
         e = self.v_ref - v
-        standing = self.v_ref == 0.0 and abs(v) < STANDSTILL
+        # with a zero target the parking brake holds once the service brake no longer can:
+        # every wheel spinning slower than BRAKE_SLIP, where the service brake is a damper
+        spin = max(abs(float(d.qvel[j])) for j in self.dof_spin)
+        standing = self.v_ref == 0.0 and (abs(v) < STANDSTILL or spin < BRAKE_SLIP)
         if standing:
             self.integral = 0.0
             f = 0.0
