@@ -119,7 +119,7 @@ def test_smoke_json_is_complete(smoke: tuple[dict[str, Any], Path, str]) -> None
         assert 0.0 < per["valid_fraction"] <= 1.0
     agree = s["stream"]["baseline_agreement"]
     assert agree["valid_mismatch"] == 0 and agree["status_mismatch"] == 0
-    for q in ("payload_mass", "payload_mvrms", "min_margin", "allowable_kg"):
+    for q in ("payload_mass", "payload_mvrms", "min_margin", "allowable_static_kg"):
         assert agree[q]["nan_mismatch"] == 0 and agree[q]["max_rel_diff"] <= 1e-9, q
         assert agree[q]["compared"] > 0, q
     assert s["latency"]["received"] > 0 and s["latency"]["baseline_stats"]["received"] > 0

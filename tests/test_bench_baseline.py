@@ -79,7 +79,13 @@ def test_baseline_gives_the_pipelines_numbers(setup, rule: str) -> None:
     assert c["samples"] == len(rows)
     assert c["valid_mismatch"] == 0
     assert c["status_mismatch"] == 0
-    for q in ("payload_mass", "payload_sigma", "payload_mvrms", "min_margin", "allowable_kg"):
+    for q in (
+        "payload_mass",
+        "payload_sigma",
+        "payload_mvrms",
+        "min_margin",
+        "allowable_static_kg",
+    ):
         assert c[q]["nan_mismatch"] == 0, q
         assert c[q]["compared"] > 1000, q
         assert c[q]["max_rel_diff"] <= RTOL, (q, c[q])
@@ -89,6 +95,8 @@ def test_baseline_gives_the_pipelines_numbers(setup, rule: str) -> None:
     k = round(getattr(est, "latency_s_", 0.0) * 1e3)
     assert valid[:3000].any() and not valid[3000 + k : 3100 + k].any()
     assert any(math.isnan(r.min_margin) for r in a[4200:4203])
+    # the IMU's dropout is a sensor fault (the dynamic measure would hold its last value)
+    assert all(math.isnan(r.min_margin) and r.status == "unknown" for r in a[2000:2010])
     assert not valid[len(rows) - 600 : len(rows) - 300].any()  # the restart re-settles
     # the chassis acceleration was used (the estimator's diagnostic), so the baseline's
     # apparent gravity was compared where it matters

@@ -304,6 +304,16 @@ def test_braking_raises_the_status_the_static_assessment_does_not() -> None:
     pipe = AssessmentPipeline(MACHINE, _Fixed(1000.0))
     still = [pipe.process(r) for r in rest][-1].extra
     assert still["fa_load_ratio"] == pytest.approx(still["load_ratio"], rel=1e-6)
+    # the allowable weight follows: braking, the dynamic measure's (f·M_d − m_cons, M_d the
+    # tipping payload its prediction implies), far below the standing machine's; at rest the
+    # static one
+    b = braking[-1]
+    m_cons = b.extra["payload_used"] + 2.0 * 10.0  # m̂ + k·σ, both measures' (a fixed m̂)
+    m_d = min(b.extra["fa_tipping_mass"], m_cons / b.extra["fa_load_ratio_predicted"])
+    assert b.allowable_kg == pytest.approx(m_d - m_cons, rel=1e-9)
+    assert b.allowable_kg < 0.2 * b.extra["allowable_static_kg"]
+    assert b.extra["allowable_static_kg"] == pytest.approx(static[-1].allowable_kg, rel=1e-9)
+    assert off[-1].allowable_kg == off[-1].extra["allowable_static_kg"]
 
 
 class _Series:

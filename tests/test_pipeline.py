@@ -122,8 +122,11 @@ def test_numbers_equal_the_pieces(rule: str) -> None:
         np.testing.assert_allclose(list(r.margins.values()), ref["margins"], atol=1e-12)
         assert r.min_margin == pytest.approx(ref["min_margin"], abs=1e-12)
         assert r.extra["critical_edge"] == ref["critical_edge"]
+        # the static allowable weight; the result's is never above it (the dynamic measure's,
+        # on these random jumps of the loader, is mostly below)
+        assert r.allowable_kg <= r.extra["allowable_static_kg"]
         for key, got in (
-            ("allowable_kg", r.allowable_kg),
+            ("allowable_kg", r.extra["allowable_static_kg"]),
             ("tipping_mass", r.extra["tipping_mass"]),
             ("load_ratio", r.extra["load_ratio"]),
         ):
@@ -171,7 +174,9 @@ def test_compliance_streaming_equals_batch(rule: str) -> None:
     for i, r in enumerate(res):
         assert r.extra["tipping_mass"] == pytest.approx(out["tipping_mass"][i], rel=1e-9)
         assert r.extra["tipping_mass"] <= r.extra["tipping_mass_rigid"]  # k <= 1
-        assert r.allowable_kg == pytest.approx(out["allowable_kg"][i], rel=1e-9, abs=1e-9)
+        static = r.extra["allowable_static_kg"]
+        assert static == pytest.approx(out["allowable_kg"][i], rel=1e-9, abs=1e-9)
+        assert r.allowable_kg <= static
         assert r.extra["load_ratio"] == pytest.approx(out["load_ratio"][i], rel=1e-9)
         ref = reference_evaluation(MACHINE, data[i], 900.0, 25.0, rule=pipe.rule)
         np.testing.assert_allclose(list(r.margins.values()), ref["margins"], atol=1e-12)
@@ -226,6 +231,25 @@ def test_unknown_on_nan(channel: str) -> None:
     assert r.status == "unknown" and r.extra["sensor_fault"]
     assert math.isnan(r.min_margin) and np.isnan(r.cog).all()
     assert pipe.process(sample(0.002)).status == before
+
+
+@pytest.mark.parametrize("channel", ["acc_x", "acc_y", "acc_z"])
+def test_unknown_on_nan_specific_force_with_the_dynamic_measure(channel: str) -> None:
+    """With the dynamic measure (the default) a NaN specific force, or a sample without it, is
+    a sensor fault too: the measure would otherwise go on with the last good value held (a
+    braking it no longer sees). Without the measure the IMU's acceleration is not used."""
+    pipe = AssessmentPipeline(MACHINE, FakeEstimator())
+    before = pipe.process(sample(0.0)).status
+    r = pipe.process(sample(0.001, **{channel: math.nan}))
+    assert r.status == "unknown" and r.extra["sensor_fault"] and math.isnan(r.allowable_kg)
+    missing = sample(0.002)
+    del missing[channel]
+    assert pipe.process(missing).status == "unknown"
+    assert pipe.process(sample(0.003)).status == before
+    static = AssessmentPipeline(MACHINE, FakeEstimator(), dynamic=False)
+    static.process(sample(0.0))
+    r = static.process(sample(0.001, **{channel: math.nan}))
+    assert r.status != "unknown" and not r.extra.get("sensor_fault", False)
 
 
 def test_unknown_on_nan_payload() -> None:

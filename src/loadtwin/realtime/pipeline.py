@@ -32,7 +32,8 @@ sample ``{'t': [s], channel: value [SI], ...}``:
    samples. ``compliance=False``: the rigid numbers of the current attitude.
 4. **Status**: :class:`loadtwin.stability.StatusMonitor` (hysteresis) on the minimum margin
    and the load ratio; ``unknown`` without a usable payload and on a sensor fault (a NaN or
-   infinite attitude or angle channel). A timestamp going backwards (a replay restarted)
+   infinite attitude or angle channel, and with ``dynamic`` the IMU's ``acc_x/y/z``, or a
+   sample without them). A timestamp going backwards (a replay restarted)
    resets the monitor (and the estimator, if it has ``reset()``).
 
 :func:`reference_evaluation` computes the same numbers by calling the pieces directly
@@ -76,6 +77,7 @@ from loadtwin.stability import (
     assess,
     support_polygon,
 )
+from loadtwin.stability.dynamic import ACC_COLUMNS as _ACC
 from loadtwin.stability.dynamic import HORIZON_S as DYNAMIC_HORIZON_S
 from loadtwin.stability.dynamic import UNASSESSED as _DYN_UNASSESSED
 from loadtwin.stability.dynamic import DynamicStability, DynamicStream
@@ -250,6 +252,27 @@ def with_compliance(dyn: dict[str, Any], tipping: float, rigid: float) -> dict[s
         out["fa_tipping_mass"] = 0.0
         out["fa_load_ratio"] = out["fa_load_ratio_predicted"] = math.inf
     return out
+
+
+def dynamic_allowable(rule: Rule, dyn: Mapping[str, Any], m_dyn: float, m_cons: float) -> float:
+    """The allowable weight [kg] under the dynamic measure, to be taken where it is below the
+    static one (a machine that brakes or turns may take less than one standing at the same
+    attitude): ``f·M_d − m_cons``, ``M_d`` the smaller of the dynamic tipping payload now
+    (``fa_tipping_mass``, with the compliance) and the one its prediction implies
+    (``m_dyn / fa_load_ratio_predicted``, ``m_dyn`` the conservative payload the measure was
+    given [kg]), ``f`` the rated-capacity rule's factor (1 for the others: the tipping bound
+    holds under every rule), ``m_cons`` the static assessment's conservative payload [kg].
+    NaN where the measure is not assessed."""
+    m_tip = float(dyn.get("fa_tipping_mass", _NAN))
+    pred = float(dyn.get("fa_load_ratio_predicted", _NAN))
+    if pred > 0.0 and math.isfinite(m_dyn):
+        m_pred = m_dyn / pred if math.isfinite(pred) else 0.0
+        if not m_pred >= m_tip:  # also where the tipping payload is NaN
+            m_tip = m_pred
+    if not math.isfinite(m_tip):
+        return _NAN
+    factor = rule.factor if isinstance(rule, RatedCapacityRule) else 1.0
+    return factor * m_tip - m_cons
 
 
 PAYLOAD_MODES = ("conservative", "mvrms", "instant")
@@ -482,6 +505,15 @@ class AssessmentPipeline:
             and isfinite(arm)
             and isfinite(imp)
         )
+        if sensor_ok and self._dyn is not None:
+            # the dynamic measure's specific force: without it the status would go on with
+            # the last good value held (a braking it no longer sees), so it is a fault too
+            g = sample.get
+            sensor_ok = (
+                isfinite(g(_ACC[0], _NAN))
+                and isfinite(g(_ACC[1], _NAN))
+                and isfinite(g(_ACC[2], _NAN))
+            )
 
         lead = self._lead.step(mass, valid)
         m_dyn = _NAN
@@ -536,6 +568,7 @@ class AssessmentPipeline:
 
         ev = self.stability.evaluate_one(pitch, roll, axle_roll, arm, imp, m_use, sigma_use, t)
         ratio = ev.load_ratio
+        allowable = ev.allowable_kg
         if self._dyn is not None:
             if self.samples % self._dyn_every == 0:
                 self._dyn_out = with_compliance(
@@ -546,6 +579,14 @@ class AssessmentPipeline:
             pred = self._dyn_out["fa_load_ratio_predicted"]
             if pred > ratio:  # NaN (not assessed) leaves the static ratio
                 ratio = pred
+            a_dyn = dynamic_allowable(
+                self.rule,
+                self._dyn_out,
+                m_dyn + self.k_sigma * sigma_use,
+                m_use + self.k_sigma * sigma_use,
+            )
+            if a_dyn < allowable:  # NaN (not assessed) leaves the static one
+                allowable = a_dyn
         status = self.monitor.update(ev.min_margin, ratio, True, t=t)
         if ev.polygon is not self._polygon:  # cached per attitude by the stability helper
             self._polygon = ev.polygon
@@ -556,7 +597,7 @@ class AssessmentPipeline:
             payload_sigma=sigma,
             valid=valid,
             min_margin=ev.min_margin,
-            allowable_kg=ev.allowable_kg,
+            allowable_kg=allowable,
             cog=ev.cog,  # type: ignore[arg-type]
             status=str(status),
             margins=dict(zip(ev.edge_names, ev.margins, strict=True)),
@@ -572,6 +613,7 @@ class AssessmentPipeline:
                 "payload_dynamic": m_dyn,
                 **(self._dyn_out if self._dyn is not None else {}),
                 "payload_held": held,
+                "allowable_static_kg": ev.allowable_kg,
                 "critical_edge": ev.critical_edge,
                 "load_ratio": ev.load_ratio,
                 "tipping_mass": ev.tipping_mass,

@@ -93,6 +93,12 @@ class BaselineResult:
     cog: tuple[float, float, float]
     status: str
 
+    @property
+    def allowable_static_kg(self) -> float:
+        """The static allowable weight [kg]: the baseline leaves the pipeline's dynamic
+        measure out, so it is ``allowable_kg``."""
+        return self.allowable_kg
+
 
 class BaselinePipeline:
     """Per-sample NumPy implementation of the assessment pipeline (module docstring).
@@ -398,7 +404,10 @@ class BaselinePipeline:
         mass, mvrms, sigma, valid = self.estimate(sample)
         roll, pitch, axle_roll = sample["roll"], sample["pitch"], sample["axle_roll"]
         arm, imp = sample["arm_angle"], sample["implement_angle"]
-        sensor_ok = bool(np.all(np.isfinite([roll, pitch, axle_roll, arm, imp])))
+        # the pipeline's dynamic measure (left out here) needs the IMU's specific force: a
+        # sample without it is a sensor fault there, so here too
+        acc = [sample.get(k, _NAN) for k in ("acc_x", "acc_y", "acc_z")]
+        sensor_ok = bool(np.all(np.isfinite([roll, pitch, axle_roll, arm, imp, *acc])))
         lead = self._rise_lead(mass, valid)
         mass_led = mass + lead
         if self.payload_mode == "conservative":  # the larger, NaN only if both are

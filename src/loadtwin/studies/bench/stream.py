@@ -38,8 +38,18 @@ from loadtwin.stability import FastVehicleStability
 from loadtwin.studies.bench.baseline import BaselinePipeline
 from loadtwin.studies.bench.config import Size
 
-COMPARED = ("payload_mass", "payload_mvrms", "payload_sigma", "min_margin", "allowable_kg")
-"""Quantities the pipeline and the baseline must agree on."""
+COMPARED = ("payload_mass", "payload_mvrms", "payload_sigma", "min_margin", "allowable_static_kg")
+"""Quantities the pipeline and the baseline must agree on (the static allowable weight: the
+pipeline's ``allowable_kg`` is the smaller of it and the dynamic measure's, which the
+baseline leaves out)."""
+
+
+def _value(r: Any, name: str) -> float:
+    """Result ``r``'s quantity ``name``: an attribute, else its ``extra`` entry (NaN if none)."""
+    v = getattr(r, name, None)
+    if v is None:
+        v = getattr(r, "extra", {}).get(name)
+    return math.nan if v is None else float(v)
 
 
 def sample_rows(log: Log | pd.DataFrame, n: int | None = None) -> list[dict[str, float]]:
@@ -61,8 +71,8 @@ def compare(a: Sequence[Any], b: Sequence[Any], fields: Sequence[str] = COMPARED
     n = min(len(a), len(b))
     out: dict[str, Any] = {"samples": n}
     for f in fields:
-        x = np.array([float(getattr(r, f)) for r in a[:n]])
-        y = np.array([float(getattr(r, f)) for r in b[:n]])
+        x = np.array([_value(r, f) for r in a[:n]])
+        y = np.array([_value(r, f) for r in b[:n]])
         nx, ny = np.isnan(x), np.isnan(y)
         both = ~nx & ~ny
         d = np.abs(x[both] - y[both])
