@@ -87,7 +87,11 @@ def test_json_table_and_plot(files, capsys):
         e["payload_sigma"].to_numpy(),
         e["valid"].to_numpy(),
     )
-    assert list(table.columns) == list(ref.columns)
+    # the static columns are the Python API's; the operator's status (the service's
+    # pipeline over the log) replaces ``status``, the static one kept as ``status_static``
+    extra = ["status_static", "allowable_operator_kg", "load_ratio_operator"]
+    assert list(table.columns) == list(ref.columns) + extra
+    table["status"], table["status_static"] = table["status_static"], table["status"]
     for c in ref.columns:
         if not pd.api.types.is_numeric_dtype(ref[c]) or ref[c].dtype == bool:
             assert (table[c].astype(str).to_numpy() == ref[c].astype(str).to_numpy()).all(), c
@@ -98,7 +102,77 @@ def test_json_table_and_plot(files, capsys):
     assert s["min_margin_m"] == pytest.approx(np.nanmin(table["min_margin"]))
     assert s["min_allowable_kg"] == pytest.approx(np.nanmin(table["allowable_kg"]))
     for name in ("ok", "warning", "danger", "unknown"):
-        assert s["status_fraction"][name] == pytest.approx((table["status"] == name).mean())
+        assert s["status_fraction_static"][name] == pytest.approx((table["status"] == name).mean())
+        assert s["status_fraction"][name] == pytest.approx(
+            (table["status_static"] == name).mean()  # swapped above: the operator's
+        )
+    assert s["min_allowable_operator_kg"] == pytest.approx(
+        np.nanmin(table["allowable_operator_kg"])
+    )
+
+
+def test_a_braking_that_tips_is_danger_in_the_operators_status(tmp_path, capsys):
+    """``brake-downhill`` with a payload that tips the machine (build 1, 110 % of its tipping
+    load, docs/driving.md): the static assessment alone never shows danger before the lift-off;
+    the operator's status (the service's pipeline, with the dynamic measure) does, at least
+    0.5 s before it, as the service would (the issue's warning time), and its allowable weight
+    goes below zero. The truth check finds the twin's own lift-off (the driving twin stops
+    there, before a tyre's load reaches 1 N) and leaves out the COG error of a machine that
+    drove."""
+    from loadtwin.stability import report
+    from loadtwin.twin import stepper
+
+    # the truth check's fallback is the twin's own lift-off rule (1 ms steps)
+    assert report.LIFT_MEAN_FORCE == stepper.LIFTOFF_MEAN_FORCE
+    assert pytest.approx(stepper.LIFTOFF_MEAN_STEPS * 1e-3) == report.LIFT_MEAN_S
+    cal = simulate("calibration", seed=1, out=tmp_path / "cal.parquet")
+    make_estimator("dynamic", "reference").calibrate([cal.df], [0.0]).save(tmp_path / "cal.json")
+    brake = tmp_path / "brake.parquet"
+    assert (
+        main(
+            [
+                "simulate",
+                "brake-downhill",
+                "--seed",
+                "1",
+                "--payload",
+                "1238",
+                "--out",
+                str(brake),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    log = read_log(brake)
+    lift = float(log.metadata["rear_liftoff_time"])
+    wheel = log.metadata["liftoff_wheel"]
+    assert f"stopped at a wheel lift-off: {wheel} at t = {lift:.3f} s" in capsys.readouterr().err
+    args = [
+        "stability",
+        "--calibration",
+        str(tmp_path / "cal.json"),
+        str(tmp_path / "brake.parquet"),
+    ]
+    assert main([*args, "--json", "--out", str(tmp_path / "st.parquet")]) == 0
+    s = _strict(capsys.readouterr().out)
+    tr = s["truth"]
+    assert tr["wheel_lift"]["actual"]["t_s"] == pytest.approx(lift, abs=1.5e-3)
+    assert tr["wheel_lift"]["actual"]["wheel"] == log.metadata["liftoff_wheel"]
+    assert tr["cog_error_mm"] is None and tr["travel_m"] > 10.0
+    table = pd.read_parquet(tmp_path / "st.parquet")
+    t = table["t"].to_numpy()
+    before = t < lift
+    assert not (table["status_static"][before] == "danger").any()
+    danger = (table["status"] == "danger").to_numpy() & before
+    # the danger that holds up to the lift-off began at least 0.5 s before it
+    last_off = np.flatnonzero(before & ~danger)[-1]
+    assert danger[last_off + 1 :][before[last_off + 1 :]].all() and danger[before][-1]
+    assert lift - t[last_off + 1] >= 0.5
+    assert s["min_allowable_operator_kg"] < 0.0 < s["min_allowable_kg"]
+    assert main([*args]) == 0
+    text = capsys.readouterr().out
+    assert "(the operator's: static and dynamic" in text and "COG error         n/a" in text
 
 
 def test_rules_and_text_output(files, capsys):
@@ -116,6 +190,7 @@ def test_rules_and_text_output(files, capsys):
             "pallet-forks",
             "--k-sigma",
             "1",
+            "--static",  # the static numbers (the operator's status: the test above)
             "--out",
             str(out),
         ]
@@ -133,7 +208,7 @@ def test_rules_and_text_output(files, capsys):
 
     # --no-compliance: the rigid tipping payload (the default run's tipping_mass_rigid)
     rigid = d / "rigid.csv"
-    args = ["stability", "--calibration", str(d / "cal.json"), str(d / "wc.parquet")]
+    args = ["stability", "--calibration", str(d / "cal.json"), str(d / "wc.parquet"), "--static"]
     assert (
         main(
             [
@@ -211,6 +286,7 @@ def test_weighing_option(files, capsys):
     d = files
     write_weighing(weighbridge(seed=3), d / "w.toml")
     base = ["stability", "--calibration", str(d / "cal.json"), str(d / "wc.parquet"), "--json"]
+    base.append("--static")  # the stability machine's numbers
     assert main(base) == 0
     plain = _strict(capsys.readouterr().out)
     assert main([*base, "--weighing", str(d / "w.toml")]) == 0

@@ -114,4 +114,10 @@ def run(args: argparse.Namespace) -> int:
         f"max loop error {md['max_loop_error_m'] * 1e3:.4f} mm)",
         file=sys.stderr,
     )
+    if md.get("rear_liftoff_time") is not None:  # the run stopped there (``until``)
+        print(
+            f"stopped at a wheel lift-off: {md.get('liftoff_wheel') or 'rear'} at "
+            f"t = {md['rear_liftoff_time']:.3f} s",
+            file=sys.stderr,
+        )
     return 0

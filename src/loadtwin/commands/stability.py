@@ -82,6 +82,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         help="tipping payload of the rigid machine at the current attitude (default: with the "
         "attitude change that adding load causes on the tyres and suspension)",
     )
+    p.add_argument(
+        "--static",
+        action="store_true",
+        help="the static assessment alone (default: also the operator's status, the log "
+        "through the service's pipeline with the dynamic measure: slower, ~0.3 ms per sample)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--plot", metavar="PNG", default=None, help="draw margins, weights, status")
     p.add_argument(
@@ -107,6 +113,40 @@ def make_rule(name: str, preset: str | None = None) -> Rule:
         raise LoadtwinError(str(exc)) from None
 
 
+def operator_columns(
+    frame: Any, machine: Any, est: Any, df: Any, rule: Rule, k_sigma: float, compliance: bool
+) -> None:
+    """The operator's status over the log, in place: the log's samples through the service's
+    :class:`~loadtwin.realtime.pipeline.AssessmentPipeline` (the static assessment and the
+    dynamic measure with the IMU's specific force, as ``loadtwin serve`` shows them), so that a
+    machine braking or turning is assessed as in the cab. ``status`` becomes the operator's
+    (the static one kept as ``status_static``); ``allowable_operator_kg`` [kg] (the smaller of
+    the static and the dynamic allowable weight) and ``load_ratio_operator`` [-] (the larger
+    of the static and the predicted dynamic ratio) are added."""
+    from loadtwin.io.schema import SENSOR_NAMES
+    from loadtwin.realtime.pipeline import AssessmentPipeline
+
+    pipe = AssessmentPipeline(machine, est, rule=rule, k_sigma=k_sigma, compliance=compliance)
+    pipe.reset()  # the estimator's streaming state
+    cols = ["t", *SENSOR_NAMES]
+    data = df[cols].to_numpy(float)
+    n = len(data)
+    status = np.empty(n, dtype=object)
+    allow, ratio = np.full(n, np.nan), np.full(n, np.nan)
+    for i in range(n):
+        r = pipe.process(dict(zip(cols, data[i].tolist(), strict=True)))
+        status[i] = r.status
+        allow[i] = r.allowable_kg
+        ratio[i] = np.fmax(
+            float(r.extra.get("load_ratio", np.nan)),
+            float(r.extra.get("fa_load_ratio_predicted", np.nan)),
+        )
+    frame["status_static"] = frame["status"]
+    frame["status"] = status
+    frame["allowable_operator_kg"] = allow
+    frame["load_ratio_operator"] = ratio
+
+
 def _text(s: dict[str, Any]) -> str:
     def f(v: Any, fmt: str) -> str:
         return "n/a" if v is None else format(v, fmt)
@@ -123,16 +163,36 @@ def _text(s: dict[str, Any]) -> str:
         f"  max load ratio    {f(s['max_load_ratio'], '.3f')}",
         "  status            " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in sf.items()),
     ]
+    if "status_fraction_static" in s:
+        lines[-1] = lines[-1] + " (the operator's: static and dynamic, as loadtwin serve shows)"
+        lines[2] += " (static)"
+        lines[3] += " (static)"
+        lines[3:3] = [
+            f"  min allowable     {f(s['min_allowable_operator_kg'], '.0f')} kg (the operator's)"
+        ]
+        lines[5:5] = [
+            f"  max load ratio    {f(s['max_load_ratio_operator'], '.3f')} (the operator's)"
+        ]
+        lines.append(
+            "  status, static    "
+            + ", ".join(f"{k} {100 * v:.1f} %" for k, v in s["status_fraction_static"].items())
+        )
     fa = s.get("force_angle")
     if fa:
         lines.append(f"  Force-Angle min θ {f(fa['min_theta_rad'], '.3f')} rad over {fa['edge']}")
     tr = s.get("truth")
     if tr:
-        ce = tr["cog_error_mm"]["known_payload"]
-        lines.append(
-            f"  COG error (known payload) rms {f(ce['norm']['rms'], '.1f')} mm, horizontal "
-            f"{f(ce['horizontal']['rms'], '.1f')} mm, max {f(ce['norm']['max'], '.1f')} mm"
-        )
+        if tr["cog_error_mm"] is None:
+            lines.append(
+                f"  COG error         n/a: the machine drove {tr['travel_m']:.1f} m (the twin's "
+                "COG is in its world frame)"
+            )
+        else:
+            ce = tr["cog_error_mm"]["known_payload"]
+            lines.append(
+                f"  COG error (known payload) rms {f(ce['norm']['rms'], '.1f')} mm, horizontal "
+                f"{f(ce['horizontal']['rms'], '.1f')} mm, max {f(ce['norm']['max'], '.1f')} mm"
+            )
         wl = tr.get("wheel_lift")
         if wl:
             p, a = wl["predicted"], wl["actual"]
@@ -171,6 +231,8 @@ def run(args: argparse.Namespace) -> int:
         e["payload_sigma"].to_numpy(float),
         e["valid"].to_numpy(bool),
     )
+    if not args.static:
+        operator_columns(frame, stab, est, df, rule, args.k_sigma, vs.compliance)
     s = summary(
         vs,
         frame,

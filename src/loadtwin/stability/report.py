@@ -186,6 +186,33 @@ def first_lift(
     return best
 
 
+LIFT_MEAN_FORCE = 200.0
+LIFT_MEAN_S = 0.1
+"""[N], [s] the driving twin's lift-off (``until = "wheel_liftoff"``,
+``loadtwin.twin.stepper.LIFTOFF_MEAN_FORCE``): a tyre whose load averaged over this window is
+below this force has lifted, from the window's start. Such a run stops there, often before a
+tyre's load reaches :data:`LIFT_FORCE`; :func:`truth_check` falls back to it."""
+
+
+def first_mean_lift(df: pd.DataFrame, wheels: tuple[str, ...] = WHEELS) -> tuple[int, str] | None:
+    """First sample from which one of ``wheels`` carries less than :data:`LIFT_MEAN_FORCE`
+    on average over :data:`LIFT_MEAN_S`: (index of the window's start, wheel)."""
+    t = df["t"].to_numpy(float)
+    if len(t) < 2:
+        return None
+    need = max(round(LIFT_MEAN_S / float(np.median(np.diff(t)))), 1)
+    best: tuple[int, str] | None = None
+    for w in wheels:
+        f = np.nan_to_num(df[f"true_fz_{w}"].to_numpy(float), nan=np.inf)
+        if f.size < need:
+            continue
+        c = np.concatenate(([0.0], np.cumsum(f)))
+        hit = np.flatnonzero((c[need:] - c[:-need]) / need < LIFT_MEAN_FORCE)
+        if hit.size and (best is None or hit[0] < best[0]):
+            best = (int(hit[0]), w)
+    return best
+
+
 def _lift_event(df: pd.DataFrame, hit: tuple[int, str] | None) -> dict[str, Any] | None:
     if hit is None:
         return None
@@ -226,6 +253,21 @@ def predicted_lift(
     }
 
 
+DRIVE_TRAVEL_M = 0.5
+"""[m] a log whose chassis origin travels further than this horizontally (``true_chassis_x/y``)
+is of a machine that drove: :func:`truth_check` leaves its COG error out."""
+
+
+def _travel(df: pd.DataFrame) -> float:
+    """[m] the chassis origin's largest horizontal distance from its first position (0 without
+    the ``true_chassis_x/y`` columns)."""
+    if "true_chassis_x" not in df.columns or "true_chassis_y" not in df.columns or not len(df):
+        return 0.0
+    x, y = df["true_chassis_x"].to_numpy(float), df["true_chassis_y"].to_numpy(float)
+    d = np.hypot(x - x[0], y - y[0])
+    return float(np.nanmax(d)) if np.isfinite(d).any() else 0.0
+
+
 def truth_check(vs: VehicleStability, df: pd.DataFrame, frame: pd.DataFrame) -> dict[str, Any]:
     """COG error and wheel lift-off against the twin's truth (see the module docstring).
 
@@ -236,11 +278,17 @@ def truth_check(vs: VehicleStability, df: pd.DataFrame, frame: pd.DataFrame) -> 
     """
     known = df["true_payload_mass"].to_numpy(float)
     with_known = vs.evaluate_log(df, known)
+    moved = _travel(df)
     out: dict[str, Any] = {
-        "cog_error_mm": {
+        # the twin's COG is in its world frame, the assessment's about the chassis origin at
+        # yaw 0: only comparable on a machine that stays where it stands (the log has no yaw)
+        "cog_error_mm": None
+        if moved > DRIVE_TRAVEL_M
+        else {
             "known_payload": cog_error(with_known, df),
             "estimated_payload": cog_error(frame, df),
         },
+        "travel_m": moved,
         "payload_error_kg": _stats(
             (frame["payload_mass"].to_numpy(float) - known)[frame["payload_valid"].to_numpy(bool)]
         ),
@@ -250,7 +298,7 @@ def truth_check(vs: VehicleStability, df: pd.DataFrame, frame: pd.DataFrame) -> 
     if all(c in df.columns for c in fz_cols) and np.nanmax(df[fz_cols].to_numpy(float)) > 1.0:
         pred = predicted_lift(vs, frame, df, frame["payload_mass"], frame["payload_valid"])
         pred_known = predicted_lift(vs, with_known, df, known)
-        act = _lift_event(df, first_lift(df))
+        act = _lift_event(df, first_lift(df) or first_mean_lift(df))
         out["wheel_lift"] = {
             "predicted": pred,
             "predicted_known_payload": pred_known,
@@ -324,6 +372,11 @@ def summary(
             },
         }
     )
+    if "status_static" in frame:  # the operator's status added (``loadtwin stability``)
+        ss = frame["status_static"].to_numpy(object)
+        out["status_fraction_static"] = {s.value: float(np.sum(ss == s.value)) / n for s in Status}
+        out["min_allowable_operator_kg"] = _at(frame, "allowable_operator_kg", "min")[0]
+        out["max_load_ratio_operator"] = _at(frame, "load_ratio_operator", "max")[0]
     if "fa_min_theta" in frame:
         th, i_th = _at(frame, "fa_min_theta", "min")
         out["force_angle"] = {
