@@ -46,6 +46,20 @@ def test_a_driving_scenario_names_a_bad_field_and_its_line() -> None:
         parse_scenario_dict(d)
 
 
+def test_an_override_reaches_a_table_field_and_names_itself() -> None:
+    """``--set rut.depth=0.3`` (``with_overrides``) changes the field of the scenario's table;
+    a key that is not one names itself and says what an override reaches."""
+    sc = load_scenario("rut-side-slope")
+    assert sc.with_overrides(**{"rut.depth": 0.3}).rut.depth == 0.3
+    assert sc.rut is not None and sc.rut.depth != 0.3  # the original unchanged
+    with pytest.raises(ScenarioFileError, match=r"overrides rut\.nope: field 'rut\.nope'"):
+        sc.with_overrides(**{"rut.nope": 1.0})
+    with pytest.raises(ScenarioFileError, match="'phases' is not a table"):
+        sc.with_overrides(**{"phases.speed": 1.0})
+    with pytest.raises(ScenarioFileError, match="overrides payload: field 'payload'"):
+        sc.with_overrides(payload=-100.0)
+
+
 def test_only_a_driving_scenario_builds_the_driving_joints() -> None:
     stand = Twin("reference", "hold")
     drive = Twin("reference", "drive-flat")

@@ -74,7 +74,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override a scenario field or [params] value (TOML value), repeatable",
+        help="override a scenario field, a [params] value or a table's field (rut.depth=0.3); "
+        "TOML value, repeatable",
     )
     p.add_argument(
         "--twin",

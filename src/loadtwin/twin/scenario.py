@@ -178,17 +178,35 @@ class Scenario(_Model):
 
     def with_overrides(self, **changes: Any) -> Scenario:
         """A re-validated copy with top-level fields or ``[params]`` changed (e.g.
-        ``payload=500``, ``lift_speed=0.25``)."""
+        ``payload=500``, ``lift_speed=0.25``), or a field of one of the scenario's tables by
+        its dotted name (``rut.depth=0.3``; not into the ``phases`` list: a phase's value
+        that a ``[params]`` entry names is changed through it). An error names the
+        overridden keys as its source."""
         d = copy.deepcopy(self._raw) if self._raw else self.model_dump(mode="json")
         params = dict(d.get("params", {}))
+        source = f"{self.name} with the overrides {', '.join(changes)}"
         for k, v in changes.items():
             if k in params:
                 params[k] = v
+            elif "." in k:
+                *path, last = k.split(".")
+                tbl: Any = d
+                for i, part in enumerate(path):
+                    tbl = tbl.get(part) if isinstance(tbl, dict) else None
+                    if not isinstance(tbl, dict):
+                        where = ".".join(path[: i + 1])
+                        raise ScenarioFileError(
+                            f"{where!r} is not a table of this scenario (an override reaches "
+                            "top-level fields, [params] and the fields of tables like [rut])",
+                            path=source,
+                            field=k,
+                        )
+                tbl[last] = v
             else:
                 d[k] = v
         if params:
             d["params"] = params
-        return parse_scenario_dict(d, source=f"{self.name}+overrides")
+        return parse_scenario_dict(d, source=source)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data (for the log metadata)."""
