@@ -123,18 +123,13 @@ def operator_columns(
     (the static one kept as ``status_static``); ``allowable_operator_kg`` [kg] (the smaller of
     the static and the dynamic allowable weight) and ``load_ratio_operator`` [-] (the larger
     of the static and the predicted dynamic ratio) are added."""
-    from loadtwin.io.schema import SENSOR_NAMES
     from loadtwin.realtime.pipeline import AssessmentPipeline
 
     pipe = AssessmentPipeline(machine, est, rule=rule, k_sigma=k_sigma, compliance=compliance)
-    pipe.reset()  # the estimator's streaming state
-    cols = ["t", *SENSOR_NAMES]
-    data = df[cols].to_numpy(float)
-    n = len(data)
+    n = len(df)
     status = np.empty(n, dtype=object)
     allow, ratio = np.full(n, np.nan), np.full(n, np.nan)
-    for i in range(n):
-        r = pipe.process(dict(zip(cols, data[i].tolist(), strict=True)))
+    for i, r in enumerate(pipe.process_log(df)):  # from a fresh state, the estimator's too
         status[i] = r.status
         allow[i] = r.allowable_kg
         ratio[i] = np.fmax(

@@ -45,7 +45,7 @@ prints the per-sample cost.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any, Literal, Protocol
 
 import numpy as np
@@ -54,6 +54,7 @@ from numpy.typing import NDArray
 from loadtwin.dynamics import attitude_matrix, vehicle_com
 from loadtwin.estimation.weighing import EVENT_CODES, BucketTracker, WeighingConfig
 from loadtwin.estimation.weighing.loads import LoadBook
+from loadtwin.io.schema import SENSOR_NAMES
 from loadtwin.kinematics import (
     arm_phi_from_reading,
     loader_points,
@@ -266,7 +267,7 @@ def dynamic_allowable(rule: Rule, dyn: Mapping[str, Any], m_dyn: float, m_cons: 
     m_tip = float(dyn.get("fa_tipping_mass", _NAN))
     pred = float(dyn.get("fa_load_ratio_predicted", _NAN))
     if pred > 0.0 and math.isfinite(m_dyn):
-        m_pred = m_dyn / pred if math.isfinite(pred) else 0.0
+        m_pred = m_dyn / pred  # 0 where the prediction is infinite
         if not m_pred >= m_tip:  # also where the tipping payload is NaN
             m_tip = m_pred
     if not math.isfinite(m_tip):
@@ -462,6 +463,14 @@ class AssessmentPipeline:
         rec: dict[str, Any] = fn(log, **kw)
         self.reset()
         return rec
+
+    def process_log(self, df: Any) -> Iterator[PipelineResult]:
+        """:meth:`process` over every row of a log's table (a DataFrame with ``t`` [s] and the
+        sensor channels, SI), from a fresh state (:meth:`reset`: also the estimator's)."""
+        self.reset()
+        cols = ["t", *SENSOR_NAMES]
+        for row in df[cols].to_numpy(float).tolist():
+            yield self.process(dict(zip(cols, row, strict=True)))
 
     def process(self, sample: Mapping[str, float]) -> PipelineResult:
         """One sample ``{'t': [s], channel: value [SI], ...}`` → :class:`PipelineResult`."""

@@ -40,7 +40,6 @@ import numpy as np
 import pandas as pd
 
 from loadtwin.files import write_text_atomic
-from loadtwin.io.schema import SENSOR_NAMES
 from loadtwin.realtime.pipeline import AssessmentPipeline
 from loadtwin.studies.stability_validation import (
     calibrated_estimator,
@@ -180,15 +179,11 @@ def operator_status(
 ) -> dict[str, np.ndarray]:
     """The pipeline's status and dynamic load ratio per sample of a log's sensor channels."""
     pipe = AssessmentPipeline(machine, estimator, **kw)
-    pipe.reset()  # the estimator's streaming state from an earlier run
-    cols = ["t", *SENSOR_NAMES]
-    data = df[cols].to_numpy(float)
-    n = len(data)
+    n = len(df)
     status = np.empty(n, dtype=object)
     ratio = np.full(n, np.nan)
     predicted = np.full(n, np.nan)
-    for i in range(n):
-        res = pipe.process(dict(zip(cols, data[i].tolist(), strict=True)))
+    for i, res in enumerate(pipe.process_log(df)):  # from a fresh state, the estimator's too
         status[i] = res.status
         ratio[i] = res.extra.get("fa_load_ratio", np.nan)
         predicted[i] = res.extra.get("fa_load_ratio_predicted", np.nan)

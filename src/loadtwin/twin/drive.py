@@ -223,8 +223,9 @@ class Driver:
         e = self.v_ref - v
         # with a zero target the parking brake holds once the service brake no longer can:
         # every wheel spinning slower than BRAKE_SLIP, where the service brake is a damper
-        spin = max(abs(float(d.qvel[j])) for j in self.dof_spin)
-        standing = self.v_ref == 0.0 and (abs(v) < STANDSTILL or spin < BRAKE_SLIP)
+        standing = self.v_ref == 0.0 and (
+            abs(v) < STANDSTILL or max(abs(float(d.qvel[j])) for j in self.dof_spin) < BRAKE_SLIP
+        )
         if standing:
             self.integral = 0.0
             f = 0.0

@@ -73,6 +73,7 @@ from loadtwin.stability import (
     VehicleStability,
 )
 from loadtwin.stability.compliance import CompliantTipping
+from loadtwin.stability.dynamic import ACC_COLUMNS
 
 _NAN = math.nan
 _P_LO = CHANNELS_BY_NAME["p_arm_cap"].lo
@@ -406,7 +407,7 @@ class BaselinePipeline:
         arm, imp = sample["arm_angle"], sample["implement_angle"]
         # the pipeline's dynamic measure (left out here) needs the IMU's specific force: a
         # sample without it is a sensor fault there, so here too
-        acc = [sample.get(k, _NAN) for k in ("acc_x", "acc_y", "acc_z")]
+        acc = [sample.get(k, _NAN) for k in ACC_COLUMNS]
         sensor_ok = bool(np.all(np.isfinite([roll, pitch, axle_roll, arm, imp, *acc])))
         lead = self._rise_lead(mass, valid)
         mass_led = mass + lead
