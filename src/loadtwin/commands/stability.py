@@ -86,7 +86,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         "--static",
         action="store_true",
         help="the static assessment alone (default: also the operator's status, the log "
-        "through the service's pipeline with the dynamic measure: slower, ~0.3 ms per sample)",
+        "through the service's pipeline with the dynamic measure: slower, the pipeline's "
+        "per-sample cost, docs/performance.md)",
     )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--plot", metavar="PNG", default=None, help="draw margins, weights, status")

@@ -79,11 +79,10 @@ PARK_SOLIMP = (0.999, 0.999, 0.001, 0.5, 2.0)
 impedance 0.999. MuJoCo's soft constraint gives way at a speed proportional to the torque it
 holds (about ``(1 − d)/d`` of the hinge's inverse inertia times the torque, over
 ``2/time constant``); with MuJoCo's defaults (20 ms, 0.9–0.95) the machine parked facing down
-a 10° slope rolled down it at 0.11–0.13 m/s, with these at 9 mm/s (measured once on
-``brake-downhill``'s first phase; ``tests/test_driving.py`` holds it below 20 mm/s). What is
-left is MuJoCo's soft friction of the contacts and the friction loss; its ``noslip``
-iterations took it to 1.4 mm/s (tried once) but would stiffen the tyre's friction that
-:data:`loadtwin.twin.mjcf.DRIVE_IMPRATIO` keeps soft for the turn."""
+a slope rolled down it. What is left is MuJoCo's soft friction of the contacts and the
+friction loss (its ``noslip`` iterations would take off most of it, but stiffen the tyre's
+friction that :data:`loadtwin.twin.mjcf.DRIVE_IMPRATIO` keeps soft for the turn). The creep
+before and after, measured once: docs/twin.md; ``tests/test_driving.py`` bounds it."""
 BRAKE_MIN = 50.0
 """[N·m] friction loss of a released brake (bearings and seals)."""
 STANDSTILL = 0.05
